@@ -1,0 +1,39 @@
+//! Types shared by every part of the fleet: ids and units, the world description
+//! (resources, obstacles, job specs), the supervisor's directive, and the trajectory
+//! types with their math (clamped cubic B-splines, straight-line guesses, distances).
+//!
+//! Everything here is plain data with a fixed layout (`#[repr(C)]`, fixed arrays plus
+//! a count, no heap), so the very values the planning core computes can travel as
+//! zero-copy messages between processes unchanged.
+
+pub mod directive;
+pub mod distance;
+pub mod fixed;
+pub mod geometry;
+pub mod ids;
+pub mod line;
+pub mod spline;
+pub mod world;
+
+pub use directive::{Conflict, Directive, HpEntry};
+pub use fixed::FixedVec;
+pub use geometry::Vec2;
+pub use ids::{AgentId, ResourceId};
+pub use line::StraightLine;
+pub use spline::Trajectory;
+pub use world::{JobSpec, Obstacle, PlanningParams, ResourceSite};
+
+/// Largest fleet a run may have (message capacity).
+pub const MAX_AGENTS: usize = 128;
+/// Largest number of resources on a floor.
+pub const MAX_RESOURCES: usize = 16;
+/// Largest number of candidate resources in one job spec.
+pub const MAX_CANDIDATES: usize = 8;
+/// Largest number of B-spline control points of one trajectory.
+pub const MAX_CONTROL_POINTS: usize = 16;
+/// Largest number of collision conflicts the supervisor sends one agent.
+pub const MAX_CONFLICTS: usize = 32;
+/// Largest number of higher-priority neighbours of one agent.
+pub const MAX_NEIGHBOURS: usize = 32;
+/// Largest number of obstacles on a floor.
+pub const MAX_OBSTACLES: usize = 16;

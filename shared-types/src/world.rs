@@ -1,0 +1,110 @@
+//! The floor, the job specs M.O.R.M. hands out, and the planning parameters every
+//! agent and the supervisor share.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::fixed::FixedVec;
+use crate::geometry::Vec2;
+use crate::ids::{AgentId, ResourceId};
+use crate::MAX_CANDIDATES;
+
+/// A resource (machine): arriving agents end at its input (queue), leaving agents
+/// start at its output.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct ResourceSite {
+    pub id: ResourceId,
+    pub input: Vec2,
+    pub output: Vec2,
+}
+
+/// A disc obstacle; `radius_m` already includes the robot's size.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct Obstacle {
+    pub center: Vec2,
+    pub radius_m: f64,
+}
+
+/// One agent's production spec for its single operation (given by M.O.R.M.).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct JobSpec {
+    pub agent: AgentId,
+    /// Start position `p_{i,init}`.
+    pub start: Vec2,
+    /// Release time `T_{i,init}`, s.
+    pub t_init_s: f64,
+    /// Operation due date `odd`, s.
+    pub due_s: f64,
+    /// Candidate resources `R_nl`.
+    pub candidates: FixedVec<ResourceId, MAX_CANDIDATES>,
+    /// Processing time `opt` at each candidate, s (same order as `candidates`).
+    pub opt_s: [f64; MAX_CANDIDATES],
+}
+
+impl JobSpec {
+    /// Processing time at `r`, if `r` is a candidate.
+    pub fn opt_at(&self, r: ResourceId) -> Option<f64> {
+        self.candidates
+            .iter()
+            .position(|&c| c == r)
+            .map(|k| self.opt_s[k])
+    }
+}
+
+/// Parameters of the method shared by supervisor and agents.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct PlanningParams {
+    /// Update period `T_c`, s.
+    pub t_c_s: f64,
+    /// Guaranteed horizon `T_p` of (22)-(23), s (`T_p > T_c`).
+    pub t_p_s: f64,
+    /// Speed bound `v_max`, m/s.
+    pub v_max_mps: f64,
+    /// Safety distance `d_safe`, m.
+    pub d_safe_m: f64,
+    /// Presumed-trajectory vicinity `xi`, m.
+    pub xi_m: f64,
+    /// Communication range `R_com`, m.
+    pub r_com_m: f64,
+    /// Floor bounds (for the search space), m.
+    pub floor_min: Vec2,
+    pub floor_max: Vec2,
+    /// Control points per trajectory.
+    pub n_control_points: u32,
+    /// 1: the supervisor detects collision conflicts globally (the paper's
+    /// anticipation); 0: no global detection (the comparison of §V.C).
+    pub anticipation: u32,
+}
+
+impl Default for PlanningParams {
+    fn default() -> Self {
+        Self {
+            t_c_s: 0.5,
+            t_p_s: 1.0,
+            v_max_mps: 1.5,
+            d_safe_m: 1.0,
+            xi_m: 0.25,
+            r_com_m: 5.0,
+            floor_min: Vec2::new(0.0, 0.0),
+            floor_max: Vec2::new(30.0, 33.0),
+            n_control_points: 10,
+            anticipation: 1,
+        }
+    }
+}
+
+impl PlanningParams {
+    /// The resource-deadlock spacing `delta` of (10) (reading: `d_safe / v_max`).
+    pub fn deadlock_gap_s(&self) -> f64 {
+        self.d_safe_m / self.v_max_mps
+    }
+
+    /// The smallest `R_com` for which agents out of range cannot meet within `T_p`
+    /// (algorithm.md §5): `2 v_max T_p + d_safe + 2 xi`.
+    pub fn min_safe_r_com_m(&self) -> f64 {
+        2.0 * self.v_max_mps * self.t_p_s + self.d_safe_m + 2.0 * self.xi_m
+    }
+}
