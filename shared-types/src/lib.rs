@@ -13,6 +13,7 @@ pub mod geometry;
 pub mod ids;
 pub mod line;
 pub mod spline;
+pub mod state;
 pub mod world;
 
 pub use directive::{Conflict, Directive, HpEntry};
@@ -21,6 +22,7 @@ pub use geometry::Vec2;
 pub use ids::{AgentId, ResourceId};
 pub use line::StraightLine;
 pub use spline::Trajectory;
+pub use state::AgentState;
 pub use world::{JobSpec, Obstacle, PlanningParams, ResourceSite};
 
 /// Largest fleet a run may have (message capacity).

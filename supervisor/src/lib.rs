@@ -1,1 +1,276 @@
-//! placeholder
+//! The paper's supervisor (§III.A): at every update it computes the individual
+//! performances and priorities, grants scheduling permissions so that no two
+//! neighbours choose a resource at the same update, and, resolving agents from the
+//! highest priority down, detects the collision conflicts of each agent's
+//! straight-line guesses against those of all higher-priority agents.
+//!
+//! Pure: no I/O, no clock, no iceoryx2. Time is an argument; the only state kept
+//! between updates is how many updates each agent has waited to schedule.
+
+pub mod priority;
+
+use shared_types::distance::{close_intervals, Interval};
+use shared_types::{
+    AgentId, AgentState, Conflict, Directive, HpEntry, JobSpec, PlanningParams, ResourceId,
+    ResourceSite, StraightLine,
+};
+
+use priority::{are_neighbours, individual_performance, input_of, priority_order};
+
+/// Per-update statistics (for reports).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct UpdateStats {
+    pub active: usize,
+    pub scheduling: usize,
+    pub max_conflicts: usize,
+    pub max_hp: usize,
+    pub conflicts_dropped: usize,
+}
+
+/// An agent resolved earlier in the current update: its guess to its presumed
+/// resource.
+#[derive(Debug, Clone, Copy)]
+struct Resolved {
+    agent: usize,
+    resource: ResourceId,
+    guess: StraightLine,
+}
+
+pub struct Supervisor {
+    params: PlanningParams,
+    resources: Vec<ResourceSite>,
+    /// Updates since each agent last had `sch_i = 1`.
+    waited: Vec<u32>,
+    // Scratch, reused across updates.
+    resolved: Vec<Resolved>,
+    intervals: Vec<Interval>,
+    found: Vec<Conflict>,
+}
+
+impl Supervisor {
+    pub fn new(params: PlanningParams, resources: &[ResourceSite], n_agents: usize) -> Self {
+        Self {
+            params,
+            resources: resources.to_vec(),
+            waited: vec![0; n_agents],
+            resolved: Vec::with_capacity(n_agents),
+            intervals: Vec::new(),
+            found: Vec::new(),
+        }
+    }
+
+    pub fn params(&self) -> &PlanningParams {
+        &self.params
+    }
+
+    /// One update at `tau_s`. `states`, `specs` are indexed by agent id; `waits_s` by
+    /// resource id (`w_b` published by M.O.R.M.). Writes one directive per agent
+    /// into `out` (inactive agents get `active = 0`).
+    pub fn update(
+        &mut self,
+        cycle: u64,
+        tau_s: f64,
+        states: &[AgentState],
+        specs: &[JobSpec],
+        waits_s: &[f64],
+        out: &mut Vec<Directive>,
+    ) -> UpdateStats {
+        let n = states.len();
+        let p = self.params;
+        let wait = |r: ResourceId| waits_s.get(r.index()).copied().unwrap_or(0.0);
+        let active: Vec<bool> = states.iter().map(|s| s.is_active()).collect();
+
+        out.clear();
+        out.extend((0..n).map(|i| Directive {
+            agent: AgentId(i as u16),
+            cycle,
+            tau_s,
+            current_resource: states[i].resource,
+            presumed_resource: states[i].resource,
+            ..Default::default()
+        }));
+
+        // Priorities.
+        let ips: Vec<f64> = (0..n)
+            .map(|i| {
+                let r = states[i].resource;
+                individual_performance(
+                    tau_s,
+                    &states[i],
+                    &specs[i],
+                    input_of(&self.resources, r),
+                    wait(r),
+                    &p,
+                )
+            })
+            .collect();
+        let order = priority_order(&ips, &active);
+        let mut rank = vec![u16::MAX; n];
+        for (k, &i) in order.iter().enumerate() {
+            rank[i] = k as u16;
+        }
+
+        // Higher-priority neighbours HP_i.
+        let mut stats = UpdateStats {
+            active: order.len(),
+            ..Default::default()
+        };
+        for &i in &order {
+            let d = &mut out[i];
+            d.active = 1;
+            d.rank = rank[i];
+            d.ip = ips[i];
+            for &j in &order[..rank[i] as usize] {
+                if are_neighbours(&states[i], &states[j], &p) {
+                    let entry = HpEntry {
+                        agent: AgentId(j as u16),
+                        resource: states[j].resource,
+                        opt_s: specs[j].opt_at(states[j].resource).unwrap_or(0.0),
+                    };
+                    if !d.hp.push(entry) {
+                        d.hp_dropped += 1;
+                    }
+                }
+            }
+            stats.max_hp = stats.max_hp.max(d.hp.len());
+        }
+
+        // Scheduling conflicts: longest waiting first, then by priority; a
+        // permission is granted only if no neighbour got one in this update.
+        let mut eligible: Vec<usize> = order
+            .iter()
+            .copied()
+            .filter(|&i| specs[i].candidates.len() > 1)
+            .collect();
+        eligible.sort_by(|&a, &b| {
+            self.waited[b]
+                .cmp(&self.waited[a])
+                .then(rank[a].cmp(&rank[b]))
+        });
+        let mut granted: Vec<usize> = Vec::new();
+        for &i in &eligible {
+            if granted
+                .iter()
+                .all(|&g| !are_neighbours(&states[i], &states[g], &p))
+            {
+                granted.push(i);
+                out[i].sch = 1;
+                self.waited[i] = 0;
+            } else {
+                self.waited[i] = self.waited[i].saturating_add(1);
+            }
+        }
+        stats.scheduling = granted.len();
+
+        // Sequential resolution, highest priority first.
+        self.resolved.clear();
+        for &i in &order {
+            let spec = &specs[i];
+            let st = &states[i];
+            let sch = out[i].sch != 0;
+            let mut best: Option<(f64, ResourceId, StraightLine)> = None;
+            self.found.clear();
+            for (k, &b) in spec.candidates.iter().enumerate() {
+                if !sch && b != st.resource {
+                    continue;
+                }
+                let input = input_of(&self.resources, b);
+                let mut guess = StraightLine::fastest(st.position, input, tau_s, p.v_max_mps);
+                // Resource deadlock (10): arrive after higher-priority neighbours
+                // presumed to go to the same resource.
+                let mut wp = 0.0;
+                for h in out[i].hp.iter() {
+                    if let Some(r) = self.resolved.iter().find(|r| r.agent == h.agent.index()) {
+                        if r.resource == b {
+                            guess.duration_s = guess
+                                .duration_s
+                                .max(r.guess.duration_s + p.deadlock_gap_s());
+                            wp += h.opt_s;
+                        }
+                    }
+                }
+                out[i].guess_duration_s[k] = guess.duration_s;
+                // Collision conflicts against all higher-priority agents.
+                let first = self.found.len();
+                if p.anticipation != 0 {
+                    for r in &self.resolved {
+                        let until = guess.t_end().min(r.guess.t_end());
+                        close_intervals(
+                            &guess,
+                            &r.guess,
+                            p.d_safe_m,
+                            tau_s,
+                            until,
+                            &mut self.intervals,
+                        );
+                        for iv in &self.intervals {
+                            self.found.push(Conflict {
+                                other: AgentId(r.agent as u16),
+                                resource: b,
+                                degree: 1,
+                                from_s: iv.from_s,
+                                to_s: iv.to_s,
+                                guess: r.guess,
+                            });
+                        }
+                    }
+                }
+                // Conflict degree: 1 + other agents in conflict at overlapping times.
+                let group = &mut self.found[first..];
+                for a in 0..group.len() {
+                    let ia = Interval {
+                        from_s: group[a].from_s,
+                        to_s: group[a].to_s,
+                    };
+                    let mut others: Vec<AgentId> = Vec::new();
+                    for c in group.iter() {
+                        let ic = Interval {
+                            from_s: c.from_s,
+                            to_s: c.to_s,
+                        };
+                        if c.other != group[a].other
+                            && ia.overlaps(&ic)
+                            && !others.contains(&c.other)
+                        {
+                            others.push(c.other);
+                        }
+                    }
+                    group[a].degree = 1 + others.len() as u32;
+                }
+                // Presumed resource: heuristic completion time.
+                let detour: f64 = group
+                    .iter()
+                    .map(|c| c.degree as f64 * p.d_safe_m / p.v_max_mps)
+                    .sum();
+                let est = tau_s + guess.duration_s + detour + wait(b) + wp + spec.opt_s[k];
+                if best.is_none_or(|(e, _, _)| est < e) {
+                    best = Some((est, b, guess));
+                }
+            }
+            let (_, presumed, guess) = best.unwrap_or((
+                0.0,
+                st.resource,
+                StraightLine::fastest(st.position, st.position, tau_s, p.v_max_mps),
+            ));
+            let d = &mut out[i];
+            d.presumed_resource = presumed;
+            // Most urgent conflicts first when they do not all fit.
+            self.found
+                .sort_by(|a, b| a.from_s.total_cmp(&b.from_s).then(a.other.cmp(&b.other)));
+            let (conflicts, dropped) = shared_types::FixedVec::from_slice_truncated(&self.found);
+            d.conflicts = conflicts;
+            d.conflicts_dropped = dropped as u16;
+            stats.conflicts_dropped += dropped;
+            stats.max_conflicts = stats.max_conflicts.max(self.found.len());
+            self.resolved.push(Resolved {
+                agent: i,
+                resource: presumed,
+                guess,
+            });
+        }
+        stats
+    }
+}
+
+#[cfg(test)]
+mod tests;
