@@ -1,1 +1,575 @@
-//! placeholder
+//! One AGV's planner (§IV of the paper): step 1 plans a presumed trajectory per
+//! considered resource (OPT1) and chooses the resource of least completion time
+//! (11)-(12); step 2 plans the final trajectory (OPT2) against the presumed
+//! trajectories of the higher-priority neighbours.
+//!
+//! Pure: no I/O, no clock, no iceoryx2. The runtime passes time as an argument, a
+//! [`budget::Budget`] to cut a search short, and receives plain values. Every
+//! random draw comes from a generator seeded by (run seed, agent, cycle, step,
+//! resource), so a seed fixes the result whatever the thread or process layout.
+
+pub mod budget;
+pub mod problem;
+pub mod pso;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use shared_types::spline::knot;
+use shared_types::{
+    AgentId, AgentState, Conflict, Directive, JobSpec, Obstacle, PlanningParams, ResourceId,
+    ResourceSite, StraightLine, Trajectory, Vec2, MAX_CANDIDATES,
+};
+
+use budget::Budget;
+use problem::{Layout, Opt1, Opt2, Sampling};
+use pso::{Pso, PsoConfig, Score, SolveStats, FEASIBLE_TOL};
+
+/// Solver settings of an agent.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct SolverConfig {
+    pub pso: PsoConfig,
+    pub sampling: Sampling,
+}
+
+/// The outcome of one optimization (or of a shortcut that needed none).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plan {
+    pub trajectory: Trajectory,
+    pub score: Score,
+    pub stats: SolveStats,
+    /// `false` when no search was needed (no conflict, no neighbour).
+    pub optimized: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step1Result {
+    pub resource: ResourceId,
+    pub plan: Plan,
+    /// Completion time (11) of each considered candidate, `NaN` where not considered
+    /// (same order as the spec's candidates).
+    pub completion_s: [f64; MAX_CANDIDATES],
+    /// Number of collision conflicts (all considered resources).
+    pub conflicts: usize,
+    pub solves: usize,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step2Result {
+    pub plan: Plan,
+    /// Dense violation of (22)-(23) over the guaranteed window of the plan kept.
+    pub violation: f64,
+    /// The new plan was worse than the previous one, which was kept.
+    pub kept_previous: bool,
+    pub neighbours: usize,
+}
+
+/// Splitmix64 finalizer: a well-mixed 64-bit value from a few integers.
+pub fn mix_seed(parts: &[u64]) -> u64 {
+    let mut h: u64 = 0x9E37_79B9_7F4A_7C15;
+    for &p in parts {
+        h ^= p.wrapping_add(0x9E37_79B9_7F4A_7C15).wrapping_add(h << 6).wrapping_add(h >> 2);
+        let mut z = h;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        h = z ^ (z >> 31);
+    }
+    h
+}
+
+/// One agent: its spec, its state, its last plans and reusable solver buffers.
+pub struct AgentCore {
+    pub id: AgentId,
+    pub spec: JobSpec,
+    params: PlanningParams,
+    resources: Vec<ResourceSite>,
+    obstacles: Vec<Obstacle>,
+    solver: SolverConfig,
+    run_seed: u64,
+    pub position: Vec2,
+    pub velocity: Vec2,
+    pub resource: ResourceId,
+    pub active: bool,
+    pub arrived: bool,
+    /// Arrival time at the resource input, once arrived.
+    pub arrival_s: Option<f64>,
+    presumed: Option<Trajectory>,
+    last_final: Option<(Trajectory, ResourceId)>,
+    pso: Pso,
+    x: Vec<f64>,
+    best: Vec<f64>,
+    seed_x: Vec<f64>,
+    conflicts: Vec<Conflict>,
+    near_obstacles: Vec<Obstacle>,
+}
+
+impl AgentCore {
+    pub fn new(
+        spec: JobSpec,
+        params: PlanningParams,
+        resources: &[ResourceSite],
+        obstacles: &[Obstacle],
+        solver: SolverConfig,
+        run_seed: u64,
+    ) -> Self {
+        let resource = spec.candidates.as_slice().first().copied().unwrap_or_default();
+        Self {
+            id: spec.agent,
+            spec,
+            params,
+            resources: resources.to_vec(),
+            obstacles: obstacles.to_vec(),
+            solver,
+            run_seed,
+            position: spec.start,
+            velocity: Vec2::ZERO,
+            resource,
+            active: false,
+            arrived: false,
+            arrival_s: None,
+            presumed: None,
+            last_final: None,
+            pso: Pso::default(),
+            x: Vec::new(),
+            best: Vec::new(),
+            seed_x: Vec::new(),
+            conflicts: Vec::new(),
+            near_obstacles: Vec::new(),
+        }
+    }
+
+    fn input_of(&self, r: ResourceId) -> Vec2 {
+        self.resources
+            .get(r.index())
+            .map(|s| s.input)
+            .unwrap_or(self.position)
+    }
+
+    /// Release onto the floor: the first resource is the one of least straight-line
+    /// completion time with the waits published now (the same choice `ct_bar` of
+    /// (25) is measured against).
+    pub fn activate(&mut self, waits_s: &[f64]) {
+        self.active = true;
+        let v = self.params.v_max_mps;
+        let mut best = f64::INFINITY;
+        for (k, &b) in self.spec.candidates.iter().enumerate() {
+            let w = waits_s.get(b.index()).copied().unwrap_or(0.0);
+            let ct = self.spec.start.dist(self.input_of(b)) / v + w + self.spec.opt_s[k];
+            if ct < best {
+                best = ct;
+                self.resource = b;
+            }
+        }
+    }
+
+    /// Removes the agent from the floor (failed or stopped).
+    pub fn deactivate(&mut self) {
+        self.active = false;
+    }
+
+    pub fn state(&self, cycle: u64) -> AgentState {
+        AgentState {
+            agent: self.id,
+            active: self.active as u8,
+            arrived: self.arrived as u8,
+            resource: self.resource,
+            reserved: [0; 3],
+            cycle,
+            position: self.position,
+            velocity: self.velocity,
+        }
+    }
+
+    pub fn presumed(&self) -> Option<&Trajectory> {
+        self.presumed.as_ref()
+    }
+
+    pub fn last_final(&self) -> Option<&Trajectory> {
+        self.last_final.as_ref().map(|(t, _)| t)
+    }
+
+    fn layout(&self, tau_s: f64, goal: Vec2) -> Layout {
+        Layout {
+            n: (self.params.n_control_points as usize)
+                .clamp(4, shared_types::MAX_CONTROL_POINTS),
+            t0: tau_s,
+            p0: self.position,
+            v0: self.velocity,
+            goal,
+        }
+    }
+
+    fn rng(&self, cycle: u64, step: u64, k: u64) -> ChaCha8Rng {
+        ChaCha8Rng::seed_from_u64(mix_seed(&[
+            self.run_seed,
+            self.id.0 as u64,
+            cycle,
+            step,
+            k,
+        ]))
+    }
+
+    /// Step 1: presumed trajectory and resource choice.
+    pub fn step1(
+        &mut self,
+        d: &Directive,
+        waits_s: &[f64],
+        budget: &mut dyn Budget,
+    ) -> Step1Result {
+        let tau = d.tau_s;
+        let p = self.params;
+        let mut completion = [f64::NAN; MAX_CANDIDATES];
+        let mut chosen: Option<(Score, f64, ResourceId, Plan)> = None;
+        let mut solves = 0;
+        let candidates = self.spec.candidates;
+        for (k, &b) in candidates.iter().enumerate() {
+            if !(d.may_schedule() || b == self.resource) {
+                continue;
+            }
+            let goal = self.input_of(b);
+            let layout = self.layout(tau, goal);
+            let mut guess = StraightLine::fastest(self.position, goal, tau, p.v_max_mps);
+            if d.guess_duration_s[k] > guess.duration_s {
+                guess.duration_s = d.guess_duration_s[k];
+            }
+            self.conflicts.clear();
+            self.conflicts
+                .extend(d.conflicts.iter().filter(|c| c.resource == b));
+            let clear = p.d_safe_m / 2.0 + p.xi_m;
+            self.near_obstacles.clear();
+            for o in &self.obstacles {
+                if guess.distance_to_point(o.center) < o.radius_m + clear + p.d_safe_m {
+                    self.near_obstacles.push(*o);
+                }
+            }
+            let wp: f64 = d
+                .hp
+                .iter()
+                .filter(|h| h.resource == b)
+                .map(|h| h.opt_s)
+                .sum();
+            let w = waits_s.get(b.index()).copied().unwrap_or(0.0);
+            let tail = w + wp + self.spec.opt_s[k];
+            let conflicts = std::mem::take(&mut self.conflicts);
+            let obstacles = std::mem::take(&mut self.near_obstacles);
+            let sampling = self.solver.sampling;
+            let problem = Opt1 {
+                layout,
+                params: &p,
+                sampling: &sampling,
+                guess,
+                conflicts: &conflicts,
+                obstacles: &obstacles,
+                tail_s: tail,
+                due_s: self.spec.due_s,
+            };
+            let mut rng = self.rng(d.cycle, 1, b.0 as u64);
+            let plan = if conflicts.is_empty() && obstacles.is_empty() {
+                self.x.resize(layout.dim(), 0.0);
+                let tr = layout.straight(p.v_max_mps, &mut self.x);
+                Plan {
+                    trajectory: tr,
+                    score: problem.score(&tr),
+                    stats: SolveStats::default(),
+                    optimized: false,
+                }
+            } else {
+                solves += 1;
+                self.solve_opt1(&problem, &mut rng, budget)
+            };
+            self.conflicts = conflicts;
+            self.near_obstacles = obstacles;
+            let ct = tau + plan.trajectory.duration_s + tail;
+            completion[k] = ct;
+            // Feasible first, then least completion time.
+            let key = Score {
+                objective: ct,
+                violation: plan.score.violation,
+            };
+            if chosen.as_ref().is_none_or(|(s, _, _, _)| key.better_than(s)) {
+                chosen = Some((key, ct, b, plan));
+            }
+        }
+        let (_, _, resource, plan) = chosen.unwrap_or_else(|| {
+            let tr = Trajectory::hold(self.position, tau);
+            (
+                Score::WORST,
+                f64::NAN,
+                self.resource,
+                Plan {
+                    trajectory: tr,
+                    score: Score::WORST,
+                    stats: SolveStats::default(),
+                    optimized: false,
+                },
+            )
+        });
+        self.resource = resource;
+        self.presumed = Some(plan.trajectory);
+        Step1Result {
+            resource,
+            plan,
+            completion_s: completion,
+            conflicts: d.conflicts.len(),
+            solves,
+        }
+    }
+
+    fn solve_opt1(
+        &mut self,
+        problem: &Opt1<'_>,
+        rng: &mut ChaCha8Rng,
+        budget: &mut dyn Budget,
+    ) -> Plan {
+        let p = *problem.params;
+        let layout = problem.layout;
+        let dim = layout.dim();
+        self.seed_x.resize(dim, 0.0);
+        let reference = layout.straight(p.v_max_mps, &mut self.seed_x);
+        let t_ref = reference.duration_s;
+        let radius = problem
+            .conflicts
+            .iter()
+            .map(|c| c.degree as f64 * p.d_safe_m)
+            .chain(problem.obstacles.iter().map(|o| o.radius_m + p.d_safe_m))
+            .fold(p.d_safe_m, f64::max);
+        let (lo, hi) = bounds(&layout, &p, t_ref);
+        let dir = (layout.goal - layout.p0).normalized().perp();
+        let greville = greville(layout.n);
+        let seed_x = self.seed_x.clone();
+        let init = |k: usize, rng: &mut ChaCha8Rng, x: &mut [f64]| {
+            x.copy_from_slice(&seed_x);
+            let ti = dim - 1;
+            // 0: straight; 1-4: detours left/right; 5-6: slower; then random.
+            let (side, slow) = match k {
+                0 => (0.0, 1.0),
+                1 => (1.0, 1.0),
+                2 => (-1.0, 1.0),
+                3 => (2.0, 1.1),
+                4 => (-2.0, 1.1),
+                5 => (0.0, 1.3),
+                6 => (0.0, 1.6),
+                _ => (f64::NAN, rng.random_range(1.0..1.6)),
+            };
+            for j in 0..layout.n - 4 {
+                let bump = (std::f64::consts::PI * greville[j + 2]).sin();
+                let off = if side.is_nan() {
+                    let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
+                    let r: f64 = radius * 1.5 * rng.random::<f64>().sqrt();
+                    Vec2::new(a.cos(), a.sin()) * (r * bump)
+                } else {
+                    dir * (side * radius * bump)
+                };
+                x[2 * j] += off.x;
+                x[2 * j + 1] += off.y;
+            }
+            x[ti] = t_ref * slow;
+        };
+        let v_max = p.v_max_mps;
+        let (score, stats) = self.pso.minimize(
+            &self.solver.pso,
+            &lo,
+            &hi,
+            rng,
+            budget,
+            init,
+            |x| {
+                let tr = layout.project_speed(x, v_max);
+                problem.score(&tr)
+            },
+            &mut self.best,
+        );
+        let trajectory = layout.project_speed(&mut self.best, v_max);
+        Plan {
+            trajectory,
+            score,
+            stats,
+            optimized: true,
+        }
+    }
+
+    /// Step 2: final trajectory, given the presumed trajectories of the
+    /// higher-priority neighbours (in `d.hp` order; missing ones are skipped).
+    pub fn step2(
+        &mut self,
+        d: &Directive,
+        waits_s: &[f64],
+        neighbours: &[Trajectory],
+        budget: &mut dyn Budget,
+    ) -> Step2Result {
+        let p = self.params;
+        let tau = d.tau_s;
+        let Some(presumed) = self.presumed else {
+            let tr = Trajectory::hold(self.position, tau);
+            return Step2Result {
+                plan: Plan {
+                    trajectory: tr,
+                    score: Score::WORST,
+                    stats: SolveStats::default(),
+                    optimized: false,
+                },
+                violation: 0.0,
+                kept_previous: false,
+                neighbours: 0,
+            };
+        };
+        let b = self.resource;
+        let k = self.spec.candidates.iter().position(|&c| c == b).unwrap_or(0);
+        let wp: f64 = d.hp.iter().filter(|h| h.resource == b).map(|h| h.opt_s).sum();
+        let w = waits_s.get(b.index()).copied().unwrap_or(0.0);
+        let layout = self.layout(tau, self.input_of(b));
+        let sampling = self.solver.sampling;
+        let problem = Opt2 {
+            layout,
+            params: &p,
+            sampling: &sampling,
+            presumed: &presumed,
+            neighbours,
+            tail_s: w + wp + self.spec.opt_s[k],
+            due_s: self.spec.due_s,
+        };
+        let plan = if neighbours.is_empty() {
+            Plan {
+                trajectory: presumed,
+                score: problem.score(&presumed),
+                stats: SolveStats::default(),
+                optimized: false,
+            }
+        } else {
+            let mut rng = self.rng(d.cycle, 2, b.0 as u64);
+            self.solve_opt2(&problem, &mut rng, budget)
+        };
+        let dense_dt = 0.01;
+        let mut violation = problem.dense_violation(&plan.trajectory, dense_dt);
+        let mut kept_previous = false;
+        let mut chosen = plan;
+        if violation > FEASIBLE_TOL {
+            if let Some((prev, prev_resource)) = self.last_final {
+                let v_prev = problem.dense_violation(&prev, dense_dt);
+                if v_prev < violation {
+                    violation = v_prev;
+                    kept_previous = true;
+                    chosen.trajectory = prev;
+                    self.resource = prev_resource;
+                }
+            }
+        }
+        self.last_final = Some((chosen.trajectory, self.resource));
+        Step2Result {
+            plan: chosen,
+            violation,
+            kept_previous,
+            neighbours: neighbours.len(),
+        }
+    }
+
+    fn solve_opt2(
+        &mut self,
+        problem: &Opt2<'_>,
+        rng: &mut ChaCha8Rng,
+        budget: &mut dyn Budget,
+    ) -> Plan {
+        let p = *problem.params;
+        let layout = problem.layout;
+        let dim = layout.dim();
+        self.seed_x.resize(dim, 0.0);
+        let presumed = *problem.presumed;
+        if presumed.n() == layout.n {
+            layout.encode(&presumed, &mut self.seed_x);
+        } else {
+            layout.straight(p.v_max_mps, &mut self.seed_x);
+        }
+        let t_ref = self.seed_x[dim - 1];
+        let (lo, hi) = bounds(&layout, &p, t_ref);
+        let seed_x = self.seed_x.clone();
+        let xi = p.xi_m;
+        let init = |k: usize, rng: &mut ChaCha8Rng, x: &mut [f64]| {
+            x.copy_from_slice(&seed_x);
+            let ti = dim - 1;
+            let scale = match k {
+                0 => 1.0,
+                1 => 0.95,
+                2 => 1.1,
+                3 => 1.25,
+                4 => 1.5,
+                _ => rng.random_range(0.9..1.5),
+            };
+            if k > 4 {
+                for v in x[..ti].iter_mut() {
+                    *v += rng.random_range(-xi..xi);
+                }
+            }
+            x[ti] = t_ref * scale;
+        };
+        let v_max = p.v_max_mps;
+        let (score, stats) = self.pso.minimize(
+            &self.solver.pso,
+            &lo,
+            &hi,
+            rng,
+            budget,
+            init,
+            |x| {
+                let tr = layout.project_speed(x, v_max);
+                problem.score(&tr)
+            },
+            &mut self.best,
+        );
+        let trajectory = layout.project_speed(&mut self.best, v_max);
+        Plan {
+            trajectory,
+            score,
+            stats,
+            optimized: true,
+        }
+    }
+
+    /// Moves along the last final trajectory to `t_next` (perfect tracking).
+    /// Returns the arrival time when the agent reaches its resource input.
+    pub fn advance(&mut self, t_next: f64) -> Option<f64> {
+        let (tr, _) = self.last_final?;
+        if !self.active {
+            return None;
+        }
+        if tr.t_end() <= t_next {
+            self.position = tr.end();
+            self.velocity = Vec2::ZERO;
+            self.active = false;
+            self.arrived = true;
+            self.arrival_s = Some(tr.t_end());
+            return self.arrival_s;
+        }
+        self.position = tr.position(t_next);
+        self.velocity = tr.velocity(t_next);
+        None
+    }
+}
+
+/// Search box: control points on the floor; duration from a little under the
+/// reference to three times it.
+fn bounds(layout: &Layout, p: &PlanningParams, t_ref: f64) -> (Vec<f64>, Vec<f64>) {
+    let dim = layout.dim();
+    let mut lo = vec![0.0; dim];
+    let mut hi = vec![0.0; dim];
+    for j in 0..layout.n - 4 {
+        lo[2 * j] = p.floor_min.x;
+        hi[2 * j] = p.floor_max.x;
+        lo[2 * j + 1] = p.floor_min.y;
+        hi[2 * j + 1] = p.floor_max.y;
+    }
+    lo[dim - 1] = (0.7 * t_ref).max(1e-3);
+    hi[dim - 1] = 3.0 * t_ref + 10.0;
+    (lo, hi)
+}
+
+/// Greville abscissae (where each control point "sits" in normalized time).
+fn greville(n: usize) -> [f64; shared_types::MAX_CONTROL_POINTS] {
+    let mut g = [0.0; shared_types::MAX_CONTROL_POINTS];
+    for (i, gi) in g.iter_mut().enumerate().take(n) {
+        *gi = (knot(n, i + 1) + knot(n, i + 2) + knot(n, i + 3)) / 3.0;
+    }
+    g
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,333 @@
+//! OPT1 and OPT2 as functions of a decision vector.
+//!
+//! Decision vector `x = [P_2, ..., P_{n-3}, T]` (interior control points, then the
+//! duration): `P_0 = p_i` (15), `P_1 = p_i + v_i T / (3 (n-3))` so that
+//! `q'(tau_k) = v_i` (16), `P_{n-2} = P_{n-1} = p_b` (17)-(18). The speed bound (14)
+//! is kept exact by projection: a candidate whose derivative control points exceed
+//! `v_max` has its duration stretched until they do not ([`Layout::project_speed`]).
+//!
+//! Constraints checked on samples are made safe between samples by a margin
+//! (algorithm.md §6): with relative speed at most `2 v_max`, a sample spacing `h`
+//! adds `v_max h` to every distance bound between two moving agents and
+//! `v_max h / 2` against a fixed obstacle.
+
+use shared_types::{Conflict, Obstacle, PlanningParams, StraightLine, Trajectory, Vec2};
+
+use crate::pso::Score;
+
+/// Where a decision vector's free and fixed control points go.
+#[derive(Debug, Clone, Copy)]
+pub struct Layout {
+    pub n: usize,
+    pub t0: f64,
+    pub p0: Vec2,
+    pub v0: Vec2,
+    pub goal: Vec2,
+}
+
+impl Layout {
+    pub fn dim(&self) -> usize {
+        2 * (self.n - 4) + 1
+    }
+
+    pub fn duration_index(&self) -> usize {
+        self.dim() - 1
+    }
+
+    /// The trajectory a decision vector stands for.
+    pub fn build(&self, x: &[f64]) -> Trajectory {
+        let n = self.n;
+        let t = x[self.duration_index()];
+        let mut tr = Trajectory::hold(self.p0, self.t0);
+        tr.n_points = n as u32;
+        tr.duration_s = t;
+        tr.points[0] = self.p0;
+        tr.points[1] = self.p0 + self.v0 * (t / (3.0 * (n - 3) as f64));
+        for k in 0..n - 4 {
+            tr.points[2 + k] = Vec2::new(x[2 * k], x[2 * k + 1]);
+        }
+        tr.points[n - 2] = self.goal;
+        tr.points[n - 1] = self.goal;
+        tr
+    }
+
+    /// The decision vector of a trajectory with the same layout.
+    pub fn encode(&self, tr: &Trajectory, x: &mut [f64]) {
+        for k in 0..self.n - 4 {
+            x[2 * k] = tr.points[2 + k].x;
+            x[2 * k + 1] = tr.points[2 + k].y;
+        }
+        x[self.duration_index()] = tr.duration_s;
+    }
+
+    /// Stretches the duration until the speed bound holds exactly; returns the
+    /// projected trajectory.
+    pub fn project_speed(&self, x: &mut [f64], v_max: f64) -> Trajectory {
+        let ti = self.duration_index();
+        x[ti] = x[ti].max(1e-3);
+        let mut tr = self.build(x);
+        for _ in 0..60 {
+            let b = tr.speed_bound();
+            if b <= v_max {
+                break;
+            }
+            x[ti] *= (b / v_max) * (1.0 + 1e-9);
+            tr = self.build(x);
+        }
+        tr
+    }
+
+    /// The straight reference: interior points on the segment from `P_1` to the
+    /// goal, spaced so that every interior derivative control point has the same
+    /// length, and the shortest duration that respects `v_max`.
+    pub fn straight(&self, v_max: f64, x: &mut [f64]) -> Trajectory {
+        let n = self.n;
+        let m = (n - 3) as f64;
+        let inner: f64 = (1..n - 2).map(|i| shared_types::spline::delta(n, i)).sum();
+        let mut t = (self.goal.dist(self.p0) / (v_max * inner)).max(1e-3);
+        for _ in 0..8 {
+            let p1 = self.p0 + self.v0 * (t / (3.0 * m));
+            t = (self.goal.dist(p1) / (v_max * inner)).max(1e-3);
+        }
+        let p1 = self.p0 + self.v0 * (t / (3.0 * m));
+        let mut acc = 0.0;
+        for k in 0..n - 4 {
+            acc += shared_types::spline::delta(n, k + 1);
+            let p = p1.lerp(self.goal, acc / inner);
+            x[2 * k] = p.x;
+            x[2 * k + 1] = p.y;
+        }
+        x[self.duration_index()] = t;
+        self.project_speed(x, v_max)
+    }
+}
+
+/// Control points outside the floor (the trajectory stays inside the hull).
+fn floor_violation(tr: &Trajectory, p: &PlanningParams) -> f64 {
+    let mut v = 0.0;
+    for q in tr.control_points() {
+        v += (p.floor_min.x - q.x).max(0.0) + (q.x - p.floor_max.x).max(0.0);
+        v += (p.floor_min.y - q.y).max(0.0) + (q.y - p.floor_max.y).max(0.0);
+    }
+    v
+}
+
+/// Sampling and weights of the planning problems.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sampling {
+    /// Samples along the whole trajectory (objective (13), obstacles, soft parts).
+    pub path_samples: usize,
+    /// Samples over each conflict interval (20).
+    pub conflict_samples: usize,
+    /// Samples over the guaranteed window `[tau_k, tau_k + T_p]` of (22)-(23).
+    pub window_samples: usize,
+    /// Weight of lateness past the due date (19), m of deviation per s late.
+    pub due_weight: f64,
+    /// Weight of the relaxed (after `T_p`) parts of (22)-(23), per m.
+    pub relaxed_weight: f64,
+}
+
+impl Default for Sampling {
+    fn default() -> Self {
+        Self {
+            path_samples: 32,
+            conflict_samples: 10,
+            window_samples: 24,
+            due_weight: 1.0,
+            relaxed_weight: 10.0,
+        }
+    }
+}
+
+/// Everything OPT1 needs for one candidate resource.
+pub struct Opt1<'a> {
+    pub layout: Layout,
+    pub params: &'a PlanningParams,
+    pub sampling: &'a Sampling,
+    /// Initial guess `q*_ib` (objective (13)).
+    pub guess: StraightLine,
+    /// Conflicts for this resource (20).
+    pub conflicts: &'a [Conflict],
+    /// Obstacles that may matter (24).
+    pub obstacles: &'a [Obstacle],
+    /// Completion offset: `ct = t0 + T + tail_s` (waits plus processing).
+    pub tail_s: f64,
+    pub due_s: f64,
+}
+
+impl Opt1<'_> {
+    pub fn score(&self, tr: &Trajectory) -> Score {
+        let p = self.params;
+        let s = self.sampling;
+        let t0 = self.layout.t0;
+        let dur = tr.duration_s;
+        let m = s.path_samples;
+        let h = dur / m as f64;
+        let mut obj = 0.0;
+        let mut viol = floor_violation(tr, p);
+        let clear = p.d_safe_m / 2.0 + p.xi_m + p.v_max_mps * h / 2.0;
+        for k in 0..m {
+            let t = t0 + (k as f64 + 0.5) * h;
+            let q = tr.position(t);
+            obj += q.dist(self.guess.position(t)) * h;
+            for o in self.obstacles {
+                viol += (o.radius_m + clear - q.dist(o.center)).max(0.0);
+            }
+        }
+        for c in self.conflicts {
+            let a = c.from_s.max(t0);
+            let b = c.to_s.min(t0 + dur);
+            if b < a {
+                continue;
+            }
+            let kc = s.conflict_samples.max(2);
+            let hc = (b - a) / (kc - 1) as f64;
+            let need = c.degree as f64 * p.d_safe_m + p.v_max_mps * hc;
+            for k in 0..kc {
+                let t = a + hc * k as f64;
+                viol += (need - tr.position(t).dist(c.guess.position(t))).max(0.0);
+            }
+        }
+        let late = (t0 + dur + self.tail_s - self.due_s).max(0.0);
+        obj += s.due_weight * late;
+        Score {
+            objective: obj,
+            violation: viol,
+        }
+    }
+}
+
+/// Everything OPT2 needs.
+pub struct Opt2<'a> {
+    pub layout: Layout,
+    pub params: &'a PlanningParams,
+    pub sampling: &'a Sampling,
+    /// The agent's own presumed trajectory `q~_i` (22).
+    pub presumed: &'a Trajectory,
+    /// Presumed trajectories of the higher-priority neighbours (23).
+    pub neighbours: &'a [Trajectory],
+    pub tail_s: f64,
+    pub due_s: f64,
+}
+
+impl Opt2<'_> {
+    /// Relaxation of (22) after the guaranteed window: `f(t) = v_max (t - tau_k - T_p)+`.
+    fn relax(&self, t: f64) -> f64 {
+        self.params.v_max_mps * (t - self.layout.t0 - self.params.t_p_s).max(0.0)
+    }
+
+    pub fn score(&self, tr: &Trajectory) -> Score {
+        let p = self.params;
+        let s = self.sampling;
+        let t0 = self.layout.t0;
+        let dur = tr.duration_s;
+        let mut viol = floor_violation(tr, p);
+        let mut obj = dur;
+        // Guaranteed window: hard.
+        let w_end = (t0 + p.t_p_s).min(t0 + dur);
+        let kw = s.window_samples.max(2);
+        let hw = (w_end - t0) / (kw - 1) as f64;
+        let margin = p.v_max_mps * hw;
+        for k in 0..kw {
+            let t = t0 + hw * k as f64;
+            let q = tr.position(t);
+            viol += (q.dist(self.presumed.position(t)) + margin - p.xi_m).max(0.0);
+            for nb in self.neighbours {
+                if t <= nb.t_end() {
+                    viol += (p.d_safe_m + p.xi_m + margin - q.dist(nb.position(t))).max(0.0);
+                }
+            }
+        }
+        // After the window: relaxed, as a penalty.
+        if t0 + dur > w_end {
+            let m = s.path_samples;
+            let h = (t0 + dur - w_end) / m as f64;
+            for k in 0..m {
+                let t = w_end + (k as f64 + 0.5) * h;
+                let q = tr.position(t);
+                let dev = q.dist(self.presumed.position(t)) - p.xi_m - self.relax(t);
+                obj += s.relaxed_weight * dev.max(0.0) * h;
+                for nb in self.neighbours {
+                    if t <= nb.t_end() {
+                        let gap = p.d_safe_m + p.xi_m - q.dist(nb.position(t));
+                        obj += s.relaxed_weight * gap.max(0.0) * h;
+                    }
+                }
+            }
+        }
+        let late = (t0 + dur + self.tail_s - self.due_s).max(0.0);
+        obj += s.due_weight * late;
+        Score {
+            objective: obj,
+            violation: viol,
+        }
+    }
+
+    /// Violation of the hard part of (22)-(23), checked densely (every `dt`) without
+    /// sampling margins: what a plan must pass to be accepted.
+    pub fn dense_violation(&self, tr: &Trajectory, dt: f64) -> f64 {
+        let p = self.params;
+        let t0 = self.layout.t0;
+        let w_end = (t0 + p.t_p_s).min(tr.t_end());
+        let steps = ((w_end - t0) / dt).ceil().max(1.0) as usize;
+        let mut viol = 0.0f64;
+        for k in 0..=steps {
+            let t = t0 + (w_end - t0) * k as f64 / steps as f64;
+            let q = tr.position(t);
+            viol = viol.max(q.dist(self.presumed.position(t)) - p.xi_m);
+            for nb in self.neighbours {
+                if t <= nb.t_end() {
+                    viol = viol.max(p.d_safe_m + p.xi_m - q.dist(nb.position(t)));
+                }
+            }
+        }
+        viol.max(0.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn layout(p0: Vec2, v0: Vec2, goal: Vec2, n: usize) -> Layout {
+        Layout { n, t0: 2.0, p0, v0, goal }
+    }
+
+    proptest! {
+        #[test]
+        fn built_trajectories_meet_end_conditions_and_speed(
+            px in 0.0f64..30.0, py in 0.0f64..30.0, gx in 0.0f64..30.0, gy in 0.0f64..30.0,
+            vx in -1.0f64..1.0, vy in -1.0f64..1.0, n in 4usize..=16,
+            noise in proptest::collection::vec(-3.0f64..3.0, 26)
+        ) {
+            let v_max = 1.5;
+            let l = layout(Vec2::new(px, py), Vec2::new(vx, vy), Vec2::new(gx, gy), n);
+            let mut x = vec![0.0; l.dim()];
+            let straight = l.straight(v_max, &mut x);
+            prop_assert!(straight.respects_speed(v_max));
+            for (xi, e) in x.iter_mut().zip(&noise) { *xi += e; }
+            let tr = l.project_speed(&mut x, v_max);
+            prop_assert!(tr.respects_speed(v_max));
+            prop_assert!(tr.position(l.t0).dist(l.p0) < 1e-9);
+            prop_assert!(tr.velocity(l.t0).dist(l.v0) < 1e-6);
+            prop_assert!(tr.position(tr.t_end()).dist(l.goal) < 1e-9);
+            prop_assert!(tr.velocity(tr.t_end()).norm() < 1e-9);
+        }
+    }
+
+    #[test]
+    fn straight_reference_is_collinear_from_rest() {
+        let l = layout(Vec2::new(6.0, 11.0), Vec2::ZERO, Vec2::new(5.0, 0.0), 10);
+        let mut x = vec![0.0; l.dim()];
+        let tr = l.straight(1.5, &mut x);
+        let dir = (l.goal - l.p0).normalized();
+        for k in 0..=200 {
+            let q = tr.position(tr.t0_s + tr.duration_s * k as f64 / 200.0);
+            assert!((q - l.p0).dot(dir.perp()).abs() < 1e-9);
+        }
+        // At most 1 / (1 - 2 / (3 (n - 3))) slower than the straight guess.
+        let tt = l.p0.dist(l.goal) / 1.5;
+        assert!(tr.duration_s <= tt / (1.0 - 2.0 / 21.0) * (1.0 + 1e-6));
+    }
+}

@@ -1,0 +1,170 @@
+//! Planner behaviour on small hand-made situations.
+
+use super::*;
+use budget::Unlimited;
+use shared_types::FixedVec;
+
+fn resources() -> Vec<ResourceSite> {
+    vec![
+        ResourceSite {
+            id: ResourceId(0),
+            input: Vec2::new(20.0, 10.0),
+            output: Vec2::new(20.0, 12.0),
+        },
+        ResourceSite {
+            id: ResourceId(1),
+            input: Vec2::new(10.0, 25.0),
+            output: Vec2::new(12.0, 25.0),
+        },
+    ]
+}
+
+fn spec(cands: &[u8]) -> JobSpec {
+    let mut s = JobSpec {
+        agent: AgentId(3),
+        start: Vec2::new(2.0, 10.0),
+        t_init_s: 0.0,
+        due_s: 60.0,
+        candidates: FixedVec::new(),
+        opt_s: [2.0; MAX_CANDIDATES],
+    };
+    for &c in cands {
+        s.candidates.push(ResourceId(c));
+    }
+    s
+}
+
+fn core(cands: &[u8], seed: u64) -> AgentCore {
+    let mut a = AgentCore::new(
+        spec(cands),
+        PlanningParams::default(),
+        &resources(),
+        &[],
+        SolverConfig::default(),
+        seed,
+    );
+    a.activate(&[0.0, 0.0]);
+    a
+}
+
+fn directive(conflicts: &[Conflict], sch: bool) -> Directive {
+    let mut d = Directive {
+        agent: AgentId(3),
+        sch: sch as u8,
+        active: 1,
+        tau_s: 0.0,
+        ..Default::default()
+    };
+    for c in conflicts {
+        d.conflicts.push(*c);
+    }
+    d
+}
+
+/// An oncoming higher-priority agent on the same line, in conflict from t=3 s.
+fn head_on() -> Conflict {
+    let guess = StraightLine::fastest(Vec2::new(20.0, 10.0), Vec2::new(2.0, 10.0), 0.0, 1.5);
+    Conflict {
+        other: AgentId(0),
+        resource: ResourceId(0),
+        degree: 1,
+        from_s: 4.0,
+        to_s: 8.0,
+        guess,
+    }
+}
+
+#[test]
+fn no_conflict_gives_the_straight_line() {
+    let mut a = core(&[0], 1);
+    let r = a.step1(&directive(&[], false), &[0.0, 0.0], &mut Unlimited);
+    assert!(!r.plan.optimized);
+    let tr = r.plan.trajectory;
+    for k in 0..=100 {
+        let q = tr.position(tr.duration_s * k as f64 / 100.0);
+        assert!((q.y - 10.0).abs() < 1e-9);
+    }
+    assert!(tr.respects_speed(1.5));
+}
+
+#[test]
+fn opt1_keeps_clear_of_a_conflict() {
+    let c = head_on();
+    let mut a = core(&[0], 1);
+    let r = a.step1(&directive(&[c], false), &[0.0, 0.0], &mut Unlimited);
+    assert!(r.plan.optimized);
+    assert!(r.plan.score.violation <= FEASIBLE_TOL, "{:?}", r.plan.score);
+    let tr = r.plan.trajectory;
+    assert!(tr.respects_speed(1.5));
+    for k in 0..=400 {
+        let t = c.from_s + (c.to_s - c.from_s) * k as f64 / 400.0;
+        assert!(tr.position(t).dist(c.guess.position(t)) > 1.0 - 1e-6);
+    }
+    assert!(tr.end().dist(Vec2::new(20.0, 10.0)) < 1e-9);
+}
+
+#[test]
+fn same_seed_same_plan_other_seed_other_plan() {
+    let c = head_on();
+    let plan = |seed| {
+        let mut a = core(&[0], seed);
+        a.step1(&directive(&[c], false), &[0.0, 0.0], &mut Unlimited)
+            .plan
+            .trajectory
+    };
+    assert_eq!(plan(5), plan(5));
+    assert_ne!(plan(5), plan(6));
+}
+
+#[test]
+fn chooses_the_resource_of_least_completion_time() {
+    // R1 (index 0) is 18 m away, R2 (index 1) about 17 m; a long wait at R1.
+    let mut a = core(&[0, 1], 1);
+    let r = a.step1(&directive(&[], true), &[30.0, 0.0], &mut Unlimited);
+    assert_eq!(r.resource, ResourceId(1));
+    assert!(r.completion_s[0] > r.completion_s[1]);
+    let r = a.step1(&directive(&[], true), &[0.0, 30.0], &mut Unlimited);
+    assert_eq!(r.resource, ResourceId(0));
+    // Without permission it keeps its resource whatever the waits.
+    let r = a.step1(&directive(&[], false), &[30.0, 0.0], &mut Unlimited);
+    assert_eq!(r.resource, ResourceId(0));
+    assert!(r.completion_s[1].is_nan());
+}
+
+#[test]
+fn opt2_keeps_clear_of_a_neighbour_and_near_the_presumed() {
+    let mut a = core(&[0], 2);
+    let d = directive(&[], false);
+    a.step1(&d, &[0.0, 0.0], &mut Unlimited);
+    // A neighbour crossing the presumed path 2 m ahead, at 1.5 s.
+    let nb = Trajectory::from_points(
+        0.0,
+        4.0,
+        &[
+            Vec2::new(4.0, 6.0),
+            Vec2::new(4.0, 7.0),
+            Vec2::new(4.0, 9.0),
+            Vec2::new(4.0, 11.0),
+            Vec2::new(4.0, 13.0),
+            Vec2::new(4.0, 13.0),
+        ],
+    )
+    .unwrap();
+    let r = a.step2(&d, &[0.0, 0.0], &[nb], &mut Unlimited);
+    assert!(r.plan.optimized);
+    assert!(r.plan.trajectory.respects_speed(1.5));
+    assert!(r.violation <= 0.05, "violation {}", r.violation);
+}
+
+#[test]
+fn advance_tracks_and_arrives() {
+    let mut a = core(&[0], 1);
+    let d = directive(&[], false);
+    a.step1(&d, &[0.0, 0.0], &mut Unlimited);
+    let f = a.step2(&d, &[0.0, 0.0], &[], &mut Unlimited).plan.trajectory;
+    assert!(a.advance(0.5).is_none());
+    assert_eq!(a.position, f.position(0.5));
+    let arr = a.advance(1000.0);
+    assert_eq!(arr, Some(f.t_end()));
+    assert!(a.arrived && !a.active);
+}
