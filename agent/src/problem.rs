@@ -60,13 +60,42 @@ impl Layout {
         x[self.duration_index()] = tr.duration_s;
     }
 
-    /// Stretches the duration until the speed bound holds exactly; returns the
-    /// projected trajectory.
+    /// Stretches the duration (never shortens it) to the least value at which the
+    /// speed bound holds; returns the projected trajectory.
+    ///
+    /// With the interior points fixed, `|Q_i| / T` falls as `1 / T` for `i >= 2`;
+    /// `Q_1` also depends on `P_1 = p_i + v_i T / (3 (n-3))`, and `|a / T - c| <= v_max`
+    /// (`a = (P_2 - p_i) / delta_1`, `c = v_i / (3 (n-3) delta_1)`, `|c| <= |v_i|`) is a
+    /// quadratic inequality in `1 / T`. `Q_0 = v_i` needs `|v_i| <= v_max`.
     pub fn project_speed(&self, x: &mut [f64], v_max: f64) -> Trajectory {
+        use shared_types::spline::delta;
+        let n = self.n;
         let ti = self.duration_index();
-        x[ti] = x[ti].max(1e-3);
+        let mut t_min: f64 = 1e-3;
+        let tr = self.build(x);
+        let pts = tr.control_points();
+        for i in 2..n - 1 {
+            t_min = t_min.max((pts[i + 1] - pts[i]).norm() / (delta(n, i) * v_max));
+        }
+        let d1 = delta(n, 1);
+        let a = (pts[2] - self.p0) / d1;
+        let c = self.v0 / (3.0 * (n - 3) as f64 * d1);
+        let qa = a.norm_sq();
+        let qb = -2.0 * a.dot(c);
+        let qc = c.norm_sq() - v_max * v_max;
+        if qa > 0.0 {
+            let disc = qb * qb - 4.0 * qa * qc;
+            if disc >= 0.0 {
+                let u_max = (-qb + disc.sqrt()) / (2.0 * qa);
+                if u_max > 0.0 {
+                    t_min = t_min.max(1.0 / u_max);
+                }
+            }
+        }
+        x[ti] = x[ti].max(t_min * (1.0 + 1e-12));
         let mut tr = self.build(x);
-        for _ in 0..60 {
+        // Rounding guard: the closed form is exact up to a few ulps.
+        for _ in 0..8 {
             let b = tr.speed_bound();
             if b <= v_max {
                 break;
