@@ -1,1 +1,30 @@
-//! placeholder
+//! The orchestrator: reads a scenario, plays the M.O.R.M. level (job specs,
+//! resource queues and waiting times), runs the fleet on an engine (in-process
+//! reference, or separate supervisor and agent processes), records everything and
+//! reports performance, safety and timing against `T_c`.
+
+pub mod cli;
+pub mod config;
+pub mod engine;
+pub mod inprocess;
+pub mod metrics;
+pub mod morm;
+pub mod report;
+pub mod run;
+pub mod specs;
+
+/// Exit codes of the `orchestrator` binary.
+pub mod exit {
+    /// The run completed: every agent done, no collision, no failure.
+    pub const OK: u8 = 0;
+    /// The runtime failed (I/O, spawning, IPC).
+    pub const RUNTIME: u8 = 1;
+    /// Bad input: config or command line. Nothing was run.
+    pub const BAD_INPUT: u8 = 2;
+    /// The run ended, but not well: a collision, or agents not done in time.
+    pub const FLEET: u8 = 3;
+    /// An agent or the supervisor failed during the run.
+    pub const FAILED: u8 = 4;
+    /// Stopped by SIGINT/SIGTERM (partial results written).
+    pub const INTERRUPTED: u8 = 130;
+}

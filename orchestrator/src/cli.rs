@@ -1,0 +1,207 @@
+//! Command line: raw arguments (clap), then what to do.
+
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand, ValueEnum};
+
+use crate::config::{self, ConfigErrors, Scenario};
+use crate::engine::Engine;
+use crate::exit;
+use crate::inprocess::InProcess;
+use crate::report;
+use crate::run::{self, Ending, Progress};
+use crate::specs;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "orchestrator",
+    version,
+    about = "Run an AGV fleet (decentralized motion planning and scheduling) and report whether planning fits T_c"
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum EngineKind {
+    /// Supervisor and agents as library calls in this process (reference).
+    Inprocess,
+}
+
+impl EngineKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            EngineKind::Inprocess => "inprocess",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum ClockKind {
+    /// The next update starts when every agent has its final trajectory.
+    Lockstep,
+}
+
+impl ClockKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            ClockKind::Lockstep => "lockstep",
+        }
+    }
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Play a scenario to the end and report.
+    Run {
+        /// Scenario file (TOML). Without it, the embedded configs/performance.toml.
+        config: Option<PathBuf>,
+        /// Number of agents (scenarios with a [random] section).
+        #[arg(long)]
+        agents: Option<usize>,
+        /// Run seed (job specs and solvers); default: the scenario's.
+        #[arg(long)]
+        seed: Option<u64>,
+        #[arg(long, value_enum, default_value = "inprocess")]
+        engine: EngineKind,
+        #[arg(long, value_enum, default_value = "lockstep")]
+        clock: ClockKind,
+        /// Output directory; default results/<scenario>-<engine>-n<agents>-s<seed>.
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Print only the summary file's path.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Validate a scenario file and print what it describes.
+    Check { config: PathBuf },
+}
+
+/// Loads the scenario (or the embedded default) and applies `--agents`.
+pub fn scenario(path: Option<&Path>, agents: Option<usize>) -> Result<Scenario, ConfigErrors> {
+    let sc = match path {
+        Some(p) => config::load(p)?,
+        None => config::parse(config::DEFAULT_CONFIG, config::DEFAULT_CONFIG_NAME)?,
+    };
+    match agents {
+        Some(n) => sc.with_agents(n),
+        None => Ok(sc),
+    }
+}
+
+struct Bar(Option<indicatif::ProgressBar>);
+
+impl Progress for Bar {
+    fn update(&mut self, cycle: u64, tau_s: f64, done: usize, total: usize) {
+        if let Some(b) = &self.0 {
+            b.set_length(total as u64);
+            b.set_position(done as u64);
+            b.set_message(format!("update {cycle}, t = {tau_s:.1} s"));
+        }
+    }
+}
+
+impl Drop for Bar {
+    fn drop(&mut self) {
+        if let Some(b) = &self.0 {
+            b.finish_and_clear();
+        }
+    }
+}
+
+pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
+    match cli.command {
+        Command::Check { config } => match scenario(Some(&config), None) {
+            Ok(sc) => {
+                println!(
+                    "{}: ok: scenario {:?}, {} agents, {} resources, {} obstacles, T_c {} s",
+                    config.display(),
+                    sc.name,
+                    sc.agent_count(),
+                    sc.resources.len(),
+                    sc.obstacles.len(),
+                    sc.params.t_c_s
+                );
+                for w in &sc.warnings {
+                    println!("warning: {w}");
+                }
+                Ok(ExitCode::from(exit::OK))
+            }
+            Err(e) => {
+                eprint!("{e}");
+                Ok(ExitCode::from(exit::BAD_INPUT))
+            }
+        },
+        Command::Run {
+            config,
+            agents,
+            seed,
+            engine,
+            clock,
+            out,
+            quiet,
+        } => {
+            let sc = match scenario(config.as_deref(), agents) {
+                Ok(sc) => sc,
+                Err(e) => {
+                    eprint!("{e}");
+                    return Ok(ExitCode::from(exit::BAD_INPUT));
+                }
+            };
+            let seed = seed.unwrap_or(sc.seed);
+            let n = sc.agent_count();
+            let out = out.unwrap_or_else(|| {
+                PathBuf::from("results").join(format!(
+                    "{}-{}-n{n}-s{seed}",
+                    sc.name,
+                    engine.name()
+                ))
+            });
+            let stop = Arc::new(AtomicBool::new(false));
+            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+                signal_hook::flag::register(sig, Arc::clone(&stop))
+                    .context("installing the signal handler")?;
+            }
+            let fleet = specs::fleet(&sc, seed);
+            let mut eng: Box<dyn Engine> = match engine {
+                EngineKind::Inprocess => Box::new(InProcess::new(&sc, &fleet, seed)),
+            };
+            let mut bar = Bar((!quiet && std::io::stderr().is_terminal()).then(|| {
+                let b = indicatif::ProgressBar::new(n as u64);
+                b.set_style(
+                    indicatif::ProgressStyle::with_template(
+                        "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} agents done, {msg}",
+                    )
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+                );
+                b
+            }));
+            let rec = run::play(&sc, &fleet, eng.as_mut(), &stop, &mut bar)?;
+            drop(bar);
+            let summary = report::summarize(&sc, &rec, eng.name(), clock.name(), seed, 0);
+            report::write_all(&out, &summary, &rec)?;
+            if quiet {
+                println!("{}", out.join("summary.json").display());
+            } else {
+                print!("{}", report::human(&summary));
+                println!("results: {}", out.display());
+            }
+            let code = if rec.ending == Ending::Interrupted {
+                exit::INTERRUPTED
+            } else if !summary.failed_agents.is_empty() {
+                exit::FAILED
+            } else if summary.collisions > 0 || summary.completed < n {
+                exit::FLEET
+            } else {
+                exit::OK
+            };
+            Ok(ExitCode::from(code))
+        }
+    }
+}

@@ -1,0 +1,869 @@
+//! Scenario configuration: a TOML file read in two layers, raw (serde, unknown keys
+//! rejected, every parse error with its field path) then validated into a
+//! [`Scenario`] (every problem reported at once, with its path and value).
+
+use std::collections::HashSet;
+use std::fmt;
+use std::path::Path;
+
+use serde::Deserialize;
+
+use agent::problem::Sampling;
+use agent::pso::PsoConfig;
+use agent::SolverConfig;
+use shared_types::{
+    Obstacle, PlanningParams, ResourceId, ResourceSite, Vec2, MAX_AGENTS, MAX_CANDIDATES,
+    MAX_CONTROL_POINTS, MAX_OBSTACLES, MAX_RESOURCES,
+};
+
+/// The default scenario, compiled in: what `orchestrator run` plays without a file.
+pub const DEFAULT_CONFIG: &str = include_str!("../../configs/performance.toml");
+pub const DEFAULT_CONFIG_NAME: &str = "configs/performance.toml (embedded)";
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ConfigError {
+    /// Field path, e.g. `resources[2].input`.
+    pub path: String,
+    pub message: String,
+}
+
+impl fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        if self.path.is_empty() {
+            write!(f, "{}", self.message)
+        } else {
+            write!(f, "{}: {}", self.path, self.message)
+        }
+    }
+}
+
+/// All problems found in a config.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub struct ConfigErrors {
+    pub source_name: String,
+    pub errors: Vec<ConfigError>,
+}
+
+impl fmt::Display for ConfigErrors {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        writeln!(
+            f,
+            "invalid config {} ({} problem{}):",
+            self.source_name,
+            self.errors.len(),
+            if self.errors.len() == 1 { "" } else { "s" }
+        )?;
+        for e in &self.errors {
+            writeln!(f, "  {e}")?;
+        }
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------- raw layer
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawConfig {
+    pub scenario: RawScenario,
+    pub planning: RawPlanning,
+    pub floor: RawFloor,
+    #[serde(default)]
+    pub solver: RawSolver,
+    #[serde(default)]
+    pub queue: RawQueue,
+    pub resources: Vec<RawResource>,
+    #[serde(default)]
+    pub obstacles: Vec<RawObstacle>,
+    #[serde(default)]
+    pub agents: Vec<RawAgent>,
+    pub random: Option<RawRandom>,
+    #[serde(default)]
+    pub global: RawGlobal,
+    #[serde(default)]
+    pub runtime: RawRuntime,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawScenario {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    pub seed: u64,
+    pub time_limit_s: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPlanning {
+    pub t_c_s: f64,
+    pub t_p_s: f64,
+    pub v_max_mps: f64,
+    pub d_safe_m: f64,
+    pub xi_m: f64,
+    pub r_com_m: f64,
+    pub control_points: u32,
+    pub anticipation: bool,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawFloor {
+    pub min: [f64; 2],
+    pub max: [f64; 2],
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawSolver {
+    pub kind: String,
+    pub particles: u32,
+    pub iterations: u32,
+    /// Wall-clock budget per optimization, ms; 0 = off (a seed fixes the result).
+    pub wall_budget_ms: f64,
+    pub path_samples: u32,
+    pub conflict_samples: u32,
+    pub window_samples: u32,
+    pub due_weight: f64,
+}
+
+impl Default for RawSolver {
+    fn default() -> Self {
+        let p = PsoConfig::default();
+        let s = Sampling::default();
+        Self {
+            kind: "pso".into(),
+            particles: p.particles as u32,
+            iterations: p.iterations as u32,
+            wall_budget_ms: 0.0,
+            path_samples: s.path_samples as u32,
+            conflict_samples: s.conflict_samples as u32,
+            window_samples: s.window_samples as u32,
+            due_weight: s.due_weight,
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawQueue {
+    /// `fifo`: each resource processes arrivals in order (algorithm.md §1);
+    /// `fixed`: every arrival waits the resource's `wait_s`.
+    pub mode: String,
+}
+
+impl Default for RawQueue {
+    fn default() -> Self {
+        Self {
+            mode: "fifo".into(),
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawResource {
+    pub name: String,
+    pub input: [f64; 2],
+    pub output: Option<[f64; 2]>,
+    /// Initial waiting time (fifo) or fixed waiting time (fixed), s.
+    #[serde(default)]
+    pub wait_s: f64,
+    /// Processing time at this resource when an agent does not give its own, s.
+    pub opt_s: Option<f64>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawObstacle {
+    pub center: [f64; 2],
+    pub radius_m: f64,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawAgent {
+    pub start: [f64; 2],
+    #[serde(default)]
+    pub t_init_s: f64,
+    pub due_s: f64,
+    pub candidates: Vec<String>,
+    /// Processing time per candidate (same order); defaults to each resource's.
+    pub opt_s: Option<Vec<f64>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawRandom {
+    pub agents: u32,
+    /// Agents sharing a start (a resource output) are released this far apart, s.
+    pub release_gap_s: f64,
+    pub candidates_min: u32,
+    pub candidates_max: u32,
+    pub opt_s: [f64; 2],
+    pub initial_wait_s: [f64; 2],
+    pub due_slack_s: [f64; 2],
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawGlobal {
+    /// Prefix of every shared-memory object of a run (a unique suffix is added).
+    pub prefix: String,
+}
+
+impl Default for RawGlobal {
+    fn default() -> Self {
+        Self {
+            prefix: "agvfleet_".into(),
+        }
+    }
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RawRuntime {
+    /// How long every process may take to report ready, s.
+    pub startup_timeout_s: f64,
+    /// Realtime clock: share of `T_c` by which step 1 must be done.
+    pub step1_deadline_frac: f64,
+    /// Realtime clock: share of `T_c` by which step 2 must be done.
+    pub step2_deadline_frac: f64,
+    /// A process silent for this many periods counts as failed.
+    pub heartbeat_periods: u32,
+}
+
+impl Default for RawRuntime {
+    fn default() -> Self {
+        Self {
+            startup_timeout_s: 20.0,
+            step1_deadline_frac: 0.45,
+            step2_deadline_frac: 0.9,
+            heartbeat_periods: 4,
+        }
+    }
+}
+
+// ---------------------------------------------------------------- validated
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum QueueMode {
+    Fifo,
+    Fixed,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExplicitAgent {
+    pub start: Vec2,
+    pub t_init_s: f64,
+    pub due_s: f64,
+    pub candidates: Vec<ResourceId>,
+    pub opt_s: Vec<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RandomRules {
+    pub agents: usize,
+    pub release_gap_s: f64,
+    pub candidates: (usize, usize),
+    pub opt_s: (f64, f64),
+    pub initial_wait_s: (f64, f64),
+    pub due_slack_s: (f64, f64),
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub enum AgentsSpec {
+    Explicit(Vec<ExplicitAgent>),
+    Random(RandomRules),
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RuntimeSettings {
+    pub startup_timeout_s: f64,
+    pub step1_deadline_frac: f64,
+    pub step2_deadline_frac: f64,
+    pub heartbeat_periods: u32,
+}
+
+/// A validated scenario: everything a run needs.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Scenario {
+    pub name: String,
+    pub description: String,
+    pub seed: u64,
+    pub time_limit_s: f64,
+    pub params: PlanningParams,
+    pub resources: Vec<ResourceSite>,
+    pub resource_names: Vec<String>,
+    /// Initial (fifo) or fixed waiting time per resource, s.
+    pub wait_s: Vec<f64>,
+    pub obstacles: Vec<Obstacle>,
+    pub queue: QueueMode,
+    pub agents: AgentsSpec,
+    pub solver: SolverConfig,
+    pub solver_name: String,
+    /// Wall-clock budget per optimization, ms (None: off).
+    pub wall_budget_ms: Option<f64>,
+    pub prefix: String,
+    pub runtime: RuntimeSettings,
+    /// Problems that do not stop a run (e.g. `R_com` below the safe bound).
+    pub warnings: Vec<String>,
+}
+
+impl Scenario {
+    pub fn agent_count(&self) -> usize {
+        match &self.agents {
+            AgentsSpec::Explicit(v) => v.len(),
+            AgentsSpec::Random(r) => r.agents,
+        }
+    }
+
+    /// Overrides the agent count (random specs only).
+    pub fn with_agents(mut self, n: usize) -> Result<Self, ConfigErrors> {
+        let err = |m: String| ConfigErrors {
+            source_name: "--agents".into(),
+            errors: vec![ConfigError {
+                path: "--agents".into(),
+                message: m,
+            }],
+        };
+        match &mut self.agents {
+            AgentsSpec::Random(r) => {
+                if n == 0 || n > MAX_AGENTS {
+                    return Err(err(format!("{n} is out of range 1..={MAX_AGENTS}")));
+                }
+                r.agents = n;
+                Ok(self)
+            }
+            AgentsSpec::Explicit(v) => {
+                if n == v.len() {
+                    Ok(self)
+                } else {
+                    Err(err(format!(
+                        "{n} given, but this scenario lists its {} agents explicitly (only a [random] section can be resized)",
+                        v.len()
+                    )))
+                }
+            }
+        }
+    }
+
+    pub fn resource_name(&self, r: ResourceId) -> &str {
+        self.resource_names
+            .get(r.index())
+            .map(|s| s.as_str())
+            .unwrap_or("?")
+    }
+}
+
+/// Reads and validates a config file.
+pub fn load(path: &Path) -> Result<Scenario, ConfigErrors> {
+    let name = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| ConfigErrors {
+        source_name: name.clone(),
+        errors: vec![ConfigError {
+            path: String::new(),
+            message: format!("cannot read file: {e}"),
+        }],
+    })?;
+    parse(&text, &name)
+}
+
+/// Parses and validates config text.
+pub fn parse(text: &str, source_name: &str) -> Result<Scenario, ConfigErrors> {
+    let fail = |errors| ConfigErrors {
+        source_name: source_name.to_string(),
+        errors,
+    };
+    let de = toml::Deserializer::new(text);
+    let raw: RawConfig = serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        let msg = inner.message().trim().to_string();
+        let at = inner
+            .span()
+            .map(|s| {
+                let line = text[..s.start.min(text.len())].matches('\n').count() + 1;
+                format!(" (line {line})")
+            })
+            .unwrap_or_default();
+        fail(vec![ConfigError {
+            path: if path == "." { String::new() } else { path },
+            message: format!("{msg}{at}"),
+        }])
+    })?;
+    validate(raw).map_err(fail)
+}
+
+struct Check {
+    errors: Vec<ConfigError>,
+}
+
+impl Check {
+    fn err(&mut self, path: impl Into<String>, message: impl Into<String>) {
+        self.errors.push(ConfigError {
+            path: path.into(),
+            message: message.into(),
+        });
+    }
+
+    fn positive(&mut self, path: &str, v: f64) {
+        if !(v.is_finite() && v > 0.0) {
+            self.err(path, format!("must be a positive number, got {v}"));
+        }
+    }
+
+    fn non_negative(&mut self, path: &str, v: f64) {
+        if !(v.is_finite() && v >= 0.0) {
+            self.err(path, format!("must be a non-negative number, got {v}"));
+        }
+    }
+
+    fn point(&mut self, path: &str, p: [f64; 2], lo: Vec2, hi: Vec2) -> Vec2 {
+        let v = Vec2::new(p[0], p[1]);
+        if !v.is_finite() {
+            self.err(path, format!("must be finite, got [{}, {}]", p[0], p[1]));
+        } else if v.x < lo.x || v.x > hi.x || v.y < lo.y || v.y > hi.y {
+            self.err(
+                path,
+                format!(
+                    "[{}, {}] is outside the floor [{}, {}]..[{}, {}]",
+                    p[0], p[1], lo.x, lo.y, hi.x, hi.y
+                ),
+            );
+        }
+        v
+    }
+
+    fn range(&mut self, path: &str, r: [f64; 2]) -> (f64, f64) {
+        if !(r[0].is_finite() && r[1].is_finite() && r[0] >= 0.0 && r[0] <= r[1]) {
+            self.err(
+                path,
+                format!("must be [lo, hi] with 0 <= lo <= hi, got [{}, {}]", r[0], r[1]),
+            );
+        }
+        (r[0], r[1])
+    }
+}
+
+fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
+    let mut c = Check { errors: Vec::new() };
+    let mut warnings = Vec::new();
+
+    // Scenario.
+    if raw.scenario.name.trim().is_empty() {
+        c.err("scenario.name", "must not be empty");
+    }
+    c.positive("scenario.time_limit_s", raw.scenario.time_limit_s);
+
+    // Planning.
+    let pl = &raw.planning;
+    c.positive("planning.t_c_s", pl.t_c_s);
+    c.positive("planning.t_p_s", pl.t_p_s);
+    c.positive("planning.v_max_mps", pl.v_max_mps);
+    c.positive("planning.d_safe_m", pl.d_safe_m);
+    c.non_negative("planning.xi_m", pl.xi_m);
+    c.positive("planning.r_com_m", pl.r_com_m);
+    if pl.t_p_s.is_finite() && pl.t_c_s.is_finite() && pl.t_p_s <= pl.t_c_s {
+        c.err(
+            "planning.t_p_s",
+            format!(
+                "must exceed planning.t_c_s ({}) for the safety argument of (22)-(23), got {}",
+                pl.t_c_s, pl.t_p_s
+            ),
+        );
+    }
+    if !(4..=MAX_CONTROL_POINTS as u32).contains(&pl.control_points) {
+        c.err(
+            "planning.control_points",
+            format!(
+                "must be in 4..={MAX_CONTROL_POINTS} (message capacity), got {}",
+                pl.control_points
+            ),
+        );
+    }
+
+    // Floor.
+    let lo = Vec2::new(raw.floor.min[0], raw.floor.min[1]);
+    let hi = Vec2::new(raw.floor.max[0], raw.floor.max[1]);
+    if !(lo.is_finite() && hi.is_finite() && lo.x < hi.x && lo.y < hi.y) {
+        c.err(
+            "floor",
+            format!(
+                "min must be below max in x and y, got min [{}, {}], max [{}, {}]",
+                lo.x, lo.y, hi.x, hi.y
+            ),
+        );
+    }
+
+    let params = PlanningParams {
+        t_c_s: pl.t_c_s,
+        t_p_s: pl.t_p_s,
+        v_max_mps: pl.v_max_mps,
+        d_safe_m: pl.d_safe_m,
+        xi_m: pl.xi_m,
+        r_com_m: pl.r_com_m,
+        floor_min: lo,
+        floor_max: hi,
+        n_control_points: pl.control_points,
+        anticipation: pl.anticipation as u32,
+    };
+    if c.errors.is_empty() && params.r_com_m < params.min_safe_r_com_m() {
+        warnings.push(format!(
+            "planning.r_com_m = {} is below 2 v_max T_p + d_safe + 2 xi = {:.3}: agents out of range may meet within T_p",
+            params.r_com_m,
+            params.min_safe_r_com_m()
+        ));
+    }
+
+    // Resources.
+    if raw.resources.is_empty() || raw.resources.len() > MAX_RESOURCES {
+        c.err(
+            "resources",
+            format!(
+                "needs 1..={MAX_RESOURCES} resources (message capacity), got {}",
+                raw.resources.len()
+            ),
+        );
+    }
+    let mut names: Vec<String> = Vec::new();
+    let mut resources = Vec::new();
+    let mut wait_s = Vec::new();
+    let mut res_opt = Vec::new();
+    for (k, r) in raw.resources.iter().enumerate() {
+        let path = format!("resources[{k}]");
+        if r.name.trim().is_empty() {
+            c.err(format!("{path}.name"), "must not be empty");
+        } else if names.contains(&r.name) {
+            c.err(format!("{path}.name"), format!("duplicate resource name {:?}", r.name));
+        }
+        names.push(r.name.clone());
+        let input = c.point(&format!("{path}.input"), r.input, lo, hi);
+        let output = match r.output {
+            Some(o) => c.point(&format!("{path}.output"), o, lo, hi),
+            None => input,
+        };
+        c.non_negative(&format!("{path}.wait_s"), r.wait_s);
+        if let Some(o) = r.opt_s {
+            c.positive(&format!("{path}.opt_s"), o);
+        }
+        resources.push(ResourceSite {
+            id: ResourceId(k as u8),
+            input,
+            output,
+        });
+        wait_s.push(r.wait_s);
+        res_opt.push(r.opt_s);
+    }
+    let resource_id = |name: &str| names.iter().position(|n| n == name);
+
+    // Obstacles.
+    if raw.obstacles.len() > MAX_OBSTACLES {
+        c.err(
+            "obstacles",
+            format!(
+                "at most {MAX_OBSTACLES} obstacles (message capacity), got {}",
+                raw.obstacles.len()
+            ),
+        );
+    }
+    let mut obstacles = Vec::new();
+    for (k, o) in raw.obstacles.iter().enumerate() {
+        let path = format!("obstacles[{k}]");
+        let center = c.point(&format!("{path}.center"), o.center, lo, hi);
+        c.positive(&format!("{path}.radius_m"), o.radius_m);
+        for (ri, r) in resources.iter().enumerate() {
+            for (what, p) in [("input", r.input), ("output", r.output)] {
+                if p.dist(center) < o.radius_m + params.d_safe_m / 2.0 + params.xi_m {
+                    c.err(
+                        format!("{path}"),
+                        format!(
+                            "covers resources[{ri}].{what} [{}, {}] (radius plus d_safe/2 + xi)",
+                            p.x, p.y
+                        ),
+                    );
+                }
+            }
+        }
+        obstacles.push(Obstacle {
+            center,
+            radius_m: o.radius_m,
+        });
+    }
+
+    // Agents.
+    let agents = match (&raw.random, raw.agents.is_empty()) {
+        (Some(_), false) => {
+            c.err("agents", "give either [[agents]] or [random], not both");
+            AgentsSpec::Explicit(Vec::new())
+        }
+        (None, true) => {
+            c.err("agents", "no agents: give [[agents]] entries or a [random] section");
+            AgentsSpec::Explicit(Vec::new())
+        }
+        (Some(r), true) => {
+            if r.agents == 0 || r.agents as usize > MAX_AGENTS {
+                c.err(
+                    "random.agents",
+                    format!("must be in 1..={MAX_AGENTS} (message capacity), got {}", r.agents),
+                );
+            }
+            c.positive("random.release_gap_s", r.release_gap_s);
+            if r.release_gap_s.is_finite()
+                && params.v_max_mps > 0.0
+                && r.release_gap_s < params.d_safe_m / params.v_max_mps
+            {
+                c.err(
+                    "random.release_gap_s",
+                    format!(
+                        "{} s is shorter than d_safe / v_max = {:.3} s: agents released from one output would start too close",
+                        r.release_gap_s,
+                        params.d_safe_m / params.v_max_mps
+                    ),
+                );
+            }
+            let others = resources.len().saturating_sub(1);
+            let (cmin, cmax) = (r.candidates_min as usize, r.candidates_max as usize);
+            if cmin == 0 || cmin > cmax || cmax > others.min(MAX_CANDIDATES) {
+                c.err(
+                    "random.candidates_min",
+                    format!(
+                        "need 1 <= candidates_min <= candidates_max <= {} (other resources, at most {MAX_CANDIDATES}), got {cmin}..{cmax}",
+                        others.min(MAX_CANDIDATES)
+                    ),
+                );
+            }
+            let opt = c.range("random.opt_s", r.opt_s);
+            if opt.0 <= 0.0 {
+                c.err("random.opt_s", format!("processing times must be positive, got [{}, {}]", r.opt_s[0], r.opt_s[1]));
+            }
+            AgentsSpec::Random(RandomRules {
+                agents: r.agents as usize,
+                release_gap_s: r.release_gap_s,
+                candidates: (cmin, cmax),
+                opt_s: opt,
+                initial_wait_s: c.range("random.initial_wait_s", r.initial_wait_s),
+                due_slack_s: c.range("random.due_slack_s", r.due_slack_s),
+            })
+        }
+        (None, false) => {
+            if raw.agents.len() > MAX_AGENTS {
+                c.err(
+                    "agents",
+                    format!("at most {MAX_AGENTS} agents (message capacity), got {}", raw.agents.len()),
+                );
+            }
+            let mut list = Vec::new();
+            for (k, a) in raw.agents.iter().enumerate() {
+                let path = format!("agents[{k}]");
+                let start = c.point(&format!("{path}.start"), a.start, lo, hi);
+                c.non_negative(&format!("{path}.t_init_s"), a.t_init_s);
+                if !(a.due_s.is_finite() && a.due_s > a.t_init_s) {
+                    c.err(
+                        format!("{path}.due_s"),
+                        format!("must be a number after t_init_s ({}), got {}", a.t_init_s, a.due_s),
+                    );
+                }
+                if a.candidates.is_empty() || a.candidates.len() > MAX_CANDIDATES {
+                    c.err(
+                        format!("{path}.candidates"),
+                        format!(
+                            "needs 1..={MAX_CANDIDATES} resources (message capacity), got {}",
+                            a.candidates.len()
+                        ),
+                    );
+                }
+                let mut cands = Vec::new();
+                let mut seen = HashSet::new();
+                for (j, name) in a.candidates.iter().enumerate() {
+                    match resource_id(name) {
+                        Some(id) => {
+                            if !seen.insert(id) {
+                                c.err(
+                                    format!("{path}.candidates[{j}]"),
+                                    format!("duplicate candidate {name:?}"),
+                                );
+                            }
+                            cands.push(ResourceId(id as u8));
+                        }
+                        None => c.err(
+                            format!("{path}.candidates[{j}]"),
+                            format!("no resource named {name:?} (known: {})", names.join(", ")),
+                        ),
+                    }
+                }
+                let opt_s: Vec<f64> = match &a.opt_s {
+                    Some(v) => {
+                        if v.len() != a.candidates.len() {
+                            c.err(
+                                format!("{path}.opt_s"),
+                                format!(
+                                    "needs one processing time per candidate ({}), got {}",
+                                    a.candidates.len(),
+                                    v.len()
+                                ),
+                            );
+                        }
+                        for (j, &o) in v.iter().enumerate() {
+                            c.positive(&format!("{path}.opt_s[{j}]"), o);
+                        }
+                        v.clone()
+                    }
+                    None => cands
+                        .iter()
+                        .enumerate()
+                        .map(|(j, r)| match res_opt.get(r.index()).copied().flatten() {
+                            Some(o) => o,
+                            None => {
+                                c.err(
+                                    format!("{path}.opt_s"),
+                                    format!(
+                                        "missing: candidate {:?} (candidates[{j}]) has no resource opt_s to default to",
+                                        names[r.index()]
+                                    ),
+                                );
+                                0.0
+                            }
+                        })
+                        .collect(),
+                };
+                list.push(ExplicitAgent {
+                    start,
+                    t_init_s: a.t_init_s,
+                    due_s: a.due_s,
+                    candidates: cands,
+                    opt_s,
+                });
+            }
+            for i in 0..list.len() {
+                for j in i + 1..list.len() {
+                    let (a, b) = (&list[i], &list[j]);
+                    let gap = a.start.dist(b.start);
+                    let together = (a.t_init_s - b.t_init_s).abs() * params.v_max_mps < params.d_safe_m;
+                    if together && gap < params.d_safe_m {
+                        c.err(
+                            format!("agents[{j}].start"),
+                            format!(
+                                "{gap:.3} m from agents[{i}].start, closer than d_safe = {} m at release",
+                                params.d_safe_m
+                            ),
+                        );
+                    }
+                }
+            }
+            AgentsSpec::Explicit(list)
+        }
+    };
+
+    // Solver.
+    let s = &raw.solver;
+    if s.kind != "pso" {
+        c.err("solver.kind", format!("unknown solver {:?} (known: pso)", s.kind));
+    }
+    if s.particles < 2 {
+        c.err("solver.particles", format!("must be at least 2, got {}", s.particles));
+    }
+    if s.iterations == 0 {
+        c.err("solver.iterations", "must be at least 1, got 0");
+    }
+    c.non_negative("solver.wall_budget_ms", s.wall_budget_ms);
+    for (name, v) in [
+        ("solver.path_samples", s.path_samples),
+        ("solver.conflict_samples", s.conflict_samples),
+        ("solver.window_samples", s.window_samples),
+    ] {
+        if !(2..=1000).contains(&v) {
+            c.err(name, format!("must be in 2..=1000, got {v}"));
+        }
+    }
+    c.non_negative("solver.due_weight", s.due_weight);
+
+    let queue = match raw.queue.mode.as_str() {
+        "fifo" => QueueMode::Fifo,
+        "fixed" => QueueMode::Fixed,
+        other => {
+            c.err("queue.mode", format!("unknown mode {other:?} (known: fifo, fixed)"));
+            QueueMode::Fifo
+        }
+    };
+
+    let prefix = raw.global.prefix.clone();
+    if prefix.is_empty()
+        || prefix.len() > 32
+        || !prefix.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '-')
+    {
+        c.err(
+            "global.prefix",
+            format!("must be 1..=32 characters of [A-Za-z0-9_-], got {prefix:?}"),
+        );
+    }
+
+    let rt = &raw.runtime;
+    c.positive("runtime.startup_timeout_s", rt.startup_timeout_s);
+    for (name, v) in [
+        ("runtime.step1_deadline_frac", rt.step1_deadline_frac),
+        ("runtime.step2_deadline_frac", rt.step2_deadline_frac),
+    ] {
+        if !(v.is_finite() && v > 0.0 && v <= 1.0) {
+            c.err(name, format!("must be in (0, 1], got {v}"));
+        }
+    }
+    if rt.step1_deadline_frac >= rt.step2_deadline_frac {
+        c.err(
+            "runtime.step1_deadline_frac",
+            format!(
+                "must be below runtime.step2_deadline_frac ({}), got {}",
+                rt.step2_deadline_frac, rt.step1_deadline_frac
+            ),
+        );
+    }
+    if rt.heartbeat_periods < 2 {
+        c.err(
+            "runtime.heartbeat_periods",
+            format!("must be at least 2, got {}", rt.heartbeat_periods),
+        );
+    }
+
+    if !c.errors.is_empty() {
+        return Err(c.errors);
+    }
+    Ok(Scenario {
+        name: raw.scenario.name,
+        description: raw.scenario.description,
+        seed: raw.scenario.seed,
+        time_limit_s: raw.scenario.time_limit_s,
+        params,
+        resources,
+        resource_names: names,
+        wait_s,
+        obstacles,
+        queue,
+        agents,
+        solver: SolverConfig {
+            pso: PsoConfig {
+                particles: s.particles as usize,
+                iterations: s.iterations as usize,
+                ..PsoConfig::default()
+            },
+            sampling: Sampling {
+                path_samples: s.path_samples as usize,
+                conflict_samples: s.conflict_samples as usize,
+                window_samples: s.window_samples as usize,
+                due_weight: s.due_weight,
+                ..Sampling::default()
+            },
+        },
+        solver_name: s.kind.clone(),
+        wall_budget_ms: (s.wall_budget_ms > 0.0).then_some(s.wall_budget_ms),
+        prefix,
+        runtime: RuntimeSettings {
+            startup_timeout_s: rt.startup_timeout_s,
+            step1_deadline_frac: rt.step1_deadline_frac,
+            step2_deadline_frac: rt.step2_deadline_frac,
+            heartbeat_periods: rt.heartbeat_periods,
+        },
+        warnings,
+    })
+}

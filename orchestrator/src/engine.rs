@@ -1,0 +1,64 @@
+//! What an engine does each update, whatever runs the supervisor and the agents:
+//! the orchestrator hands it the update time, the published waiting times and the
+//! agents to release, and gets back each agent's final trajectory with timings.
+
+use shared_types::{AgentId, AgentState, ResourceId, Trajectory};
+
+/// One update's input.
+#[derive(Debug, Clone, Copy)]
+pub struct CycleInput<'a> {
+    pub cycle: u64,
+    pub tau_s: f64,
+    pub waits_s: &'a [f64],
+    /// Agents M.O.R.M. releases onto the floor at this update.
+    pub release: &'a [AgentId],
+}
+
+/// What one agent did in one update.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AgentReport {
+    pub agent: AgentId,
+    /// The final trajectory it follows from `tau_k`.
+    pub trajectory: Trajectory,
+    /// The resource it headed to at the start of the update (`cr_{i(k-1)}`).
+    pub resource_before: ResourceId,
+    /// The resource it heads to after this update's choice.
+    pub resource: ResourceId,
+    pub sch: bool,
+    pub conflicts: u32,
+    pub neighbours: u32,
+    pub step1_us: u64,
+    pub step2_us: u64,
+    /// Dense violation of (22)-(23) of the trajectory kept.
+    pub violation: f64,
+    pub kept_previous: bool,
+    pub missed_step1: bool,
+    pub missed_step2: bool,
+    /// Arrival time at the resource input, if reached before the next update.
+    pub arrival_s: Option<f64>,
+    /// State at the next update.
+    pub state_after: AgentState,
+}
+
+/// One update's output.
+#[derive(Debug, Clone, Default)]
+pub struct CycleOutput {
+    /// Reports of the agents that were navigating in this update.
+    pub agents: Vec<AgentReport>,
+    pub supervisor_us: u64,
+    /// Wall time from the start of the update to the last final trajectory.
+    pub cycle_us: u64,
+    /// Publish-to-receive latencies observed (process engine), us.
+    pub latencies_us: Vec<u64>,
+    /// Agents the engine lost (process died or fell silent) in this update.
+    pub failed: Vec<AgentId>,
+    /// Messages received and dropped as invalid.
+    pub invalid_messages: u64,
+}
+
+pub trait Engine {
+    fn name(&self) -> &'static str;
+    fn cycle(&mut self, input: &CycleInput<'_>) -> anyhow::Result<CycleOutput>;
+    /// Stops every part of the fleet; idempotent.
+    fn shutdown(&mut self) -> anyhow::Result<()>;
+}

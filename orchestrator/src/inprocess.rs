@@ -1,0 +1,170 @@
+//! The reference engine: supervisor and agents as library calls in one process,
+//! agents in parallel with rayon. Results do not depend on thread scheduling: each
+//! agent's computation reads only the update's inputs and its own seeded RNG.
+
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use agent::budget::{Budget, Unlimited};
+use agent::AgentCore;
+use shared_types::{Directive, Trajectory};
+use supervisor::Supervisor;
+
+use crate::config::Scenario;
+use crate::engine::{AgentReport, CycleInput, CycleOutput, Engine};
+use crate::specs::Fleet;
+
+pub struct InProcess {
+    supervisor: Supervisor,
+    agents: Vec<AgentCore>,
+    specs: Vec<shared_types::JobSpec>,
+    directives: Vec<Directive>,
+    wall_budget_ms: Option<f64>,
+    t_c_s: f64,
+}
+
+/// A wall-clock deadline, for the anytime budget.
+pub struct Deadline(pub Instant);
+
+impl Budget for Deadline {
+    fn exhausted(&mut self) -> bool {
+        Instant::now() >= self.0
+    }
+}
+
+impl InProcess {
+    pub fn new(sc: &Scenario, fleet: &Fleet, run_seed: u64) -> Self {
+        let agents = fleet
+            .specs
+            .iter()
+            .map(|s| {
+                AgentCore::new(
+                    *s,
+                    sc.params,
+                    &sc.resources,
+                    &sc.obstacles,
+                    sc.solver,
+                    run_seed,
+                )
+            })
+            .collect();
+        Self {
+            supervisor: Supervisor::new(sc.params, &sc.resources, fleet.specs.len()),
+            agents,
+            specs: fleet.specs.clone(),
+            directives: Vec::new(),
+            wall_budget_ms: sc.wall_budget_ms,
+            t_c_s: sc.params.t_c_s,
+        }
+    }
+}
+
+fn budget(ms: Option<f64>) -> Box<dyn Budget> {
+    match ms {
+        Some(ms) => Box::new(Deadline(
+            Instant::now() + std::time::Duration::from_secs_f64(ms / 1000.0),
+        )),
+        None => Box::new(Unlimited),
+    }
+}
+
+impl Engine for InProcess {
+    fn name(&self) -> &'static str {
+        "inprocess"
+    }
+
+    fn cycle(&mut self, input: &CycleInput<'_>) -> anyhow::Result<CycleOutput> {
+        let start = Instant::now();
+        for id in input.release {
+            if let Some(a) = self.agents.get_mut(id.index()) {
+                a.activate(input.waits_s);
+            }
+        }
+        let states: Vec<_> = self.agents.iter().map(|a| a.state(input.cycle)).collect();
+        let t = Instant::now();
+        self.supervisor.update(
+            input.cycle,
+            input.tau_s,
+            &states,
+            &self.specs,
+            input.waits_s,
+            &mut self.directives,
+        );
+        let supervisor_us = t.elapsed().as_micros() as u64;
+
+        let directives = &self.directives;
+        let states = &states;
+        let waits = input.waits_s;
+        let wall = self.wall_budget_ms;
+        // Step 1, every active agent in parallel.
+        let step1: Vec<Option<(u64, u32, bool)>> = self
+            .agents
+            .par_iter_mut()
+            .map(|a| {
+                let d = &directives[a.id.index()];
+                if !a.active || d.active == 0 {
+                    return None;
+                }
+                let t = Instant::now();
+                let r = a.step1(d, waits, budget(wall).as_mut());
+                Some((t.elapsed().as_micros() as u64, r.conflicts as u32, d.sch != 0))
+            })
+            .collect();
+        // Exchange: presumed trajectories by agent id.
+        let presumed: Vec<Option<Trajectory>> = self
+            .agents
+            .iter()
+            .zip(&step1)
+            .map(|(a, s)| s.and(a.presumed().copied()))
+            .collect();
+        // Step 2.
+        let t_next = input.tau_s + self.t_c_s;
+        let reports: Vec<Option<AgentReport>> = self
+            .agents
+            .par_iter_mut()
+            .zip(step1.par_iter())
+            .map(|(a, s1)| {
+                let (step1_us, conflicts, sch) = (*s1)?;
+                let resource_before = states[a.id.index()].resource;
+                let d = &directives[a.id.index()];
+                let neighbours: Vec<Trajectory> = d
+                    .hp
+                    .iter()
+                    .filter_map(|h| presumed.get(h.agent.index()).copied().flatten())
+                    .collect();
+                let t = Instant::now();
+                let r = a.step2(d, waits, &neighbours, budget(wall).as_mut());
+                let step2_us = t.elapsed().as_micros() as u64;
+                let arrival_s = a.advance(t_next);
+                Some(AgentReport {
+                    agent: a.id,
+                    trajectory: r.plan.trajectory,
+                    resource_before,
+                    resource: a.resource,
+                    sch,
+                    conflicts,
+                    neighbours: r.neighbours as u32,
+                    step1_us,
+                    step2_us,
+                    violation: r.violation,
+                    kept_previous: r.kept_previous,
+                    missed_step1: false,
+                    missed_step2: false,
+                    arrival_s,
+                    state_after: a.state(input.cycle + 1),
+                })
+            })
+            .collect();
+        Ok(CycleOutput {
+            agents: reports.into_iter().flatten().collect(),
+            supervisor_us,
+            cycle_us: start.elapsed().as_micros() as u64,
+            ..Default::default()
+        })
+    }
+
+    fn shutdown(&mut self) -> anyhow::Result<()> {
+        Ok(())
+    }
+}

@@ -1,0 +1,162 @@
+//! Measures of a run: separation between navigating agents (checked densely over
+//! every executed segment, not only at update instants), percentiles, the
+//! trajectory digest.
+
+use shared_types::distance::min_distance;
+use shared_types::Trajectory;
+
+/// Sampling step of the collision check, s. With relative speed at most
+/// `2 v_max`, the sampled minimum overestimates the true one by at most
+/// `v_max * dt` before refinement; every local minimum is then refined.
+pub const COLLISION_DT_S: f64 = 0.01;
+
+/// One executed segment: an agent on the floor over `[from_s, to_s]`.
+#[derive(Debug, Clone, Copy)]
+pub struct Segment {
+    pub agent: u16,
+    pub trajectory: Trajectory,
+    pub from_s: f64,
+    pub to_s: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Encounter {
+    pub a: u16,
+    pub b: u16,
+    pub t_s: f64,
+    pub distance_m: f64,
+}
+
+/// The closest approach of every pair of segments that could come within
+/// `reach_m` of each other, calling `f` for each.
+pub fn closest_approaches(segs: &[Segment], v_max: f64, reach_m: f64, mut f: impl FnMut(Encounter)) {
+    for i in 0..segs.len() {
+        for j in i + 1..segs.len() {
+            let (a, b) = (&segs[i], &segs[j]);
+            let from = a.from_s.max(b.from_s);
+            let to = a.to_s.min(b.to_s);
+            if to < from {
+                continue;
+            }
+            let d0 = a.trajectory.position(from).dist(b.trajectory.position(from));
+            if d0 - 2.0 * v_max * (to - from) > reach_m {
+                continue;
+            }
+            let (t, d) = min_distance(&a.trajectory, &b.trajectory, from, to, COLLISION_DT_S);
+            f(Encounter {
+                a: a.agent.min(b.agent),
+                b: a.agent.max(b.agent),
+                t_s: t,
+                distance_m: d,
+            });
+        }
+    }
+}
+
+/// `{p50, p99, max}` of a sample, in the unit of the input divided by `scale`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Percentiles {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+    pub count: u64,
+}
+
+pub fn percentiles(values_us: &[u64], scale: f64) -> Percentiles {
+    if values_us.is_empty() {
+        return Percentiles::default();
+    }
+    let Ok(mut h) = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 1 << 40, 3) else {
+        return Percentiles::default();
+    };
+    for &v in values_us {
+        h.saturating_record(v);
+    }
+    Percentiles {
+        p50: h.value_at_quantile(0.5) as f64 / scale,
+        p99: h.value_at_quantile(0.99) as f64 / scale,
+        max: h.max() as f64 / scale,
+        count: h.len(),
+    }
+}
+
+/// FNV-1a, 64 bit: a stable hash for comparing runs for identity.
+#[derive(Debug, Clone, Copy)]
+pub struct Digest(u64);
+
+impl Default for Digest {
+    fn default() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+}
+
+impl Digest {
+    pub fn bytes(&mut self, b: &[u8]) {
+        for &x in b {
+            self.0 ^= x as u64;
+            self.0 = self.0.wrapping_mul(0x0000_0100_0000_01b3);
+        }
+    }
+
+    pub fn u64(&mut self, v: u64) {
+        self.bytes(&v.to_le_bytes());
+    }
+
+    pub fn f64(&mut self, v: f64) {
+        self.u64(v.to_bits());
+    }
+
+    pub fn trajectory(&mut self, t: &Trajectory) {
+        self.f64(t.t0_s);
+        self.f64(t.duration_s);
+        self.u64(t.n_points as u64);
+        for p in t.control_points() {
+            self.f64(p.x);
+            self.f64(p.y);
+        }
+    }
+
+    pub fn hex(&self) -> String {
+        format!("{:016x}", self.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::Vec2;
+
+    #[test]
+    fn percentiles_of_a_ramp() {
+        let v: Vec<u64> = (1..=1000).collect();
+        let p = percentiles(&v, 1000.0);
+        assert!((p.p50 - 0.5).abs() < 0.01);
+        assert!((p.p99 - 0.99).abs() < 0.01);
+        assert!((p.max - 1.0).abs() < 0.01);
+    }
+
+    #[test]
+    fn crossing_agents_are_seen_between_update_instants() {
+        // Two agents cross at t = 0.25 s, between samples at 0 and 0.5 s.
+        let a = Trajectory::from_points(0.0, 1.0, &[Vec2::new(-1.0, 0.0), Vec2::new(-0.5, 0.0), Vec2::new(0.0, 0.0), Vec2::new(0.5, 0.0), Vec2::new(1.0, 0.0)]).unwrap();
+        let b = Trajectory::from_points(0.0, 1.0, &[Vec2::new(0.0, -1.0), Vec2::new(0.0, -0.5), Vec2::new(0.0, 0.0), Vec2::new(0.0, 0.5), Vec2::new(0.0, 1.0)]).unwrap();
+        let segs = [
+            Segment { agent: 0, trajectory: a, from_s: 0.0, to_s: 1.0 },
+            Segment { agent: 1, trajectory: b, from_s: 0.0, to_s: 1.0 },
+        ];
+        let mut seen = Vec::new();
+        closest_approaches(&segs, 1.5, 1.0, |e| seen.push(e));
+        assert_eq!(seen.len(), 1);
+        assert!(seen[0].distance_m < 1e-3, "{:?}", seen[0]);
+    }
+
+    #[test]
+    fn digest_tells_trajectories_apart() {
+        let t = Trajectory::hold(Vec2::new(1.0, 2.0), 0.0);
+        let mut a = Digest::default();
+        a.trajectory(&t);
+        let mut b = Digest::default();
+        b.trajectory(&t.shifted(1e-12));
+        assert_ne!(a.hex(), b.hex());
+    }
+}

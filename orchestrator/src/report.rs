@@ -1,0 +1,331 @@
+//! The run's report: `summary.json`, `timings.csv`, `trajectories.csv` and the
+//! human summary printed at the end.
+
+use std::fmt::Write as _;
+use std::io::Write as _;
+use std::path::Path;
+
+use anyhow::Context;
+use serde::Serialize;
+
+use crate::config::Scenario;
+use crate::metrics::{percentiles, Encounter, Percentiles};
+use crate::run::{Ending, ResourceChange, RunRecord};
+
+#[derive(Debug, Clone, Serialize)]
+pub struct AgentSummary {
+    pub agent: u16,
+    pub released_s: Option<f64>,
+    pub due_s: f64,
+    pub ideal_completion_s: Option<f64>,
+    pub arrival_s: Option<f64>,
+    pub completion_s: Option<f64>,
+    pub p_percent: Option<f64>,
+    pub late: bool,
+    pub first_resource: Option<String>,
+    pub final_resource: Option<String>,
+    pub resource_changes: Vec<ResourceChange>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct FailedAgent {
+    pub agent: u16,
+    pub cycle: u64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Summary {
+    pub scenario: String,
+    pub engine: String,
+    pub clock: String,
+    pub solver: String,
+    pub agents: usize,
+    pub seed: u64,
+    pub cycles: usize,
+    pub simulated_s: f64,
+    pub ending: Ending,
+    pub t_c_ms: f64,
+    pub completed: usize,
+    pub late: usize,
+    pub p_percent_mean: Option<f64>,
+    pub p_percent_min: Option<f64>,
+    pub p_percent_max: Option<f64>,
+    pub p_percent_per_agent: Vec<Option<f64>>,
+    pub collisions: usize,
+    pub collision_pairs: Vec<Encounter>,
+    pub min_separation_m: Option<f64>,
+    pub d_safe_m: f64,
+    pub max_conflicts_step1: u32,
+    pub max_neighbours_step2: u32,
+    pub step1_ms: Percentiles,
+    pub step2_ms: Percentiles,
+    pub supervisor_ms: Percentiles,
+    pub cycle_ms: Percentiles,
+    pub latency_us: Percentiles,
+    pub deadline_misses: u64,
+    pub fits_t_c: bool,
+    pub fallbacks: u64,
+    pub max_violation_m: f64,
+    pub invalid_messages: u64,
+    pub failed_agents: Vec<FailedAgent>,
+    pub trajectory_digest: String,
+    pub chosen_resource_per_agent: Vec<Option<String>>,
+    pub per_agent: Vec<AgentSummary>,
+    pub warnings: Vec<String>,
+}
+
+/// Everything the summary says, computed from the record.
+pub fn summarize(
+    sc: &Scenario,
+    rec: &RunRecord,
+    engine: &str,
+    clock: &str,
+    seed: u64,
+    deadline_misses_engine: u64,
+) -> Summary {
+    let n = rec.fleet.specs.len();
+    let name = |r: shared_types::ResourceId| sc.resource_name(r).to_string();
+    let mut per_agent = Vec::with_capacity(n);
+    let mut ps = Vec::with_capacity(n);
+    for (i, s) in rec.fleet.specs.iter().enumerate() {
+        let ct = rec.completion_s[i];
+        let p = match (ct, rec.ideal_completion_s[i]) {
+            // (25), with |odd - ct_bar| below so that lateness is always negative
+            // even when the due date was out of reach from the start.
+            (Some(ct), Some(bar)) if (s.due_s - bar).abs() > 1e-12 => {
+                Some(100.0 * (s.due_s - ct) / (s.due_s - bar).abs())
+            }
+            _ => None,
+        };
+        ps.push(p);
+        per_agent.push(AgentSummary {
+            agent: i as u16 + 1,
+            released_s: rec.release_s[i],
+            due_s: s.due_s,
+            ideal_completion_s: rec.ideal_completion_s[i],
+            arrival_s: rec.arrival_s[i],
+            completion_s: ct,
+            p_percent: p,
+            late: ct.is_some_and(|c| c > s.due_s),
+            first_resource: rec.first_resource[i].map(name),
+            final_resource: rec.final_resource[i].map(name),
+            resource_changes: rec.resource_changes[i].clone(),
+        });
+    }
+    let done: Vec<f64> = ps.iter().flatten().copied().collect();
+    let mean = (!done.is_empty()).then(|| done.iter().sum::<f64>() / done.len() as f64);
+    let mut s1 = Vec::new();
+    let mut s2 = Vec::new();
+    let mut sup = Vec::new();
+    let mut cyc = Vec::new();
+    let (mut maxc, mut maxn, mut fallbacks, mut misses) = (0, 0, 0u64, 0u64);
+    let mut max_violation = 0.0f64;
+    let t_c_us = (sc.params.t_c_s * 1e6) as u64;
+    for c in &rec.cycles {
+        sup.push(c.supervisor_us);
+        cyc.push(c.cycle_us);
+        if c.cycle_us > t_c_us {
+            misses += 1;
+        }
+        for a in &c.agents {
+            s1.push(a.step1_us);
+            s2.push(a.step2_us);
+            maxc = maxc.max(a.conflicts);
+            maxn = maxn.max(a.neighbours);
+            fallbacks += a.kept_previous as u64;
+            max_violation = max_violation.max(a.violation);
+        }
+    }
+    let deadline_misses = misses.max(deadline_misses_engine);
+    Summary {
+        scenario: sc.name.clone(),
+        engine: engine.to_string(),
+        clock: clock.to_string(),
+        solver: sc.solver_name.clone(),
+        agents: n,
+        seed,
+        cycles: rec.cycles.len(),
+        simulated_s: rec.cycles.len() as f64 * sc.params.t_c_s,
+        ending: rec.ending,
+        t_c_ms: sc.params.t_c_s * 1e3,
+        completed: rec.completion_s.iter().flatten().count(),
+        late: per_agent.iter().filter(|a| a.late).count(),
+        p_percent_mean: mean,
+        p_percent_min: done.iter().copied().reduce(f64::min),
+        p_percent_max: done.iter().copied().reduce(f64::max),
+        p_percent_per_agent: ps,
+        collisions: rec.collisions.len(),
+        collision_pairs: rec.collisions.clone(),
+        min_separation_m: rec.min_separation.map(|e| e.distance_m),
+        d_safe_m: sc.params.d_safe_m,
+        max_conflicts_step1: maxc,
+        max_neighbours_step2: maxn,
+        step1_ms: percentiles(&s1, 1e3),
+        step2_ms: percentiles(&s2, 1e3),
+        supervisor_ms: percentiles(&sup, 1e3),
+        cycle_ms: percentiles(&cyc, 1e3),
+        latency_us: percentiles(&rec.latencies_us, 1.0),
+        deadline_misses,
+        fits_t_c: deadline_misses == 0,
+        fallbacks,
+        max_violation_m: max_violation,
+        invalid_messages: rec.invalid_messages,
+        failed_agents: rec
+            .failed
+            .iter()
+            .map(|&(a, c)| FailedAgent {
+                agent: a.0 + 1,
+                cycle: c,
+            })
+            .collect(),
+        trajectory_digest: rec.digest.hex(),
+        chosen_resource_per_agent: rec.final_resource.iter().map(|r| r.map(name)).collect(),
+        per_agent,
+        warnings: sc.warnings.clone(),
+    }
+}
+
+/// The human summary.
+pub fn human(s: &Summary) -> String {
+    let mut o = String::new();
+    let pct = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.1}"));
+    let _ = writeln!(
+        o,
+        "scenario {} | engine {} | clock {} | solver {} | {} agents | seed {}",
+        s.scenario, s.engine, s.clock, s.solver, s.agents, s.seed
+    );
+    let _ = writeln!(
+        o,
+        "{} updates ({:.1} s simulated), ended: {}",
+        s.cycles,
+        s.simulated_s,
+        match s.ending {
+            Ending::Done => "all agents done",
+            Ending::TimeLimit => "time limit reached",
+            Ending::Interrupted => "interrupted",
+        }
+    );
+    let _ = writeln!(
+        o,
+        "completed {}/{}, late {}, P% mean {} (min {}, max {})",
+        s.completed,
+        s.agents,
+        s.late,
+        pct(s.p_percent_mean),
+        pct(s.p_percent_min),
+        pct(s.p_percent_max)
+    );
+    let _ = writeln!(
+        o,
+        "collisions {}, min separation {} (d_safe {:.2} m)",
+        s.collisions,
+        s.min_separation_m
+            .map_or("-".to_string(), |d| format!("{d:.3} m")),
+        s.d_safe_m
+    );
+    let _ = writeln!(
+        o,
+        "per agent per update: step 1 p50 {:.2} / p99 {:.2} / max {:.2} ms (max {} conflicts); step 2 p50 {:.2} / p99 {:.2} / max {:.2} ms (max {} neighbours)",
+        s.step1_ms.p50, s.step1_ms.p99, s.step1_ms.max, s.max_conflicts_step1,
+        s.step2_ms.p50, s.step2_ms.p99, s.step2_ms.max, s.max_neighbours_step2
+    );
+    let _ = writeln!(
+        o,
+        "supervisor p50 {:.2} / p99 {:.2} / max {:.2} ms",
+        s.supervisor_ms.p50, s.supervisor_ms.p99, s.supervisor_ms.max
+    );
+    if s.latency_us.count > 0 {
+        let _ = writeln!(
+            o,
+            "message latency p50 {:.0} / p99 {:.0} / max {:.0} us",
+            s.latency_us.p50, s.latency_us.p99, s.latency_us.max
+        );
+    }
+    let _ = writeln!(
+        o,
+        "fits T_c = {:.0} ms: {}, p99 cycle {:.1} ms, max {:.1} ms, {} misses in {} cycles",
+        s.t_c_ms,
+        if s.fits_t_c { "yes" } else { "NO" },
+        s.cycle_ms.p99,
+        s.cycle_ms.max,
+        s.deadline_misses,
+        s.cycles
+    );
+    if s.fallbacks > 0 {
+        let _ = writeln!(o, "plans kept from the previous update (safety fallback): {}", s.fallbacks);
+    }
+    for f in &s.failed_agents {
+        let _ = writeln!(o, "FAILED: agent A{} at update {}", f.agent, f.cycle);
+    }
+    for w in &s.warnings {
+        let _ = writeln!(o, "warning: {w}");
+    }
+    o
+}
+
+/// Writes `summary.json`, `timings.csv` and `trajectories.csv` into `dir`.
+pub fn write_all(dir: &Path, s: &Summary, rec: &RunRecord) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let json = serde_json::to_string_pretty(s).context("serializing the summary")?;
+    std::fs::write(dir.join("summary.json"), json + "\n")
+        .with_context(|| format!("writing {}", dir.join("summary.json").display()))?;
+
+    let path = dir.join("timings.csv");
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
+    );
+    writeln!(f, "cycle,tau_s,agent,step1_ms,step2_ms,supervisor_ms,cycle_ms,sch,conflicts,neighbours,resource,violation_m,kept_previous,missed_step1,missed_step2")?;
+    for c in &rec.cycles {
+        for a in &c.agents {
+            writeln!(
+                f,
+                "{},{:.3},{},{:.3},{:.3},{:.3},{:.3},{},{},{},{},{:.4},{},{},{}",
+                c.cycle,
+                c.tau_s,
+                a.agent.0 + 1,
+                a.step1_us as f64 / 1e3,
+                a.step2_us as f64 / 1e3,
+                c.supervisor_us as f64 / 1e3,
+                c.cycle_us as f64 / 1e3,
+                a.sch as u8,
+                a.conflicts,
+                a.neighbours,
+                a.resource.0 + 1,
+                a.violation,
+                a.kept_previous as u8,
+                a.missed_step1 as u8,
+                a.missed_step2 as u8
+            )?;
+        }
+    }
+    f.flush()?;
+
+    let path = dir.join("trajectories.csv");
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
+    );
+    writeln!(f, "t_s,agent,x_m,y_m,resource")?;
+    let dt = 0.1;
+    for (ci, c) in rec.cycles.iter().enumerate() {
+        let t_next = rec
+            .cycles
+            .get(ci + 1)
+            .map(|n| n.tau_s)
+            .unwrap_or(c.tau_s + 0.5);
+        for a in &c.agents {
+            let end = a.arrival_s.unwrap_or(t_next).min(t_next);
+            let steps = ((end - c.tau_s) / dt).round().max(0.0) as usize;
+            for k in 0..steps {
+                let t = c.tau_s + k as f64 * dt;
+                let q = a.trajectory.position(t);
+                writeln!(f, "{:.2},{},{:.4},{:.4},{}", t, a.agent.0 + 1, q.x, q.y, a.resource.0 + 1)?;
+            }
+            if let Some(ta) = a.arrival_s {
+                let q = a.trajectory.end();
+                writeln!(f, "{:.2},{},{:.4},{:.4},{}", ta, a.agent.0 + 1, q.x, q.y, a.resource.0 + 1)?;
+            }
+        }
+    }
+    f.flush()?;
+    Ok(())
+}

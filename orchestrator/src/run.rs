@@ -1,0 +1,241 @@
+//! Plays a scenario on an engine: releases agents (M.O.R.M.), publishes waiting
+//! times, runs the updates, follows the agents to their resources, records
+//! everything and measures it.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use shared_types::{AgentId, ResourceId, Vec2};
+
+use crate::config::Scenario;
+use crate::engine::{AgentReport, CycleInput, Engine};
+use crate::metrics::{closest_approaches, Digest, Encounter, Segment};
+use crate::morm::Morm;
+use crate::specs::Fleet;
+
+/// One update as recorded.
+#[derive(Debug, Clone)]
+pub struct CycleRecord {
+    pub cycle: u64,
+    pub tau_s: f64,
+    pub supervisor_us: u64,
+    pub cycle_us: u64,
+    pub agents: Vec<AgentReport>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct ResourceChange {
+    pub cycle: u64,
+    pub tau_s: f64,
+    pub from: u8,
+    pub to: u8,
+}
+
+/// How the run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Ending {
+    /// Every agent arrived (or failed).
+    Done,
+    /// The scenario's time limit came first.
+    TimeLimit,
+    /// Stopped by a signal.
+    Interrupted,
+}
+
+/// Everything observed in a run.
+#[derive(Debug, Clone)]
+pub struct RunRecord {
+    pub fleet: Fleet,
+    pub cycles: Vec<CycleRecord>,
+    pub ending: Ending,
+    pub release_s: Vec<Option<f64>>,
+    /// Ideal completion time `ct_bar` (25), computed at release.
+    pub ideal_completion_s: Vec<Option<f64>>,
+    pub arrival_s: Vec<Option<f64>>,
+    pub completion_s: Vec<Option<f64>>,
+    pub final_resource: Vec<Option<ResourceId>>,
+    pub first_resource: Vec<Option<ResourceId>>,
+    pub resource_changes: Vec<Vec<ResourceChange>>,
+    /// Closest approach per colliding pair (distance below `d_safe`).
+    pub collisions: Vec<Encounter>,
+    pub min_separation: Option<Encounter>,
+    pub failed: Vec<(AgentId, u64)>,
+    pub latencies_us: Vec<u64>,
+    pub invalid_messages: u64,
+    pub digest: Digest,
+}
+
+/// Observes progress (a progress bar, or nothing).
+pub trait Progress {
+    fn update(&mut self, _cycle: u64, _tau_s: f64, _done: usize, _total: usize) {}
+}
+
+pub struct Silent;
+impl Progress for Silent {}
+
+pub fn play(
+    sc: &Scenario,
+    fleet: &Fleet,
+    engine: &mut dyn Engine,
+    stop: &AtomicBool,
+    progress: &mut dyn Progress,
+) -> anyhow::Result<RunRecord> {
+    let n = fleet.specs.len();
+    let p = sc.params;
+    let mut morm = Morm::new(sc.queue, &fleet.initial_wait_s);
+    let mut rec = RunRecord {
+        fleet: fleet.clone(),
+        cycles: Vec::new(),
+        ending: Ending::Done,
+        release_s: vec![None; n],
+        ideal_completion_s: vec![None; n],
+        arrival_s: vec![None; n],
+        completion_s: vec![None; n],
+        final_resource: vec![None; n],
+        first_resource: vec![None; n],
+        resource_changes: vec![Vec::new(); n],
+        collisions: Vec::new(),
+        min_separation: None,
+        failed: Vec::new(),
+        latencies_us: Vec::new(),
+        invalid_messages: 0,
+        digest: Digest::default(),
+    };
+    // Where each navigating agent is at the current update.
+    let mut on_floor: Vec<Option<Vec2>> = vec![None; n];
+    let mut finished = vec![false; n];
+    let mut waits = Vec::new();
+    let mut release = Vec::new();
+    let mut cycle: u64 = 0;
+    loop {
+        let tau = cycle as f64 * p.t_c_s;
+        let done = finished.iter().filter(|&&f| f).count();
+        progress.update(cycle, tau, done, n);
+        if done == n {
+            rec.ending = Ending::Done;
+            break;
+        }
+        if tau > sc.time_limit_s {
+            rec.ending = Ending::TimeLimit;
+            break;
+        }
+        if stop.load(Ordering::Relaxed) {
+            rec.ending = Ending::Interrupted;
+            break;
+        }
+        morm.waits(tau, &mut waits);
+        // Release: at the first update at or after T_init when the start is clear.
+        release.clear();
+        for (i, s) in fleet.specs.iter().enumerate() {
+            if rec.release_s[i].is_none() && !finished[i] && s.t_init_s <= tau + 1e-9 {
+                let clear = on_floor
+                    .iter()
+                    .flatten()
+                    .all(|q| q.dist(s.start) >= p.d_safe_m);
+                if clear {
+                    release.push(AgentId(i as u16));
+                    rec.release_s[i] = Some(tau);
+                    on_floor[i] = Some(s.start);
+                    let ideal = s
+                        .candidates
+                        .iter()
+                        .enumerate()
+                        .map(|(k, &b)| {
+                            s.start.dist(sc.resources[b.index()].input) / p.v_max_mps
+                                + waits[b.index()]
+                                + s.opt_s[k]
+                        })
+                        .fold(f64::INFINITY, f64::min);
+                    rec.ideal_completion_s[i] = Some(s.t_init_s + ideal);
+                }
+            }
+        }
+        let out = engine.cycle(&CycleInput {
+            cycle,
+            tau_s: tau,
+            waits_s: &waits,
+            release: &release,
+        })?;
+        rec.latencies_us.extend_from_slice(&out.latencies_us);
+        rec.invalid_messages += out.invalid_messages;
+        for &f in &out.failed {
+            if !finished[f.index()] {
+                finished[f.index()] = true;
+                rec.failed.push((f, cycle));
+            }
+        }
+        let t_next = tau + p.t_c_s;
+        let mut reports = out.agents;
+        reports.sort_by_key(|r| r.agent);
+        let mut segments = Vec::with_capacity(reports.len());
+        for r in &reports {
+            let i = r.agent.index();
+            if i >= n || finished[i] {
+                continue;
+            }
+            rec.digest.u64(cycle);
+            rec.digest.u64(i as u64);
+            rec.digest.trajectory(&r.trajectory);
+            if rec.first_resource[i].is_none() {
+                rec.first_resource[i] = Some(r.resource_before);
+            }
+            if r.resource != r.resource_before {
+                rec.resource_changes[i].push(ResourceChange {
+                    cycle,
+                    tau_s: tau,
+                    from: r.resource_before.0,
+                    to: r.resource.0,
+                });
+            }
+            rec.final_resource[i] = Some(r.resource);
+            let end = r.arrival_s.unwrap_or(t_next).min(t_next);
+            segments.push(Segment {
+                agent: i as u16,
+                trajectory: r.trajectory,
+                from_s: tau,
+                to_s: end,
+            });
+            if let Some(ta) = r.arrival_s {
+                let k = fleet.specs[i]
+                    .candidates
+                    .iter()
+                    .position(|&c| c == r.resource)
+                    .unwrap_or(0);
+                rec.arrival_s[i] = Some(ta);
+                rec.completion_s[i] =
+                    Some(morm.arrive(r.resource.index(), ta, fleet.specs[i].opt_s[k]));
+                finished[i] = true;
+                on_floor[i] = None;
+            } else {
+                on_floor[i] = Some(r.state_after.position);
+            }
+        }
+        closest_approaches(&segments, p.v_max_mps, p.r_com_m.max(2.0 * p.d_safe_m), |e| {
+            if rec.min_separation.is_none_or(|m| e.distance_m < m.distance_m) {
+                rec.min_separation = Some(e);
+            }
+            if e.distance_m < p.d_safe_m {
+                match rec.collisions.iter_mut().find(|c| c.a == e.a && c.b == e.b) {
+                    Some(c) if c.distance_m <= e.distance_m => {}
+                    Some(c) => *c = e,
+                    None => rec.collisions.push(e),
+                }
+            }
+        });
+        for (i, f) in finished.iter().enumerate() {
+            if *f {
+                on_floor[i] = None;
+            }
+        }
+        rec.cycles.push(CycleRecord {
+            cycle,
+            tau_s: tau,
+            supervisor_us: out.supervisor_us,
+            cycle_us: out.cycle_us,
+            agents: reports,
+        });
+        cycle += 1;
+    }
+    engine.shutdown()?;
+    Ok(rec)
+}
