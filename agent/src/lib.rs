@@ -95,6 +95,9 @@ pub struct AgentCore {
     pub arrival_s: Option<f64>,
     presumed: Option<Trajectory>,
     last_final: Option<(Trajectory, ResourceId)>,
+    /// Presumed trajectories of the higher-priority neighbours at the last update.
+    last_intentions: Vec<(AgentId, Trajectory)>,
+    intentions: Vec<Trajectory>,
     pso: Pso,
     x: Vec<f64>,
     best: Vec<f64>,
@@ -129,6 +132,8 @@ impl AgentCore {
             arrival_s: None,
             presumed: None,
             last_final: None,
+            last_intentions: Vec::new(),
+            intentions: Vec::new(),
             pso: Pso::default(),
             x: Vec::new(),
             best: Vec::new(),
@@ -222,6 +227,13 @@ impl AgentCore {
         let mut chosen: Option<(Score, f64, ResourceId, Plan)> = None;
         let mut solves = 0;
         let candidates = self.spec.candidates;
+        self.intentions.clear();
+        for (id, tr) in &self.last_intentions {
+            if d.hp.iter().any(|h| h.agent == *id) {
+                self.intentions.push(*tr);
+            }
+        }
+        let intentions = std::mem::take(&mut self.intentions);
         for (k, &b) in candidates.iter().enumerate() {
             if !(d.may_schedule() || b == self.resource) {
                 continue;
@@ -260,11 +272,12 @@ impl AgentCore {
                 guess,
                 conflicts: &conflicts,
                 obstacles: &obstacles,
+                intentions: &intentions,
                 tail_s: tail,
                 due_s: self.spec.due_s,
             };
             let mut rng = self.rng(d.cycle, 1, b.0 as u64);
-            let plan = if conflicts.is_empty() && obstacles.is_empty() {
+            let plan = if conflicts.is_empty() && obstacles.is_empty() && intentions.is_empty() {
                 self.x.resize(layout.dim(), 0.0);
                 let tr = layout.straight(p.v_max_mps, &mut self.x);
                 Plan {
@@ -290,6 +303,7 @@ impl AgentCore {
                 chosen = Some((key, ct, b, plan));
             }
         }
+        self.intentions = intentions;
         let (_, _, resource, plan) = chosen.unwrap_or_else(|| {
             let tr = Trajectory::hold(self.position, tau);
             (
@@ -389,14 +403,18 @@ impl AgentCore {
     }
 
     /// Step 2: final trajectory, given the presumed trajectories of the
-    /// higher-priority neighbours (in `d.hp` order; missing ones are skipped).
+    /// higher-priority neighbours (`d.hp` order; missing ones are skipped).
     pub fn step2(
         &mut self,
         d: &Directive,
         waits_s: &[f64],
-        neighbours: &[Trajectory],
+        neighbours: &[(AgentId, Trajectory)],
         budget: &mut dyn Budget,
     ) -> Step2Result {
+        self.last_intentions.clear();
+        self.last_intentions.extend_from_slice(neighbours);
+        let neighbours: Vec<Trajectory> = neighbours.iter().map(|(_, t)| *t).collect();
+        let neighbours = neighbours.as_slice();
         let p = self.params;
         let tau = d.tau_s;
         let Some(presumed) = self.presumed else {

@@ -1,7 +1,7 @@
 //! OPT1 and OPT2 as functions of a decision vector.
 //!
 //! Decision vector `x = [P_2, ..., P_{n-3}, T]` (interior control points, then the
-//! duration): `P_0 = p_i` (15), `P_1 = p_i + v_i T / (3 (n-3))` so that
+//! duration): `P_0 = p_i` (15), `P_1 = p_i + v_i T delta_0` so that
 //! `q'(tau_k) = v_i` (16), `P_{n-2} = P_{n-1} = p_b` (17)-(18). The speed bound (14)
 //! is kept exact by projection: a candidate whose derivative control points exceed
 //! `v_max` has its duration stretched until they do not ([`Layout::project_speed`]).
@@ -42,7 +42,7 @@ impl Layout {
         tr.n_points = n as u32;
         tr.duration_s = t;
         tr.points[0] = self.p0;
-        tr.points[1] = self.p0 + self.v0 * (t / (3.0 * (n - 3) as f64));
+        tr.points[1] = self.p0 + self.v0 * (t * shared_types::spline::delta(n, 0));
         for k in 0..n - 4 {
             tr.points[2 + k] = Vec2::new(x[2 * k], x[2 * k + 1]);
         }
@@ -65,8 +65,9 @@ impl Layout {
     ///
     /// With the interior points fixed, `|Q_i| / T` falls as `1 / T` for `i >= 2`;
     /// `Q_1` also depends on `P_1 = p_i + v_i T / (3 (n-3))`, and `|a / T - c| <= v_max`
-    /// (`a = (P_2 - p_i) / delta_1`, `c = v_i / (3 (n-3) delta_1)`, `|c| <= |v_i|`) is a
+    /// (`a = (P_2 - p_i) / delta_1`, `c = v_i delta_0 / delta_1`, `|c| <= |v_i|`) is a
     /// quadratic inequality in `1 / T`. `Q_0 = v_i` needs `|v_i| <= v_max`.
+    /// (`delta_i = (u_{i+4} - u_{i+1}) / 3`, see `shared_types::spline::delta`.)
     pub fn project_speed(&self, x: &mut [f64], v_max: f64) -> Trajectory {
         use shared_types::spline::delta;
         let n = self.n;
@@ -79,7 +80,7 @@ impl Layout {
         }
         let d1 = delta(n, 1);
         let a = (pts[2] - self.p0) / d1;
-        let c = self.v0 / (3.0 * (n - 3) as f64 * d1);
+        let c = self.v0 * (delta(n, 0) / d1);
         let qa = a.norm_sq();
         let qb = -2.0 * a.dot(c);
         let qc = c.norm_sq() - v_max * v_max;
@@ -111,14 +112,14 @@ impl Layout {
     /// length, and the shortest duration that respects `v_max`.
     pub fn straight(&self, v_max: f64, x: &mut [f64]) -> Trajectory {
         let n = self.n;
-        let m = (n - 3) as f64;
+        let d0 = shared_types::spline::delta(n, 0);
         let inner: f64 = (1..n - 2).map(|i| shared_types::spline::delta(n, i)).sum();
         let mut t = (self.goal.dist(self.p0) / (v_max * inner)).max(1e-3);
         for _ in 0..8 {
-            let p1 = self.p0 + self.v0 * (t / (3.0 * m));
+            let p1 = self.p0 + self.v0 * (t * d0);
             t = (self.goal.dist(p1) / (v_max * inner)).max(1e-3);
         }
-        let p1 = self.p0 + self.v0 * (t / (3.0 * m));
+        let p1 = self.p0 + self.v0 * (t * d0);
         let mut acc = 0.0;
         for k in 0..n - 4 {
             acc += shared_types::spline::delta(n, k + 1);
@@ -179,6 +180,9 @@ pub struct Opt1<'a> {
     pub conflicts: &'a [Conflict],
     /// Obstacles that may matter (24).
     pub obstacles: &'a [Obstacle],
+    /// Presumed trajectories of the current higher-priority neighbours as received
+    /// at the previous update (their latest known intentions) [extension].
+    pub intentions: &'a [Trajectory],
     /// Completion offset: `ct = t0 + T + tail_s` (waits plus processing).
     pub tail_s: f64,
     pub due_s: f64,
@@ -217,6 +221,17 @@ impl Opt1<'_> {
                 viol += (need - tr.position(t).dist(c.guess.position(t))).max(0.0);
             }
         }
+        // Known intentions: keep d_safe + 2 xi (one xi for their own tube, one for
+        // their being one update old) over the near future.
+        let need = p.d_safe_m + 2.0 * p.xi_m;
+        for nb in self.intentions {
+            let until = (t0 + INTENTION_HORIZON_S).min(t0 + dur).min(nb.t_end());
+            let mut t = t0;
+            while t <= until {
+                viol += (need - tr.position(t).dist(nb.position(t))).max(0.0);
+                t += INTENTION_STEP_S;
+            }
+        }
         let late = (t0 + dur + self.tail_s - self.due_s).max(0.0);
         obj += s.due_weight * late;
         Score {
@@ -225,6 +240,15 @@ impl Opt1<'_> {
         }
     }
 }
+
+/// How far ahead OPT1 keeps clear of known intentions, s.
+pub const INTENTION_HORIZON_S: f64 = 4.0;
+/// Sampling step of that check, s.
+pub const INTENTION_STEP_S: f64 = 0.2;
+/// Weight of (23) against (22) in OPT2's violation: when both cannot hold, the
+/// lower-priority agent leaves its own tube rather than close in on a
+/// higher-priority one.
+pub const YIELD_WEIGHT: f64 = 4.0;
 
 /// Everything OPT2 needs.
 pub struct Opt2<'a> {
@@ -263,7 +287,8 @@ impl Opt2<'_> {
             viol += (q.dist(self.presumed.position(t)) + margin - p.xi_m).max(0.0);
             for nb in self.neighbours {
                 if t <= nb.t_end() {
-                    viol += (p.d_safe_m + p.xi_m + margin - q.dist(nb.position(t))).max(0.0);
+                    viol += YIELD_WEIGHT
+                        * (p.d_safe_m + p.xi_m + margin - q.dist(nb.position(t))).max(0.0);
                 }
             }
         }
@@ -306,7 +331,7 @@ impl Opt2<'_> {
             viol = viol.max(q.dist(self.presumed.position(t)) - p.xi_m);
             for nb in self.neighbours {
                 if t <= nb.t_end() {
-                    viol = viol.max(p.d_safe_m + p.xi_m - q.dist(nb.position(t)));
+                    viol = viol.max(YIELD_WEIGHT * (p.d_safe_m + p.xi_m - q.dist(nb.position(t))));
                 }
             }
         }
@@ -355,8 +380,9 @@ mod tests {
             let q = tr.position(tr.t0_s + tr.duration_s * k as f64 / 200.0);
             assert!((q - l.p0).dot(dir.perp()).abs() < 1e-9);
         }
-        // At most 1 / (1 - 2 / (3 (n - 3))) slower than the straight guess.
+        // At most 1 / (1 - delta_0 - delta_{n-2}) slower than the straight guess.
         let tt = l.p0.dist(l.goal) / 1.5;
-        assert!(tr.duration_s <= tt / (1.0 - 2.0 / 21.0) * (1.0 + 1e-6));
+        let d = shared_types::spline::delta;
+        assert!(tr.duration_s <= tt / (1.0 - d(10, 0) - d(10, 8)) * (1.0 + 1e-6));
     }
 }

@@ -150,7 +150,7 @@ fn opt2_keeps_clear_of_a_neighbour_and_near_the_presumed() {
         ],
     )
     .unwrap();
-    let r = a.step2(&d, &[0.0, 0.0], &[nb], &mut Unlimited);
+    let r = a.step2(&d, &[0.0, 0.0], &[(AgentId(0), nb)], &mut Unlimited);
     assert!(r.plan.optimized);
     assert!(r.plan.trajectory.respects_speed(1.5));
     assert!(r.violation <= 0.05, "violation {}", r.violation);

@@ -1,6 +1,6 @@
 //! Command line: raw arguments (clap), then what to do.
 
-use std::io::IsTerminal;
+use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::atomic::AtomicBool;
@@ -186,12 +186,18 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             drop(bar);
             let summary = report::summarize(&sc, &rec, eng.name(), clock.name(), seed, 0);
             report::write_all(&out, &summary, &rec)?;
-            if quiet {
-                println!("{}", out.join("summary.json").display());
+            // A closed stdout (`| head`) must not turn a finished run into a panic.
+            let mut stdout = std::io::stdout().lock();
+            let _ = if quiet {
+                writeln!(stdout, "{}", out.join("summary.json").display())
             } else {
-                print!("{}", report::human(&summary));
-                println!("results: {}", out.display());
-            }
+                write!(
+                    stdout,
+                    "{}results: {}\n",
+                    report::human(&summary),
+                    out.display()
+                )
+            };
             let code = if rec.ending == Ending::Interrupted {
                 exit::INTERRUPTED
             } else if !summary.failed_agents.is_empty() {

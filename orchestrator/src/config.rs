@@ -105,6 +105,13 @@ pub struct RawPlanning {
     pub r_com_m: f64,
     pub control_points: u32,
     pub anticipation: bool,
+    /// IP margin to overtake in the priority order (0: the paper's plain order).
+    #[serde(default = "default_hysteresis")]
+    pub priority_hysteresis: f64,
+}
+
+fn default_hysteresis() -> f64 {
+    PlanningParams::default().priority_hysteresis
 }
 
 #[derive(Debug, Deserialize)]
@@ -466,6 +473,7 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
     c.positive("planning.d_safe_m", pl.d_safe_m);
     c.non_negative("planning.xi_m", pl.xi_m);
     c.positive("planning.r_com_m", pl.r_com_m);
+    c.non_negative("planning.priority_hysteresis", pl.priority_hysteresis);
     if pl.t_p_s.is_finite() && pl.t_c_s.is_finite() && pl.t_p_s <= pl.t_c_s {
         c.err(
             "planning.t_p_s",
@@ -509,6 +517,8 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
         floor_max: hi,
         n_control_points: pl.control_points,
         anticipation: pl.anticipation as u32,
+        reserved: 0,
+        priority_hysteresis: pl.priority_hysteresis,
     };
     if c.errors.is_empty() && params.r_com_m < params.min_safe_r_com_m() {
         warnings.push(format!(

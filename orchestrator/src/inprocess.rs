@@ -128,10 +128,16 @@ impl Engine for InProcess {
                 let (step1_us, conflicts, sch) = (*s1)?;
                 let resource_before = states[a.id.index()].resource;
                 let d = &directives[a.id.index()];
-                let neighbours: Vec<Trajectory> = d
+                let neighbours: Vec<(shared_types::AgentId, Trajectory)> = d
                     .hp
                     .iter()
-                    .filter_map(|h| presumed.get(h.agent.index()).copied().flatten())
+                    .filter_map(|h| {
+                        presumed
+                            .get(h.agent.index())
+                            .copied()
+                            .flatten()
+                            .map(|t| (h.agent, t))
+                    })
                     .collect();
                 let t = Instant::now();
                 let r = a.step2(d, waits, &neighbours, budget(wall).as_mut());

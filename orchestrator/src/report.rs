@@ -63,6 +63,8 @@ pub struct Summary {
     pub cycle_ms: Percentiles,
     pub latency_us: Percentiles,
     pub deadline_misses: u64,
+    /// Agent steps (step 1 or 2) that missed their deadline (realtime clock).
+    pub step_deadline_misses: u64,
     pub fits_t_c: bool,
     pub fallbacks: u64,
     pub max_violation_m: f64,
@@ -119,6 +121,7 @@ pub fn summarize(
     let mut sup = Vec::new();
     let mut cyc = Vec::new();
     let (mut maxc, mut maxn, mut fallbacks, mut misses) = (0, 0, 0u64, 0u64);
+    let mut step_misses = 0u64;
     let mut max_violation = 0.0f64;
     let t_c_us = (sc.params.t_c_s * 1e6) as u64;
     for c in &rec.cycles {
@@ -133,10 +136,13 @@ pub fn summarize(
             maxc = maxc.max(a.conflicts);
             maxn = maxn.max(a.neighbours);
             fallbacks += a.kept_previous as u64;
+            step_misses += (a.missed_step1 || a.missed_step2) as u64;
             max_violation = max_violation.max(a.violation);
         }
     }
-    let deadline_misses = misses.max(deadline_misses_engine);
+    // Lockstep: updates that took longer than T_c. Realtime: also every agent
+    // step that missed its deadline (the agent kept its previous trajectory).
+    let deadline_misses = misses + step_misses + deadline_misses_engine;
     Summary {
         scenario: sc.name.clone(),
         engine: engine.to_string(),
@@ -166,6 +172,7 @@ pub fn summarize(
         cycle_ms: percentiles(&cyc, 1e3),
         latency_us: percentiles(&rec.latencies_us, 1.0),
         deadline_misses,
+        step_deadline_misses: step_misses,
         fits_t_c: deadline_misses == 0,
         fallbacks,
         max_violation_m: max_violation,

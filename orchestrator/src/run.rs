@@ -4,7 +4,12 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use shared_types::{AgentId, ResourceId, Vec2};
+use shared_types::distance::min_distance;
+use shared_types::{AgentId, ResourceId, StraightLine, Trajectory, Vec2};
+
+/// How far ahead M.O.R.M. checks that no navigating agent's plan passes the start
+/// of an agent it releases, s.
+pub const RELEASE_LOOKAHEAD_S: f64 = 3.0;
 
 use crate::config::Scenario;
 use crate::engine::{AgentReport, CycleInput, Engine};
@@ -101,8 +106,10 @@ pub fn play(
         invalid_messages: 0,
         digest: Digest::default(),
     };
-    // Where each navigating agent is at the current update.
+    // Where each navigating agent is at the current update, and the trajectory it
+    // follows from there.
     let mut on_floor: Vec<Option<Vec2>> = vec![None; n];
+    let mut following: Vec<Option<Trajectory>> = vec![None; n];
     let mut finished = vec![false; n];
     let mut waits = Vec::new();
     let mut release = Vec::new();
@@ -124,17 +131,23 @@ pub fn play(
             break;
         }
         morm.waits(tau, &mut waits);
-        // Release: at the first update at or after T_init when the start is clear.
+        // Release: at the first update at or after T_init when the start is clear
+        // now and of every navigating agent's plan for the next few seconds.
         release.clear();
         for (i, s) in fleet.specs.iter().enumerate() {
             if rec.release_s[i].is_none() && !finished[i] && s.t_init_s <= tau + 1e-9 {
-                let clear = on_floor
-                    .iter()
-                    .flatten()
-                    .all(|q| q.dist(s.start) >= p.d_safe_m);
+                let still = StraightLine::fastest(s.start, s.start, tau, p.v_max_mps);
+                let clear = on_floor.iter().zip(&following).all(|(q, tr)| match (q, tr) {
+                    (Some(q), _) if q.dist(s.start) < p.d_safe_m + p.xi_m => false,
+                    (Some(_), Some(tr)) => {
+                        min_distance(tr, &still, tau, tau + RELEASE_LOOKAHEAD_S, 0.05).1
+                            >= p.d_safe_m + p.xi_m + p.v_max_mps * 0.05
+                    }
+                    _ => true,
+                });
                 if clear {
                     release.push(AgentId(i as u16));
-                    rec.release_s[i] = Some(tau);
+                        rec.release_s[i] = Some(tau);
                     on_floor[i] = Some(s.start);
                     let ideal = s
                         .candidates
@@ -206,8 +219,10 @@ pub fn play(
                     Some(morm.arrive(r.resource.index(), ta, fleet.specs[i].opt_s[k]));
                 finished[i] = true;
                 on_floor[i] = None;
+                following[i] = None;
             } else {
                 on_floor[i] = Some(r.state_after.position);
+                following[i] = Some(r.trajectory);
             }
         }
         closest_approaches(&segments, p.v_max_mps, p.r_com_m.max(2.0 * p.d_safe_m), |e| {
@@ -225,6 +240,7 @@ pub fn play(
         for (i, f) in finished.iter().enumerate() {
             if *f {
                 on_floor[i] = None;
+                following[i] = None;
             }
         }
         rec.cycles.push(CycleRecord {

@@ -2,14 +2,15 @@
 //!
 //! A trajectory starts at `t0_s`, lasts `duration_s` (`T`) and has `n` control points
 //! `P_0..P_{n-1}` (4 <= n <= `MAX_CONTROL_POINTS`). With `s = (t - t0) / T` in [0, 1]
-//! and the clamped uniform knot vector of degree 3,
+//! and a clamped knot vector of degree 3 whose spans grow geometrically
+//! ([`KNOT_GRADING`]; a fixed function of `n`, so it never travels in a message),
 //!
 //! * `q(t0) = P_0` and `q(t0 + T) = P_{n-1}`;
 //! * the velocity is a degree-2 B-spline whose control points are the derivative
 //!   control points `Q_i = 3 (P_{i+1} - P_i) / (u_{i+4} - u_{i+1}) / T` (m/s);
 //!   by the convex-hull property `|q'(t)| <= max_i |Q_i|`, so bounding the `Q_i`
 //!   bounds the speed everywhere (paper (14), algorithm.md §6);
-//! * `q'(t0) = 3 (n-3) (P_1 - P_0) / T` and `P_{n-2} = P_{n-1}` gives zero final
+//! * `q'(t0) = 3 (P_1 - P_0) / (u_4 T)` and `P_{n-2} = P_{n-1}` gives zero final
 //!   velocity (paper (16), (18)).
 //!
 //! Before `t0` the position is `P_0`, after the end it stays at `P_{n-1}`
@@ -43,11 +44,64 @@ impl Default for Trajectory {
     }
 }
 
-/// The knot `u_j` of the clamped uniform knot vector for `n` control points.
+/// Ratio of consecutive knot spans: spans grow geometrically from the start, so
+/// the near future (where avoidance happens) is the most agile part of a plan.
+/// 1.0 gives the uniform knot vector.
+pub const KNOT_GRADING: f64 = GRADING;
+const GRADING: f64 = 1.25;
+const KNOTS: usize = MAX_CONTROL_POINTS + DEGREE + 1;
+
+const fn knot_table() -> [[f64; KNOTS]; MAX_CONTROL_POINTS + 1] {
+    let mut t = [[0.0; KNOTS]; MAX_CONTROL_POINTS + 1];
+    let mut n = DEGREE + 1;
+    while n <= MAX_CONTROL_POINTS {
+        let m = n - DEGREE;
+        let mut total = 0.0;
+        let mut w = 1.0;
+        let mut k = 0;
+        while k < m {
+            total += w;
+            w *= GRADING;
+            k += 1;
+        }
+        let mut acc = 0.0;
+        let mut w = 1.0;
+        let mut j = 0;
+        while j < n + DEGREE + 1 {
+            t[n][j] = if j <= DEGREE {
+                0.0
+            } else if j >= n {
+                1.0
+            } else {
+                acc += w;
+                w *= GRADING;
+                acc / total
+            };
+            j += 1;
+        }
+        n += 1;
+    }
+    t
+}
+
+static KNOT_TABLE: [[f64; KNOTS]; MAX_CONTROL_POINTS + 1] = knot_table();
+
+/// The knot `u_j` of the clamped, graded knot vector for `n` control points.
 #[inline]
 pub fn knot(n: usize, j: usize) -> f64 {
-    let m = (n - DEGREE) as f64;
-    ((j as f64 - DEGREE as f64) / m).clamp(0.0, 1.0)
+    KNOT_TABLE[n][j]
+}
+
+/// The knot span containing normalized time `s`: `l` with `u_l <= s < u_{l+1}`
+/// (the last span for `s = 1`).
+#[inline]
+fn span(n: usize, s: f64) -> usize {
+    let row = &KNOT_TABLE[n];
+    let mut l = DEGREE;
+    while l < n - 1 && s >= row[l + 1] {
+        l += 1;
+    }
+    l
 }
 
 impl Trajectory {
@@ -185,9 +239,8 @@ pub fn derivative_points(pts: &[Vec2], out: &mut [Vec2]) {
 #[inline]
 pub fn eval_position(pts: &[Vec2], s: f64) -> Vec2 {
     let n = pts.len();
-    let m = n - DEGREE;
-    let seg = ((s * m as f64) as usize).min(m - 1);
-    let l = seg + DEGREE; // s in [u_l, u_{l+1})
+    let l = span(n, s); // s in [u_l, u_{l+1})
+    let seg = l - DEGREE;
     let mut d = [pts[seg], pts[seg + 1], pts[seg + 2], pts[seg + 3]];
     for r in 1..=DEGREE {
         for j in (r..=DEGREE).rev() {
@@ -205,8 +258,7 @@ pub fn eval_position(pts: &[Vec2], s: f64) -> Vec2 {
 /// derivative control points).
 pub fn eval_derivative(pts: &[Vec2], s: f64) -> Vec2 {
     let n = pts.len();
-    let m = n - DEGREE;
-    let seg = ((s * m as f64) as usize).min(m - 1);
+    let seg = span(n, s) - DEGREE;
     let q = |i: usize| (pts[i + 1] - pts[i]) / delta(n, i);
     // Degree-2 spline over knots u_1..u_{n+2}; in the shifted indexing its knot j
     // is u_{j+1}, and s lies in [u'_{seg+2}, u'_{seg+3}).
@@ -240,14 +292,23 @@ mod tests {
     }
 
     #[test]
-    fn knots_are_clamped() {
-        let n = 8;
-        for j in 0..=DEGREE {
-            assert_eq!(knot(n, j), 0.0);
-            assert_eq!(knot(n, n + j), 1.0);
+    fn knots_are_clamped_and_graded() {
+        for n in 4..=MAX_CONTROL_POINTS {
+            for j in 0..=DEGREE {
+                assert_eq!(knot(n, j), 0.0);
+                assert_eq!(knot(n, n + j), 1.0);
+            }
+            for j in DEGREE..n {
+                let a = knot(n, j + 1) - knot(n, j);
+                assert!(a > 0.0);
+                if j > DEGREE {
+                    let b = knot(n, j) - knot(n, j - 1);
+                    assert!((a / b - KNOT_GRADING).abs() < 1e-9);
+                }
+            }
+            let total: f64 = (0..n - 1).map(|i| delta(n, i)).sum();
+            assert!((total - 1.0).abs() < 1e-12);
         }
-        let total: f64 = (0..n - 1).map(|i| delta(n, i)).sum();
-        assert!((total - 1.0).abs() < 1e-12);
     }
 
     #[test]
@@ -270,9 +331,9 @@ mod tests {
             prop_assert!(tr.position(t0 + dur + 1.0).dist(tr.position(t0 + dur)) < 1e-9);
             // Initial velocity from P1 - P0, final from P_{n-1} - P_{n-2}.
             let n = pts.len();
-            let v0 = (pts[1] - pts[0]) * (3.0 * (n - 3) as f64) / dur;
+            let v0 = (pts[1] - pts[0]) / (delta(n, 0) * dur);
             prop_assert!(tr.velocity(t0).dist(v0) < 1e-6 * (1.0 + v0.norm()));
-            let v1 = (pts[n - 1] - pts[n - 2]) * (3.0 * (n - 3) as f64) / dur;
+            let v1 = (pts[n - 1] - pts[n - 2]) / (delta(n, n - 2) * dur);
             prop_assert!(tr.velocity(t0 + dur).dist(v1) < 1e-6 * (1.0 + v1.norm()));
         }
 

@@ -77,6 +77,10 @@ pub struct PlanningParams {
     /// 1: the supervisor detects collision conflicts globally (the paper's
     /// anticipation); 0: no global detection (the comparison of §V.C).
     pub anticipation: u32,
+    pub reserved: u32,
+    /// An agent overtakes another in the priority order only when its `IP`
+    /// exceeds the other's by this much (0: the paper's plain order).
+    pub priority_hysteresis: f64,
 }
 
 impl Default for PlanningParams {
@@ -92,6 +96,8 @@ impl Default for PlanningParams {
             floor_max: Vec2::new(30.0, 33.0),
             n_control_points: 10,
             anticipation: 1,
+            reserved: 0,
+            priority_hysteresis: 0.15,
         }
     }
 }

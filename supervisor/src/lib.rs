@@ -15,7 +15,7 @@ use shared_types::{
     ResourceSite, StraightLine,
 };
 
-use priority::{are_neighbours, individual_performance, input_of, priority_order};
+use priority::{are_neighbours, individual_performance, input_of, priority_order_with_hysteresis};
 
 /// Per-update statistics (for reports).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -41,6 +41,10 @@ pub struct Supervisor {
     resources: Vec<ResourceSite>,
     /// Updates since each agent last had `sch_i = 1`.
     waited: Vec<u32>,
+    /// The priority order of the last update.
+    order: Vec<usize>,
+    /// Whether each agent was navigating at the last update.
+    was_active: Vec<bool>,
     // Scratch, reused across updates.
     resolved: Vec<Resolved>,
     intervals: Vec<Interval>,
@@ -53,6 +57,8 @@ impl Supervisor {
             params,
             resources: resources.to_vec(),
             waited: vec![0; n_agents],
+            order: Vec::new(),
+            was_active: vec![false; n_agents],
             resolved: Vec::with_capacity(n_agents),
             intervals: Vec::new(),
             found: Vec::new(),
@@ -104,7 +110,9 @@ impl Supervisor {
                 )
             })
             .collect();
-        let order = priority_order(&ips, &active);
+        let order =
+            priority_order_with_hysteresis(&ips, &active, &self.order, p.priority_hysteresis);
+        self.order.clone_from(&order);
         let mut rank = vec![u16::MAX; n];
         for (k, &i) in order.iter().enumerate() {
             rank[i] = k as u16;
@@ -136,11 +144,13 @@ impl Supervisor {
         }
 
         // Scheduling conflicts: longest waiting first, then by priority; a
-        // permission is granted only if no neighbour got one in this update.
+        // permission is granted only if no neighbour got one in this update. The
+        // choice made at release counts as a scheduling, so a new agent becomes
+        // eligible from its second update.
         let mut eligible: Vec<usize> = order
             .iter()
             .copied()
-            .filter(|&i| specs[i].candidates.len() > 1)
+            .filter(|&i| specs[i].candidates.len() > 1 && self.was_active.get(i) == Some(&true))
             .collect();
         eligible.sort_by(|&a, &b| {
             self.waited[b]
@@ -161,6 +171,7 @@ impl Supervisor {
             }
         }
         stats.scheduling = granted.len();
+        self.was_active.clone_from(&active);
 
         // Sequential resolution, highest priority first.
         self.resolved.clear();

@@ -49,6 +49,54 @@ pub fn priority_order(ips: &[f64], active: &[bool]) -> Vec<usize> {
     order
 }
 
+/// The priority order with hysteresis: starting from the previous order (agents
+/// new to it placed by [`outranks`]), an agent moves ahead of another only when its
+/// `IP` exceeds the other's by more than `hysteresis`. With `hysteresis = 0` and no
+/// previous order this is exactly [`priority_order`]. The result is a permutation of
+/// the active agents, computed once by the supervisor, so every agent sees the same
+/// order.
+pub fn priority_order_with_hysteresis(
+    ips: &[f64],
+    active: &[bool],
+    previous: &[usize],
+    hysteresis: f64,
+) -> Vec<usize> {
+    let n = ips.len();
+    let mut was = vec![usize::MAX; n];
+    for (k, &i) in previous.iter().enumerate() {
+        if i < n {
+            was[i] = k;
+        }
+    }
+    // Previous order first (still active ones), then newcomers by IP.
+    let mut seq: Vec<usize> = previous.iter().copied().filter(|&i| i < n && active[i]).collect();
+    let newcomers = priority_order(
+        ips,
+        &(0..n).map(|i| active[i] && was[i] == usize::MAX).collect::<Vec<_>>(),
+    );
+    seq.extend(newcomers);
+    let beats = |x: usize, y: usize| {
+        if was[x] != usize::MAX && was[y] != usize::MAX {
+            if was[x] < was[y] {
+                ips[x] >= ips[y] - hysteresis
+            } else {
+                ips[x] > ips[y] + hysteresis
+            }
+        } else {
+            outranks(ips[x], x as u16, ips[y], y as u16)
+        }
+    };
+    let mut order: Vec<usize> = Vec::with_capacity(seq.len());
+    for x in seq {
+        let mut pos = order.len();
+        while pos > 0 && beats(x, order[pos - 1]) {
+            pos -= 1;
+        }
+        order.insert(pos, x);
+    }
+    order
+}
+
 /// Neighbours (3): `|p_i - p_j| < R_com`.
 #[inline]
 pub fn are_neighbours(a: &AgentState, b: &AgentState, params: &PlanningParams) -> bool {
@@ -98,6 +146,40 @@ mod tests {
                 prop_assert!(outranks(ips[w[0]], w[0] as u16, ips[w[1]], w[1] as u16));
             }
         }
+    }
+
+    proptest! {
+        #[test]
+        fn hysteresis_order_is_a_permutation_respecting_clear_differences(
+            ips in proptest::collection::vec(0.0f64..1.0, 1..30),
+            prev_seed in 0u64..1000,
+        ) {
+            let n = ips.len();
+            let active = vec![true; n];
+            // Some previous order: a rotation of the ids, missing the last one.
+            let prev: Vec<usize> = (0..n.saturating_sub(1)).map(|k| (k + prev_seed as usize) % n).collect();
+            let order = priority_order_with_hysteresis(&ips, &active, &prev, 0.05);
+            let mut sorted = order.clone();
+            sorted.sort_unstable();
+            prop_assert_eq!(sorted, (0..n).collect::<Vec<_>>());
+            // Without hysteresis and history it is the plain order.
+            prop_assert_eq!(priority_order_with_hysteresis(&ips, &active, &[], 0.0), priority_order(&ips, &active));
+            // Adjacent agents are never out of order by more than the hysteresis.
+            for w in order.windows(2) {
+                prop_assert!(ips[w[0]] >= ips[w[1]] - 0.05 - 1e-12);
+            }
+        }
+    }
+
+    #[test]
+    fn hysteresis_keeps_the_previous_order_for_close_values() {
+        let ips = [0.50, 0.52];
+        let active = [true, true];
+        // 0 was ahead: 1 does not overtake by 0.02 < 0.05.
+        assert_eq!(priority_order_with_hysteresis(&ips, &active, &[0, 1], 0.05), vec![0, 1]);
+        // By 0.1 it does.
+        let ips = [0.50, 0.60];
+        assert_eq!(priority_order_with_hysteresis(&ips, &active, &[0, 1], 0.05), vec![1, 0]);
     }
 
     #[test]

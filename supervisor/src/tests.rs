@@ -64,7 +64,9 @@ fn run(states: &[AgentState], specs: &[JobSpec]) -> Vec<Directive> {
     let params = PlanningParams::default();
     let mut sup = Supervisor::new(params, &resources(), states.len());
     let mut out = Vec::new();
+    // Two updates: agents may schedule from their second update on.
     sup.update(0, 0.0, states, specs, &[1.0; 5], &mut out);
+    sup.update(1, 0.0, states, specs, &[1.0; 5], &mut out);
     out
 }
 
@@ -80,9 +82,12 @@ proptest! {
                 }
             }
         }
-        // Only agents with a choice get it.
+        // Only agents with a choice get it, and one of them always does.
         for (d, s) in out.iter().zip(&specs) {
             prop_assert!(d.sch == 0 || s.candidates.len() > 1);
+        }
+        if specs.iter().any(|s| s.candidates.len() > 1) {
+            prop_assert!(out.iter().any(|d| d.sch == 1));
         }
     }
 
@@ -164,6 +169,20 @@ fn conflict_detection_is_symmetric_in_priority() {
     assert_eq!(c2.len(), 1);
     assert!((c1[0].from_s - c2[0].from_s).abs() < 1e-9);
     assert!((c1[0].to_s - c2[0].to_s).abs() < 1e-9);
+}
+
+/// A new agent keeps the resource chosen at release for its first update.
+#[test]
+fn no_scheduling_at_the_first_update() {
+    let p0 = Vec2::new(10.0, 10.0);
+    let states = vec![state(0, p0, 0)];
+    let specs = vec![spec(0, p0, 60.0, &[0, 1])];
+    let mut sup = Supervisor::new(PlanningParams::default(), &resources(), 1);
+    let mut out = Vec::new();
+    sup.update(0, 0.0, &states, &specs, &[1.0; 5], &mut out);
+    assert_eq!(out[0].sch, 0);
+    sup.update(1, 0.5, &states, &specs, &[1.0; 5], &mut out);
+    assert_eq!(out[0].sch, 1);
 }
 
 /// Deadlock rule (10): a lower-priority neighbour presumed at the same resource is
