@@ -68,7 +68,10 @@ pub struct Step2Result {
 pub fn mix_seed(parts: &[u64]) -> u64 {
     let mut h: u64 = 0x9E37_79B9_7F4A_7C15;
     for &p in parts {
-        h ^= p.wrapping_add(0x9E37_79B9_7F4A_7C15).wrapping_add(h << 6).wrapping_add(h >> 2);
+        h ^= p
+            .wrapping_add(0x9E37_79B9_7F4A_7C15)
+            .wrapping_add(h << 6)
+            .wrapping_add(h >> 2);
         let mut z = h;
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
@@ -115,7 +118,12 @@ impl AgentCore {
         solver: SolverConfig,
         run_seed: u64,
     ) -> Self {
-        let resource = spec.candidates.as_slice().first().copied().unwrap_or_default();
+        let resource = spec
+            .candidates
+            .as_slice()
+            .first()
+            .copied()
+            .unwrap_or_default();
         Self {
             id: spec.agent,
             spec,
@@ -195,8 +203,7 @@ impl AgentCore {
 
     fn layout(&self, tau_s: f64, goal: Vec2) -> Layout {
         Layout {
-            n: (self.params.n_control_points as usize)
-                .clamp(4, shared_types::MAX_CONTROL_POINTS),
+            n: (self.params.n_control_points as usize).clamp(4, shared_types::MAX_CONTROL_POINTS),
             t0: tau_s,
             p0: self.position,
             v0: self.velocity,
@@ -205,13 +212,7 @@ impl AgentCore {
     }
 
     fn rng(&self, cycle: u64, step: u64, k: u64) -> ChaCha8Rng {
-        ChaCha8Rng::seed_from_u64(mix_seed(&[
-            self.run_seed,
-            self.id.0 as u64,
-            cycle,
-            step,
-            k,
-        ]))
+        ChaCha8Rng::seed_from_u64(mix_seed(&[self.run_seed, self.id.0 as u64, cycle, step, k]))
     }
 
     /// Step 1: presumed trajectory and resource choice.
@@ -254,12 +255,11 @@ impl AgentCore {
                     self.near_obstacles.push(*o);
                 }
             }
-            let wp: f64 = d
-                .hp
-                .iter()
-                .filter(|h| h.resource == b)
-                .map(|h| h.opt_s)
-                .sum();
+            let wp: f64 =
+                d.hp.iter()
+                    .filter(|h| h.resource == b)
+                    .map(|h| h.opt_s)
+                    .sum();
             let w = waits_s.get(b.index()).copied().unwrap_or(0.0);
             let tail = w + wp + self.spec.opt_s[k];
             let conflicts = std::mem::take(&mut self.conflicts);
@@ -299,7 +299,10 @@ impl AgentCore {
                 objective: ct,
                 violation: plan.score.violation,
             };
-            if chosen.as_ref().is_none_or(|(s, _, _, _)| key.better_than(s)) {
+            if chosen
+                .as_ref()
+                .is_none_or(|(s, _, _, _)| key.better_than(s))
+            {
                 chosen = Some((key, ct, b, plan));
             }
         }
@@ -432,8 +435,17 @@ impl AgentCore {
             };
         };
         let b = self.resource;
-        let k = self.spec.candidates.iter().position(|&c| c == b).unwrap_or(0);
-        let wp: f64 = d.hp.iter().filter(|h| h.resource == b).map(|h| h.opt_s).sum();
+        let k = self
+            .spec
+            .candidates
+            .iter()
+            .position(|&c| c == b)
+            .unwrap_or(0);
+        let wp: f64 =
+            d.hp.iter()
+                .filter(|h| h.resource == b)
+                .map(|h| h.opt_s)
+                .sum();
         let w = waits_s.get(b.index()).copied().unwrap_or(0.0);
         let layout = self.layout(tau, self.input_of(b));
         let sampling = self.solver.sampling;

@@ -345,7 +345,13 @@ mod tests {
     use proptest::prelude::*;
 
     fn layout(p0: Vec2, v0: Vec2, goal: Vec2, n: usize) -> Layout {
-        Layout { n, t0: 2.0, p0, v0, goal }
+        Layout {
+            n,
+            t0: 2.0,
+            p0,
+            v0,
+            goal,
+        }
     }
 
     proptest! {

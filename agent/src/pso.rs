@@ -206,11 +206,20 @@ mod tests {
 
     #[test]
     fn feasibility_rules() {
-        let feas = Score { objective: 10.0, violation: 0.0 };
-        let infeas = Score { objective: 0.0, violation: 0.1 };
+        let feas = Score {
+            objective: 10.0,
+            violation: 0.0,
+        };
+        let infeas = Score {
+            objective: 0.0,
+            violation: 0.1,
+        };
         assert!(feas.better_than(&infeas));
         assert!(!infeas.better_than(&feas));
-        let nan = Score { objective: f64::NAN, violation: f64::NAN };
+        let nan = Score {
+            objective: f64::NAN,
+            violation: f64::NAN,
+        };
         assert!(!nan.better_than(&Score::WORST));
     }
 }

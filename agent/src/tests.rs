@@ -161,7 +161,10 @@ fn advance_tracks_and_arrives() {
     let mut a = core(&[0], 1);
     let d = directive(&[], false);
     a.step1(&d, &[0.0, 0.0], &mut Unlimited);
-    let f = a.step2(&d, &[0.0, 0.0], &[], &mut Unlimited).plan.trajectory;
+    let f = a
+        .step2(&d, &[0.0, 0.0], &[], &mut Unlimited)
+        .plan
+        .trajectory;
     assert!(a.advance(0.5).is_none());
     assert_eq!(a.position, f.position(0.5));
     let arr = a.advance(1000.0);

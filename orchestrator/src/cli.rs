@@ -157,11 +157,7 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             let seed = seed.unwrap_or(sc.seed);
             let n = sc.agent_count();
             let out = out.unwrap_or_else(|| {
-                PathBuf::from("results").join(format!(
-                    "{}-{}-n{n}-s{seed}",
-                    sc.name,
-                    engine.name()
-                ))
+                PathBuf::from("results").join(format!("{}-{}-n{n}-s{seed}", sc.name, engine.name()))
             });
             let stop = Arc::new(AtomicBool::new(false));
             for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
@@ -191,9 +187,9 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             let _ = if quiet {
                 writeln!(stdout, "{}", out.join("summary.json").display())
             } else {
-                write!(
+                writeln!(
                     stdout,
-                    "{}results: {}\n",
+                    "{}results: {}",
                     report::human(&summary),
                     out.display()
                 )

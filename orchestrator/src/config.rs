@@ -448,7 +448,10 @@ impl Check {
         if !(r[0].is_finite() && r[1].is_finite() && r[0] >= 0.0 && r[0] <= r[1]) {
             self.err(
                 path,
-                format!("must be [lo, hi] with 0 <= lo <= hi, got [{}, {}]", r[0], r[1]),
+                format!(
+                    "must be [lo, hi] with 0 <= lo <= hi, got [{}, {}]",
+                    r[0], r[1]
+                ),
             );
         }
         (r[0], r[1])
@@ -547,7 +550,10 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
         if r.name.trim().is_empty() {
             c.err(format!("{path}.name"), "must not be empty");
         } else if names.contains(&r.name) {
-            c.err(format!("{path}.name"), format!("duplicate resource name {:?}", r.name));
+            c.err(
+                format!("{path}.name"),
+                format!("duplicate resource name {:?}", r.name),
+            );
         }
         names.push(r.name.clone());
         let input = c.point(&format!("{path}.input"), r.input, lo, hi);
@@ -588,7 +594,7 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
             for (what, p) in [("input", r.input), ("output", r.output)] {
                 if p.dist(center) < o.radius_m + params.d_safe_m / 2.0 + params.xi_m {
                     c.err(
-                        format!("{path}"),
+                        path.clone(),
                         format!(
                             "covers resources[{ri}].{what} [{}, {}] (radius plus d_safe/2 + xi)",
                             p.x, p.y
@@ -610,14 +616,20 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
             AgentsSpec::Explicit(Vec::new())
         }
         (None, true) => {
-            c.err("agents", "no agents: give [[agents]] entries or a [random] section");
+            c.err(
+                "agents",
+                "no agents: give [[agents]] entries or a [random] section",
+            );
             AgentsSpec::Explicit(Vec::new())
         }
         (Some(r), true) => {
             if r.agents == 0 || r.agents as usize > MAX_AGENTS {
                 c.err(
                     "random.agents",
-                    format!("must be in 1..={MAX_AGENTS} (message capacity), got {}", r.agents),
+                    format!(
+                        "must be in 1..={MAX_AGENTS} (message capacity), got {}",
+                        r.agents
+                    ),
                 );
             }
             c.positive("random.release_gap_s", r.release_gap_s);
@@ -647,7 +659,13 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
             }
             let opt = c.range("random.opt_s", r.opt_s);
             if opt.0 <= 0.0 {
-                c.err("random.opt_s", format!("processing times must be positive, got [{}, {}]", r.opt_s[0], r.opt_s[1]));
+                c.err(
+                    "random.opt_s",
+                    format!(
+                        "processing times must be positive, got [{}, {}]",
+                        r.opt_s[0], r.opt_s[1]
+                    ),
+                );
             }
             AgentsSpec::Random(RandomRules {
                 agents: r.agents as usize,
@@ -662,7 +680,10 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
             if raw.agents.len() > MAX_AGENTS {
                 c.err(
                     "agents",
-                    format!("at most {MAX_AGENTS} agents (message capacity), got {}", raw.agents.len()),
+                    format!(
+                        "at most {MAX_AGENTS} agents (message capacity), got {}",
+                        raw.agents.len()
+                    ),
                 );
             }
             let mut list = Vec::new();
@@ -673,7 +694,10 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
                 if !(a.due_s.is_finite() && a.due_s > a.t_init_s) {
                     c.err(
                         format!("{path}.due_s"),
-                        format!("must be a number after t_init_s ({}), got {}", a.t_init_s, a.due_s),
+                        format!(
+                            "must be a number after t_init_s ({}), got {}",
+                            a.t_init_s, a.due_s
+                        ),
                     );
                 }
                 if a.candidates.is_empty() || a.candidates.len() > MAX_CANDIDATES {
@@ -751,7 +775,8 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
                 for j in i + 1..list.len() {
                     let (a, b) = (&list[i], &list[j]);
                     let gap = a.start.dist(b.start);
-                    let together = (a.t_init_s - b.t_init_s).abs() * params.v_max_mps < params.d_safe_m;
+                    let together =
+                        (a.t_init_s - b.t_init_s).abs() * params.v_max_mps < params.d_safe_m;
                     if together && gap < params.d_safe_m {
                         c.err(
                             format!("agents[{j}].start"),
@@ -770,10 +795,16 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
     // Solver.
     let s = &raw.solver;
     if s.kind != "pso" {
-        c.err("solver.kind", format!("unknown solver {:?} (known: pso)", s.kind));
+        c.err(
+            "solver.kind",
+            format!("unknown solver {:?} (known: pso)", s.kind),
+        );
     }
     if s.particles < 2 {
-        c.err("solver.particles", format!("must be at least 2, got {}", s.particles));
+        c.err(
+            "solver.particles",
+            format!("must be at least 2, got {}", s.particles),
+        );
     }
     if s.iterations == 0 {
         c.err("solver.iterations", "must be at least 1, got 0");
@@ -794,7 +825,10 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
         "fifo" => QueueMode::Fifo,
         "fixed" => QueueMode::Fixed,
         other => {
-            c.err("queue.mode", format!("unknown mode {other:?} (known: fifo, fixed)"));
+            c.err(
+                "queue.mode",
+                format!("unknown mode {other:?} (known: fifo, fixed)"),
+            );
             QueueMode::Fifo
         }
     };
@@ -802,7 +836,9 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
     let prefix = raw.global.prefix.clone();
     if prefix.is_empty()
         || prefix.len() > 32
-        || !prefix.chars().all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '-')
+        || !prefix
+            .chars()
+            .all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '-')
     {
         c.err(
             "global.prefix",

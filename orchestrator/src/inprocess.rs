@@ -108,7 +108,11 @@ impl Engine for InProcess {
                 }
                 let t = Instant::now();
                 let r = a.step1(d, waits, budget(wall).as_mut());
-                Some((t.elapsed().as_micros() as u64, r.conflicts as u32, d.sch != 0))
+                Some((
+                    t.elapsed().as_micros() as u64,
+                    r.conflicts as u32,
+                    d.sch != 0,
+                ))
             })
             .collect();
         // Exchange: presumed trajectories by agent id.
@@ -128,17 +132,16 @@ impl Engine for InProcess {
                 let (step1_us, conflicts, sch) = (*s1)?;
                 let resource_before = states[a.id.index()].resource;
                 let d = &directives[a.id.index()];
-                let neighbours: Vec<(shared_types::AgentId, Trajectory)> = d
-                    .hp
-                    .iter()
-                    .filter_map(|h| {
-                        presumed
-                            .get(h.agent.index())
-                            .copied()
-                            .flatten()
-                            .map(|t| (h.agent, t))
-                    })
-                    .collect();
+                let neighbours: Vec<(shared_types::AgentId, Trajectory)> =
+                    d.hp.iter()
+                        .filter_map(|h| {
+                            presumed
+                                .get(h.agent.index())
+                                .copied()
+                                .flatten()
+                                .map(|t| (h.agent, t))
+                        })
+                        .collect();
                 let t = Instant::now();
                 let r = a.step2(d, waits, &neighbours, budget(wall).as_mut());
                 let step2_us = t.elapsed().as_micros() as u64;

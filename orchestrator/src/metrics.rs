@@ -29,7 +29,12 @@ pub struct Encounter {
 
 /// The closest approach of every pair of segments that could come within
 /// `reach_m` of each other, calling `f` for each.
-pub fn closest_approaches(segs: &[Segment], v_max: f64, reach_m: f64, mut f: impl FnMut(Encounter)) {
+pub fn closest_approaches(
+    segs: &[Segment],
+    v_max: f64,
+    reach_m: f64,
+    mut f: impl FnMut(Encounter),
+) {
     for i in 0..segs.len() {
         for j in i + 1..segs.len() {
             let (a, b) = (&segs[i], &segs[j]);
@@ -38,7 +43,10 @@ pub fn closest_approaches(segs: &[Segment], v_max: f64, reach_m: f64, mut f: imp
             if to < from {
                 continue;
             }
-            let d0 = a.trajectory.position(from).dist(b.trajectory.position(from));
+            let d0 = a
+                .trajectory
+                .position(from)
+                .dist(b.trajectory.position(from));
             if d0 - 2.0 * v_max * (to - from) > reach_m {
                 continue;
             }
@@ -138,11 +146,43 @@ mod tests {
     #[test]
     fn crossing_agents_are_seen_between_update_instants() {
         // Two agents cross at t = 0.25 s, between samples at 0 and 0.5 s.
-        let a = Trajectory::from_points(0.0, 1.0, &[Vec2::new(-1.0, 0.0), Vec2::new(-0.5, 0.0), Vec2::new(0.0, 0.0), Vec2::new(0.5, 0.0), Vec2::new(1.0, 0.0)]).unwrap();
-        let b = Trajectory::from_points(0.0, 1.0, &[Vec2::new(0.0, -1.0), Vec2::new(0.0, -0.5), Vec2::new(0.0, 0.0), Vec2::new(0.0, 0.5), Vec2::new(0.0, 1.0)]).unwrap();
+        let a = Trajectory::from_points(
+            0.0,
+            1.0,
+            &[
+                Vec2::new(-1.0, 0.0),
+                Vec2::new(-0.5, 0.0),
+                Vec2::new(0.0, 0.0),
+                Vec2::new(0.5, 0.0),
+                Vec2::new(1.0, 0.0),
+            ],
+        )
+        .unwrap();
+        let b = Trajectory::from_points(
+            0.0,
+            1.0,
+            &[
+                Vec2::new(0.0, -1.0),
+                Vec2::new(0.0, -0.5),
+                Vec2::new(0.0, 0.0),
+                Vec2::new(0.0, 0.5),
+                Vec2::new(0.0, 1.0),
+            ],
+        )
+        .unwrap();
         let segs = [
-            Segment { agent: 0, trajectory: a, from_s: 0.0, to_s: 1.0 },
-            Segment { agent: 1, trajectory: b, from_s: 0.0, to_s: 1.0 },
+            Segment {
+                agent: 0,
+                trajectory: a,
+                from_s: 0.0,
+                to_s: 1.0,
+            },
+            Segment {
+                agent: 1,
+                trajectory: b,
+                from_s: 0.0,
+                to_s: 1.0,
+            },
         ];
         let mut seen = Vec::new();
         closest_approaches(&segs, 1.5, 1.0, |e| seen.push(e));

@@ -259,7 +259,11 @@ pub fn human(s: &Summary) -> String {
         s.cycles
     );
     if s.fallbacks > 0 {
-        let _ = writeln!(o, "plans kept from the previous update (safety fallback): {}", s.fallbacks);
+        let _ = writeln!(
+            o,
+            "plans kept from the previous update (safety fallback): {}",
+            s.fallbacks
+        );
     }
     for f in &s.failed_agents {
         let _ = writeln!(o, "FAILED: agent A{} at update {}", f.agent, f.cycle);
@@ -325,11 +329,27 @@ pub fn write_all(dir: &Path, s: &Summary, rec: &RunRecord) -> anyhow::Result<()>
             for k in 0..steps {
                 let t = c.tau_s + k as f64 * dt;
                 let q = a.trajectory.position(t);
-                writeln!(f, "{:.2},{},{:.4},{:.4},{}", t, a.agent.0 + 1, q.x, q.y, a.resource.0 + 1)?;
+                writeln!(
+                    f,
+                    "{:.2},{},{:.4},{:.4},{}",
+                    t,
+                    a.agent.0 + 1,
+                    q.x,
+                    q.y,
+                    a.resource.0 + 1
+                )?;
             }
             if let Some(ta) = a.arrival_s {
                 let q = a.trajectory.end();
-                writeln!(f, "{:.2},{},{:.4},{:.4},{}", ta, a.agent.0 + 1, q.x, q.y, a.resource.0 + 1)?;
+                writeln!(
+                    f,
+                    "{:.2},{},{:.4},{:.4},{}",
+                    ta,
+                    a.agent.0 + 1,
+                    q.x,
+                    q.y,
+                    a.resource.0 + 1
+                )?;
             }
         }
     }

@@ -137,17 +137,20 @@ pub fn play(
         for (i, s) in fleet.specs.iter().enumerate() {
             if rec.release_s[i].is_none() && !finished[i] && s.t_init_s <= tau + 1e-9 {
                 let still = StraightLine::fastest(s.start, s.start, tau, p.v_max_mps);
-                let clear = on_floor.iter().zip(&following).all(|(q, tr)| match (q, tr) {
-                    (Some(q), _) if q.dist(s.start) < p.d_safe_m + p.xi_m => false,
-                    (Some(_), Some(tr)) => {
-                        min_distance(tr, &still, tau, tau + RELEASE_LOOKAHEAD_S, 0.05).1
-                            >= p.d_safe_m + p.xi_m + p.v_max_mps * 0.05
-                    }
-                    _ => true,
-                });
+                let clear = on_floor
+                    .iter()
+                    .zip(&following)
+                    .all(|(q, tr)| match (q, tr) {
+                        (Some(q), _) if q.dist(s.start) < p.d_safe_m + p.xi_m => false,
+                        (Some(_), Some(tr)) => {
+                            min_distance(tr, &still, tau, tau + RELEASE_LOOKAHEAD_S, 0.05).1
+                                >= p.d_safe_m + p.xi_m + p.v_max_mps * 0.05
+                        }
+                        _ => true,
+                    });
                 if clear {
                     release.push(AgentId(i as u16));
-                        rec.release_s[i] = Some(tau);
+                    rec.release_s[i] = Some(tau);
                     on_floor[i] = Some(s.start);
                     let ideal = s
                         .candidates
@@ -225,18 +228,26 @@ pub fn play(
                 following[i] = Some(r.trajectory);
             }
         }
-        closest_approaches(&segments, p.v_max_mps, p.r_com_m.max(2.0 * p.d_safe_m), |e| {
-            if rec.min_separation.is_none_or(|m| e.distance_m < m.distance_m) {
-                rec.min_separation = Some(e);
-            }
-            if e.distance_m < p.d_safe_m {
-                match rec.collisions.iter_mut().find(|c| c.a == e.a && c.b == e.b) {
-                    Some(c) if c.distance_m <= e.distance_m => {}
-                    Some(c) => *c = e,
-                    None => rec.collisions.push(e),
+        closest_approaches(
+            &segments,
+            p.v_max_mps,
+            p.r_com_m.max(2.0 * p.d_safe_m),
+            |e| {
+                if rec
+                    .min_separation
+                    .is_none_or(|m| e.distance_m < m.distance_m)
+                {
+                    rec.min_separation = Some(e);
                 }
-            }
-        });
+                if e.distance_m < p.d_safe_m {
+                    match rec.collisions.iter_mut().find(|c| c.a == e.a && c.b == e.b) {
+                        Some(c) if c.distance_m <= e.distance_m => {}
+                        Some(c) => *c = e,
+                        None => rec.collisions.push(e),
+                    }
+                }
+            },
+        );
         for (i, f) in finished.iter().enumerate() {
             if *f {
                 on_floor[i] = None;

@@ -75,8 +75,16 @@ pub fn close_intervals(
             continue;
         }
         let mid = 0.5 * (lo + hi);
-        let va = if mid < a.t_end() && mid > a.t0_s { a.velocity() } else { Vec2::ZERO };
-        let vb = if mid < b.t_end() && mid > b.t0_s { b.velocity() } else { Vec2::ZERO };
+        let va = if mid < a.t_end() && mid > a.t0_s {
+            a.velocity()
+        } else {
+            Vec2::ZERO
+        };
+        let vb = if mid < b.t_end() && mid > b.t0_s {
+            b.velocity()
+        } else {
+            Vec2::ZERO
+        };
         let r0 = a.position(lo) - b.position(lo);
         let w = va - vb;
         // |r0 + w (t - lo)|^2 < d^2  <=>  A x^2 + B x + C < 0 with x = t - lo.
@@ -189,7 +197,14 @@ mod tests {
     use proptest::prelude::*;
 
     fn line_strategy() -> impl Strategy<Value = StraightLine> {
-        (-10.0f64..10.0, -10.0f64..10.0, -10.0f64..10.0, -10.0f64..10.0, 0.0f64..2.0, 0.0f64..10.0)
+        (
+            -10.0f64..10.0,
+            -10.0f64..10.0,
+            -10.0f64..10.0,
+            -10.0f64..10.0,
+            0.0f64..2.0,
+            0.0f64..10.0,
+        )
             .prop_map(|(ax, ay, bx, by, t0, dur)| StraightLine {
                 from: Vec2::new(ax, ay),
                 to: Vec2::new(bx, by),

@@ -313,7 +313,9 @@ mod tests {
 
     #[test]
     fn straight_collinear_points_stay_on_the_line() {
-        let pts: Vec<Vec2> = (0..8).map(|i| Vec2::new(i as f64, 2.0 * i as f64)).collect();
+        let pts: Vec<Vec2> = (0..8)
+            .map(|i| Vec2::new(i as f64, 2.0 * i as f64))
+            .collect();
         for k in 0..=100 {
             let p = eval_position(&pts, k as f64 / 100.0);
             assert!((p.y - 2.0 * p.x).abs() < 1e-9);

@@ -69,10 +69,16 @@ pub fn priority_order_with_hysteresis(
         }
     }
     // Previous order first (still active ones), then newcomers by IP.
-    let mut seq: Vec<usize> = previous.iter().copied().filter(|&i| i < n && active[i]).collect();
+    let mut seq: Vec<usize> = previous
+        .iter()
+        .copied()
+        .filter(|&i| i < n && active[i])
+        .collect();
     let newcomers = priority_order(
         ips,
-        &(0..n).map(|i| active[i] && was[i] == usize::MAX).collect::<Vec<_>>(),
+        &(0..n)
+            .map(|i| active[i] && was[i] == usize::MAX)
+            .collect::<Vec<_>>(),
     );
     seq.extend(newcomers);
     let beats = |x: usize, y: usize| {
@@ -176,10 +182,16 @@ mod tests {
         let ips = [0.50, 0.52];
         let active = [true, true];
         // 0 was ahead: 1 does not overtake by 0.02 < 0.05.
-        assert_eq!(priority_order_with_hysteresis(&ips, &active, &[0, 1], 0.05), vec![0, 1]);
+        assert_eq!(
+            priority_order_with_hysteresis(&ips, &active, &[0, 1], 0.05),
+            vec![0, 1]
+        );
         // By 0.1 it does.
         let ips = [0.50, 0.60];
-        assert_eq!(priority_order_with_hysteresis(&ips, &active, &[0, 1], 0.05), vec![1, 0]);
+        assert_eq!(
+            priority_order_with_hysteresis(&ips, &active, &[0, 1], 0.05),
+            vec![1, 0]
+        );
     }
 
     #[test]

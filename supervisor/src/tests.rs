@@ -5,15 +5,21 @@ use proptest::prelude::*;
 use shared_types::{FixedVec, Vec2};
 
 fn resources() -> Vec<ResourceSite> {
-    [(13.0, 30.0), (3.0, 16.0), (27.0, 16.0), (3.0, 3.0), (27.0, 4.0)]
-        .iter()
-        .enumerate()
-        .map(|(k, &(x, y))| ResourceSite {
-            id: ResourceId(k as u8),
-            input: Vec2::new(x, y),
-            output: Vec2::new(x, y + 3.0),
-        })
-        .collect()
+    [
+        (13.0, 30.0),
+        (3.0, 16.0),
+        (27.0, 16.0),
+        (3.0, 3.0),
+        (27.0, 4.0),
+    ]
+    .iter()
+    .enumerate()
+    .map(|(k, &(x, y))| ResourceSite {
+        id: ResourceId(k as u8),
+        input: Vec2::new(x, y),
+        output: Vec2::new(x, y + 3.0),
+    })
+    .collect()
 }
 
 fn spec(i: usize, start: Vec2, due: f64, cands: &[u8]) -> JobSpec {

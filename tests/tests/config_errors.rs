@@ -35,17 +35,29 @@ fn base() -> String {
 #[test]
 fn config_errors_name_the_field() {
     // Wrong type.
-    check(&base().replace("t_c_s = 0.5", "t_c_s = \"fast\""), &["planning.t_c_s"]);
+    check(
+        &base().replace("t_c_s = 0.5", "t_c_s = \"fast\""),
+        &["planning.t_c_s"],
+    );
     // Unknown key.
-    check(&base().replace("t_c_s = 0.5", "t_c_s = 0.5\nspeed = 3"), &["planning", "speed"]);
+    check(
+        &base().replace("t_c_s = 0.5", "t_c_s = 0.5\nspeed = 3"),
+        &["planning", "speed"],
+    );
     // Missing field.
-    check(&base().replace("v_max_mps = 1.5\n", ""), &["planning", "v_max_mps"]);
+    check(
+        &base().replace("v_max_mps = 1.5\n", ""),
+        &["planning", "v_max_mps"],
+    );
     // Semantic errors, all reported at once.
     check(
         &base()
             .replace("t_p_s = 0.6", "t_p_s = 0.4")
             .replace("d_safe_m = 0.3", "d_safe_m = -1.0")
-            .replace("candidates = [\"R2\", \"R3\"]", "candidates = [\"R2\", \"R9\"]"),
+            .replace(
+                "candidates = [\"R2\", \"R3\"]",
+                "candidates = [\"R2\", \"R9\"]",
+            ),
         &[
             "planning.t_p_s",
             "0.4",
@@ -56,7 +68,10 @@ fn config_errors_name_the_field() {
         ],
     );
     // Resource outside the floor.
-    check(&base().replace("input = [8.0, 0.25]", "input = [80.0, 0.25]"), &["resources[2].input", "80"]);
+    check(
+        &base().replace("input = [8.0, 0.25]", "input = [80.0, 0.25]"),
+        &["resources[2].input", "80"],
+    );
     // Not a file at all.
     let o = run_with_watchdog(
         orchestrator(&["check", "/nonexistent/agv.toml"]),
@@ -68,7 +83,11 @@ fn config_errors_name_the_field() {
 
 #[test]
 fn every_shipped_config_is_valid() {
-    for entry in std::fs::read_dir(tests::root().join("configs")).into_iter().flatten().flatten() {
+    for entry in std::fs::read_dir(tests::root().join("configs"))
+        .into_iter()
+        .flatten()
+        .flatten()
+    {
         let p = entry.path();
         if p.extension().is_some_and(|e| e == "toml") {
             let o = run_with_watchdog(

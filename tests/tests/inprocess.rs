@@ -34,20 +34,31 @@ fn navigation_4_tells_the_papers_story() {
     let (a, b) = ((6.0f64, 11.0f64), (5.0f64, 0.0f64));
     let (dx, dy) = (b.0 - a.0, b.1 - a.1);
     let len = dx.hypot(dy);
-    let pts: Vec<_> = trajectories(&out).into_iter().filter(|r| r.1 == 3).collect();
+    let pts: Vec<_> = trajectories(&out)
+        .into_iter()
+        .filter(|r| r.1 == 3)
+        .collect();
     assert!(pts.len() > 20);
     for (t, _, x, y) in pts {
         let off = ((x - a.0) * dy - (y - a.1) * dx).abs() / len;
-        assert!(off < 0.02, "agent 3 leaves the straight line by {off} m at t = {t}");
+        assert!(
+            off < 0.02,
+            "agent 3 leaves the straight line by {off} m at t = {t}"
+        );
     }
 
     // Agent 4: first R2, ends at R3, switched after it started moving.
     let a4 = &s["per_agent"][3];
     assert_eq!(a4["first_resource"], "R2");
     assert_eq!(a4["final_resource"], "R3");
-    let changes = a4["resource_changes"].as_array().cloned().unwrap_or_default();
+    let changes = a4["resource_changes"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
     assert!(
-        changes.iter().any(|c| c["from"] == 1 && c["to"] == 2 && c["cycle"].as_u64().unwrap_or(0) >= 1),
+        changes
+            .iter()
+            .any(|c| c["from"] == 1 && c["to"] == 2 && c["cycle"].as_u64().unwrap_or(0) >= 1),
         "agent 4 changes: {changes:?}"
     );
 }
@@ -74,10 +85,17 @@ fn a_seed_fixes_the_run() {
             ]),
             LIMIT,
         );
-        assert!(matches!(o.status.code(), Some(0) | Some(3)), "stderr: {}", stderr(&o));
+        assert!(
+            matches!(o.status.code(), Some(0) | Some(3)),
+            "stderr: {}",
+            stderr(&o)
+        );
         let s = summary(&out);
         assert_eq!(s["completed"], 8);
-        s["trajectory_digest"].as_str().unwrap_or_default().to_string()
+        s["trajectory_digest"]
+            .as_str()
+            .unwrap_or_default()
+            .to_string()
     };
     let a = digest("11", "a");
     let b = digest("11", "b");
@@ -103,15 +121,33 @@ fn embedded_default_runs() {
         ]),
         LIMIT,
     );
-    assert!(matches!(o.status.code(), Some(0) | Some(3)), "stderr: {}", stderr(&o));
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(3)),
+        "stderr: {}",
+        stderr(&o)
+    );
     let s = summary(&out);
     assert_eq!(s["scenario"], "performance");
     assert_eq!(s["agents"], 3);
     for key in [
-        "engine", "seed", "cycles", "t_c_ms", "completed", "late", "p_percent_mean",
-        "p_percent_per_agent", "collisions", "min_separation_m", "d_safe_m",
-        "max_conflicts_step1", "max_neighbours_step2", "step1_ms", "step2_ms",
-        "supervisor_ms", "trajectory_digest", "chosen_resource_per_agent",
+        "engine",
+        "seed",
+        "cycles",
+        "t_c_ms",
+        "completed",
+        "late",
+        "p_percent_mean",
+        "p_percent_per_agent",
+        "collisions",
+        "min_separation_m",
+        "d_safe_m",
+        "max_conflicts_step1",
+        "max_neighbours_step2",
+        "step1_ms",
+        "step2_ms",
+        "supervisor_ms",
+        "trajectory_digest",
+        "chosen_resource_per_agent",
     ] {
         assert!(s.get(key).is_some(), "summary.json lacks {key}");
     }
