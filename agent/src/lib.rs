@@ -81,6 +81,7 @@ pub fn mix_seed(parts: &[u64]) -> u64 {
 }
 
 /// One agent: its spec, its state, its last plans and reusable solver buffers.
+#[derive(Debug, Clone)]
 pub struct AgentCore {
     pub id: AgentId,
     pub spec: JobSpec,
@@ -275,6 +276,7 @@ impl AgentCore {
                 intentions: &intentions,
                 tail_s: tail,
                 due_s: self.spec.due_s,
+                arrive_after_s: problem::arrival_bound(goal, &intentions, p.deadlock_gap_s()),
             };
             let mut rng = self.rng(d.cycle, 1, b.0 as u64);
             let plan = if conflicts.is_empty() && obstacles.is_empty() && intentions.is_empty() {
@@ -350,7 +352,7 @@ impl AgentCore {
             .map(|c| c.degree as f64 * p.d_safe_m)
             .chain(problem.obstacles.iter().map(|o| o.radius_m + p.d_safe_m))
             .fold(p.d_safe_m, f64::max);
-        let (lo, hi) = bounds(&layout, &p, t_ref);
+        let (lo, hi) = bounds(&layout, &p, t_ref, problem.arrive_after_s);
         let dir = (layout.goal - layout.p0).normalized().perp();
         let greville = greville(layout.n);
         let seed_x = self.seed_x.clone();
@@ -457,6 +459,7 @@ impl AgentCore {
             neighbours,
             tail_s: w + wp + self.spec.opt_s[k],
             due_s: self.spec.due_s,
+            arrive_after_s: problem::arrival_bound(layout.goal, neighbours, p.deadlock_gap_s()),
         };
         let plan = if neighbours.is_empty() {
             Plan {
@@ -510,7 +513,7 @@ impl AgentCore {
             layout.straight(p.v_max_mps, &mut self.seed_x);
         }
         let t_ref = self.seed_x[dim - 1];
-        let (lo, hi) = bounds(&layout, &p, t_ref);
+        let (lo, hi) = bounds(&layout, &p, t_ref, problem.arrive_after_s);
         let seed_x = self.seed_x.clone();
         let xi = p.xi_m;
         let init = |k: usize, rng: &mut ChaCha8Rng, x: &mut [f64]| {
@@ -577,7 +580,12 @@ impl AgentCore {
 
 /// Search box: control points on the floor; duration from a little under the
 /// reference to three times it.
-fn bounds(layout: &Layout, p: &PlanningParams, t_ref: f64) -> (Vec<f64>, Vec<f64>) {
+fn bounds(
+    layout: &Layout,
+    p: &PlanningParams,
+    t_ref: f64,
+    arrive_after_s: f64,
+) -> (Vec<f64>, Vec<f64>) {
     let dim = layout.dim();
     let mut lo = vec![0.0; dim];
     let mut hi = vec![0.0; dim];
@@ -587,8 +595,9 @@ fn bounds(layout: &Layout, p: &PlanningParams, t_ref: f64) -> (Vec<f64>, Vec<f64
         lo[2 * j + 1] = p.floor_min.y;
         hi[2 * j + 1] = p.floor_max.y;
     }
-    lo[dim - 1] = (0.7 * t_ref).max(1e-3);
-    hi[dim - 1] = 3.0 * t_ref + 10.0;
+    let t_min = arrive_after_s - layout.t0;
+    lo[dim - 1] = (0.7 * t_ref).max(1e-3).max(t_min);
+    hi[dim - 1] = (3.0 * t_ref + 10.0).max(lo[dim - 1] + 10.0);
     (lo, hi)
 }
 

@@ -186,6 +186,24 @@ pub struct Opt1<'a> {
     /// Completion offset: `ct = t0 + T + tail_s` (waits plus processing).
     pub tail_s: f64,
     pub due_s: f64,
+    /// Earliest allowed arrival (absolute time): after every higher-priority
+    /// neighbour presumed at the same resource, by `delta` ((10) on plans).
+    pub arrive_after_s: f64,
+}
+
+/// Violation of the arrival order: arriving before `after`.
+fn early(t_end: f64, after: f64) -> f64 {
+    (after - t_end).max(0.0)
+}
+
+/// The earliest arrival at `goal` that respects the arrival order (10) behind the
+/// given higher-priority trajectories that end there too.
+pub fn arrival_bound(goal: Vec2, others: &[Trajectory], gap_s: f64) -> f64 {
+    others
+        .iter()
+        .filter(|t| t.end().dist(goal) < 1e-6)
+        .map(|t| t.t_end() + gap_s)
+        .fold(f64::NEG_INFINITY, f64::max)
 }
 
 impl Opt1<'_> {
@@ -197,7 +215,7 @@ impl Opt1<'_> {
         let m = s.path_samples;
         let h = dur / m as f64;
         let mut obj = 0.0;
-        let mut viol = floor_violation(tr, p);
+        let mut viol = floor_violation(tr, p) + early(t0 + dur, self.arrive_after_s);
         let clear = p.d_safe_m / 2.0 + p.xi_m + p.v_max_mps * h / 2.0;
         for k in 0..m {
             let t = t0 + (k as f64 + 0.5) * h;
@@ -261,6 +279,8 @@ pub struct Opt2<'a> {
     pub neighbours: &'a [Trajectory],
     pub tail_s: f64,
     pub due_s: f64,
+    /// Earliest allowed arrival, as in [`Opt1::arrive_after_s`].
+    pub arrive_after_s: f64,
 }
 
 impl Opt2<'_> {
@@ -274,7 +294,7 @@ impl Opt2<'_> {
         let s = self.sampling;
         let t0 = self.layout.t0;
         let dur = tr.duration_s;
-        let mut viol = floor_violation(tr, p);
+        let mut viol = floor_violation(tr, p) + early(t0 + dur, self.arrive_after_s);
         let mut obj = dur;
         // Guaranteed window: hard.
         let w_end = (t0 + p.t_p_s).min(t0 + dur);
@@ -322,6 +342,9 @@ impl Opt2<'_> {
     pub fn dense_violation(&self, tr: &Trajectory, dt: f64) -> f64 {
         let p = self.params;
         let t0 = self.layout.t0;
+        if tr.t_end() < self.arrive_after_s - 1e-9 {
+            return YIELD_WEIGHT * p.d_safe_m;
+        }
         let w_end = (t0 + p.t_p_s).min(tr.t_end());
         let steps = ((w_end - t0) / dt).ceil().max(1.0) as usize;
         let mut viol = 0.0f64;

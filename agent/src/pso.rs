@@ -69,7 +69,7 @@ pub struct SolveStats {
     pub cut_short: bool,
 }
 
-#[derive(Default)]
+#[derive(Debug, Clone, Default)]
 pub struct Pso {
     pos: Vec<f64>,
     vel: Vec<f64>,

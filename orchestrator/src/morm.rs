@@ -32,15 +32,24 @@ impl Morm {
         }));
     }
 
+    /// The completion time an arrival at `b` at `t_a` would get now (no state
+    /// change): the ideal completion `ct_bar` of (25) uses it.
+    pub fn completion_if_arriving(&self, b: usize, t_a: f64, opt_s: f64) -> f64 {
+        match self.mode {
+            QueueMode::Fifo => t_a.max(self.free_at_s[b]) + opt_s,
+            QueueMode::Fixed => t_a + self.free_at_s[b] + opt_s,
+        }
+    }
+
     /// An agent reached resource `b` at `t_a`; returns its completion time.
     pub fn arrive(&mut self, b: usize, t_a: f64, opt_s: f64) -> f64 {
         match self.mode {
             QueueMode::Fifo => {
-                let ct = t_a.max(self.free_at_s[b]) + opt_s;
+                let ct = self.completion_if_arriving(b, t_a, opt_s);
                 self.free_at_s[b] = ct;
                 ct
             }
-            QueueMode::Fixed => t_a + self.free_at_s[b] + opt_s,
+            QueueMode::Fixed => self.completion_if_arriving(b, t_a, opt_s),
         }
     }
 }

@@ -152,17 +152,19 @@ pub fn play(
                     release.push(AgentId(i as u16));
                     rec.release_s[i] = Some(tau);
                     on_floor[i] = Some(s.start);
+                    // Ideal completion (25): a straight drive at v_max from T_init
+                    // into the queue as it stands at release.
                     let ideal = s
                         .candidates
                         .iter()
                         .enumerate()
                         .map(|(k, &b)| {
-                            s.start.dist(sc.resources[b.index()].input) / p.v_max_mps
-                                + waits[b.index()]
-                                + s.opt_s[k]
+                            let t_a = s.t_init_s
+                                + s.start.dist(sc.resources[b.index()].input) / p.v_max_mps;
+                            morm.completion_if_arriving(b.index(), t_a, s.opt_s[k])
                         })
                         .fold(f64::INFINITY, f64::min);
-                    rec.ideal_completion_s[i] = Some(s.t_init_s + ideal);
+                    rec.ideal_completion_s[i] = Some(ideal);
                 }
             }
         }

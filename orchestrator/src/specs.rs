@@ -9,6 +9,7 @@ use rand_chacha::ChaCha8Rng;
 use shared_types::{AgentId, FixedVec, JobSpec, ResourceId, MAX_CANDIDATES};
 
 use crate::config::{AgentsSpec, Scenario};
+use crate::morm::Morm;
 
 /// The specs of every agent, and the initial waiting time of every resource.
 #[derive(Debug, Clone, PartialEq)]
@@ -48,6 +49,7 @@ pub fn fleet(sc: &Scenario, seed: u64) -> Fleet {
                 .map(|_| uniform(&mut rng, r.initial_wait_s))
                 .collect();
             let v = sc.params.v_max_mps;
+            let morm = Morm::new(sc.queue, &initial_wait_s);
             let mut released_at = vec![0usize; nres];
             let specs = (0..r.agents)
                 .map(|i| {
@@ -61,17 +63,15 @@ pub fn fleet(sc: &Scenario, seed: u64) -> Fleet {
                     let mut chosen: Vec<usize> = others[..count].to_vec();
                     chosen.sort_unstable();
                     let opt = uniform(&mut rng, r.opt_s);
-                    // Ideal completion with the initial waits (what M.O.R.M. knows
+                    // Ideal completion with the initial queues (what M.O.R.M. knows
                     // when it writes the spec), plus a random slack.
-                    let ct_bar = t_init
-                        + chosen
-                            .iter()
-                            .map(|&b| {
-                                start.dist(sc.resources[b].input) / v
-                                    + (initial_wait_s[b] - t_init).max(0.0)
-                                    + opt
-                            })
-                            .fold(f64::INFINITY, f64::min);
+                    let ct_bar = chosen
+                        .iter()
+                        .map(|&b| {
+                            let t_a = t_init + start.dist(sc.resources[b].input) / v;
+                            morm.completion_if_arriving(b, t_a, opt)
+                        })
+                        .fold(f64::INFINITY, f64::min);
                     let due = ct_bar + uniform(&mut rng, r.due_slack_s);
                     let mut s = JobSpec {
                         agent: AgentId(i as u16),

@@ -15,7 +15,7 @@ use shared_types::{
     ResourceSite, StraightLine,
 };
 
-use priority::{are_neighbours, individual_performance, input_of, priority_order_with_hysteresis};
+use priority::{are_neighbours, individual_performance, input_of, priority_order_locked};
 
 /// Per-update statistics (for reports).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -110,8 +110,12 @@ impl Supervisor {
                 )
             })
             .collect();
+        // Neighbours heading to the same resource keep their arrival order.
         let order =
-            priority_order_with_hysteresis(&ips, &active, &self.order, p.priority_hysteresis);
+            priority_order_locked(&ips, &active, &self.order, p.priority_hysteresis, |a, b| {
+                states[a].resource == states[b].resource
+                    && are_neighbours(&states[a], &states[b], &p)
+            });
         self.order.clone_from(&order);
         let mut rank = vec![u16::MAX; n];
         for (k, &i) in order.iter().enumerate() {

@@ -61,6 +61,19 @@ pub fn priority_order_with_hysteresis(
     previous: &[usize],
     hysteresis: f64,
 ) -> Vec<usize> {
+    priority_order_locked(ips, active, previous, hysteresis, |_, _| false)
+}
+
+/// As [`priority_order_with_hysteresis`], and an agent never overtakes one it is
+/// `locked` behind (e.g. a neighbour heading to the same resource: the arrival
+/// order, once set, is kept).
+pub fn priority_order_locked(
+    ips: &[f64],
+    active: &[bool],
+    previous: &[usize],
+    hysteresis: f64,
+    locked: impl Fn(usize, usize) -> bool,
+) -> Vec<usize> {
     let n = ips.len();
     let mut was = vec![usize::MAX; n];
     for (k, &i) in previous.iter().enumerate() {
@@ -84,9 +97,9 @@ pub fn priority_order_with_hysteresis(
     let beats = |x: usize, y: usize| {
         if was[x] != usize::MAX && was[y] != usize::MAX {
             if was[x] < was[y] {
-                ips[x] >= ips[y] - hysteresis
+                ips[x] >= ips[y] - hysteresis || locked(x, y)
             } else {
-                ips[x] > ips[y] + hysteresis
+                ips[x] > ips[y] + hysteresis && !locked(x, y)
             }
         } else {
             outranks(ips[x], x as u16, ips[y], y as u16)
@@ -192,6 +205,17 @@ mod tests {
             priority_order_with_hysteresis(&ips, &active, &[0, 1], 0.05),
             vec![1, 0]
         );
+    }
+
+    #[test]
+    fn locked_agents_keep_their_order() {
+        let ips = [0.2, 0.3, 0.9];
+        let active = [true; 3];
+        // 1 would overtake 0 (by more than 0.05) but is locked behind it; 2 is free.
+        let order = priority_order_locked(&ips, &active, &[0, 1, 2], 0.05, |a, b| {
+            (a == 1 && b == 0) || (a == 0 && b == 1)
+        });
+        assert_eq!(order, vec![2, 0, 1]);
     }
 
     #[test]
