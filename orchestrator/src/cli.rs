@@ -16,6 +16,7 @@ use crate::inprocess::InProcess;
 use crate::report;
 use crate::run::{self, Ending, Progress};
 use crate::specs;
+use crate::{plot, sweep};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -75,12 +76,64 @@ pub enum Command {
         /// Output directory; default results/<scenario>-<engine>-n<agents>-s<seed>.
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Switch off the supervisor's global conflict detection (section V.C).
+        #[arg(long)]
+        no_anticipation: bool,
         /// Print only the summary file's path.
         #[arg(long)]
         quiet: bool,
     },
+    /// Run every (agent count, seed) combination and tabulate like Table III.
+    Sweep {
+        /// Scenario file (TOML). Without it, the embedded configs/performance.toml.
+        config: Option<PathBuf>,
+        /// Agent counts, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "5,10,15,20,25")]
+        agents: Vec<usize>,
+        /// Number of seeds per agent count (seeds 1..=N).
+        #[arg(long, default_value_t = 10)]
+        seeds: u64,
+        #[arg(long, value_enum, default_value = "inprocess")]
+        engine: EngineKind,
+        #[arg(long, value_enum, default_value = "lockstep")]
+        clock: ClockKind,
+        /// Also run every combination without the supervisor's anticipation, on the
+        /// same specs (the comparison of section V.C).
+        #[arg(long)]
+        compare_anticipation: bool,
+        /// Output directory; default results/sweep-<scenario>-<engine>.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Validate a scenario file and print what it describes.
     Check { config: PathBuf },
+}
+
+/// Builds the engine that runs one fleet.
+pub fn make_engine(
+    kind: EngineKind,
+    _clock: ClockKind,
+    sc: &Scenario,
+    fleet: &specs::Fleet,
+    seed: u64,
+) -> anyhow::Result<Box<dyn Engine>> {
+    Ok(match kind {
+        EngineKind::Inprocess => Box::new(InProcess::new(sc, fleet, seed)),
+    })
+}
+
+fn bad_input(e: impl std::fmt::Display) -> anyhow::Result<ExitCode> {
+    eprint!("{e}");
+    Ok(ExitCode::from(exit::BAD_INPUT))
+}
+
+fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop))
+            .context("installing the signal handler")?;
+    }
+    Ok(stop)
 }
 
 /// Loads the scenario (or the embedded default) and applies `--agents`.
@@ -133,10 +186,7 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
                 }
                 Ok(ExitCode::from(exit::OK))
             }
-            Err(e) => {
-                eprint!("{e}");
-                Ok(ExitCode::from(exit::BAD_INPUT))
-            }
+            Err(e) => bad_input(e),
         },
         Command::Run {
             config,
@@ -145,29 +195,24 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             engine,
             clock,
             out,
+            no_anticipation,
             quiet,
         } => {
-            let sc = match scenario(config.as_deref(), agents) {
+            let mut sc = match scenario(config.as_deref(), agents) {
                 Ok(sc) => sc,
-                Err(e) => {
-                    eprint!("{e}");
-                    return Ok(ExitCode::from(exit::BAD_INPUT));
-                }
+                Err(e) => return bad_input(e),
             };
+            if no_anticipation {
+                sc.params.anticipation = 0;
+            }
             let seed = seed.unwrap_or(sc.seed);
             let n = sc.agent_count();
             let out = out.unwrap_or_else(|| {
                 PathBuf::from("results").join(format!("{}-{}-n{n}-s{seed}", sc.name, engine.name()))
             });
-            let stop = Arc::new(AtomicBool::new(false));
-            for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-                signal_hook::flag::register(sig, Arc::clone(&stop))
-                    .context("installing the signal handler")?;
-            }
+            let stop = stop_flag()?;
             let fleet = specs::fleet(&sc, seed);
-            let mut eng: Box<dyn Engine> = match engine {
-                EngineKind::Inprocess => Box::new(InProcess::new(&sc, &fleet, seed)),
-            };
+            let mut eng = make_engine(engine, clock, &sc, &fleet, seed)?;
             let mut bar = Bar((!quiet && std::io::stderr().is_terminal()).then(|| {
                 let b = indicatif::ProgressBar::new(n as u64);
                 b.set_style(
@@ -182,6 +227,8 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             drop(bar);
             let summary = report::summarize(&sc, &rec, eng.name(), clock.name(), seed, 0);
             report::write_all(&out, &summary, &rec)?;
+            plot::trajectories(&out.join("trajectories.svg"), &sc, &rec, seed)?;
+            plot::step_times(&out.join("step_times.svg"), &sc, &rec)?;
             // A closed stdout (`| head`) must not turn a finished run into a panic.
             let mut stdout = std::io::stdout().lock();
             let _ = if quiet {
@@ -204,6 +251,85 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
                 exit::OK
             };
             Ok(ExitCode::from(code))
+        }
+        Command::Sweep {
+            config,
+            agents,
+            seeds,
+            engine,
+            clock,
+            compare_anticipation,
+            out,
+        } => {
+            let sc = match scenario(config.as_deref(), None) {
+                Ok(sc) => sc,
+                Err(e) => return bad_input(e),
+            };
+            if agents.is_empty() || seeds == 0 {
+                return bad_input("--agents and --seeds must not be empty\n");
+            }
+            for &n in &agents {
+                if let Err(e) = sc.clone().with_agents(n) {
+                    return bad_input(e);
+                }
+            }
+            let seeds: Vec<u64> = (1..=seeds).collect();
+            let out = out.unwrap_or_else(|| {
+                PathBuf::from("results").join(format!("sweep-{}-{}", sc.name, engine.name()))
+            });
+            let stop = stop_flag()?;
+            let total = agents.len() * seeds.len() * if compare_anticipation { 2 } else { 1 };
+            let bar = (std::io::stderr().is_terminal()).then(|| {
+                let b = indicatif::ProgressBar::new(total as u64);
+                b.set_style(
+                    indicatif::ProgressStyle::with_template(
+                        "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} runs",
+                    )
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+                );
+                b
+            });
+            let factory = |sc: &Scenario, fleet: &specs::Fleet, seed: u64| {
+                make_engine(engine, clock, sc, fleet, seed)
+            };
+            let result = sweep::sweep(
+                &sc,
+                &agents,
+                &seeds,
+                compare_anticipation,
+                engine == EngineKind::Inprocess,
+                engine.name(),
+                clock.name(),
+                &factory,
+                &stop,
+                &|done, _| {
+                    if let Some(b) = &bar {
+                        b.set_position(done as u64);
+                    }
+                },
+            )?;
+            if let Some(b) = &bar {
+                b.finish_and_clear();
+            }
+            sweep::write(&out, &result)?;
+            let mut stdout = std::io::stdout().lock();
+            let _ = writeln!(
+                stdout,
+                "{}results: {}",
+                sweep::table(&result),
+                out.display()
+            );
+            let rows = sweep::rows(&result);
+            let bad = rows.iter().any(|r| r.collisions > 0 || r.incomplete > 0);
+            Ok(ExitCode::from(
+                if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    exit::INTERRUPTED
+                } else if bad {
+                    exit::FLEET
+                } else {
+                    exit::OK
+                },
+            ))
         }
     }
 }

@@ -9,9 +9,11 @@ pub mod engine;
 pub mod inprocess;
 pub mod metrics;
 pub mod morm;
+pub mod plot;
 pub mod report;
 pub mod run;
 pub mod specs;
+pub mod sweep;
 
 /// Exit codes of the `orchestrator` binary.
 pub mod exit {
