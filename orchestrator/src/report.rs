@@ -258,6 +258,32 @@ pub fn human(s: &Summary) -> String {
         s.deadline_misses,
         s.cycles
     );
+    if s.per_agent.len() <= 12 {
+        // Table IV of the paper: final (arrival) time, completion time, due date.
+        let _ = writeln!(
+            o,
+            "agent  resource  released    final  completion      due      P%"
+        );
+        let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.2}"));
+        for a in &s.per_agent {
+            let _ = writeln!(
+                o,
+                "A{:<5} {:<9} {:>8} {:>8} {:>11} {:>8.2} {:>7}{}",
+                a.agent,
+                a.final_resource.as_deref().unwrap_or("-"),
+                f(a.released_s),
+                f(a.arrival_s),
+                f(a.completion_s),
+                a.due_s,
+                a.p_percent.map_or("-".to_string(), |p| format!("{p:.1}")),
+                if a.resource_changes.is_empty() {
+                    String::new()
+                } else {
+                    format!("  ({} resource changes)", a.resource_changes.len())
+                }
+            );
+        }
+    }
     if s.fallbacks > 0 {
         let _ = writeln!(
             o,
