@@ -1,84 +1,211 @@
 //! Bad configs: a clear error naming the field and value, exit code 2, nothing run.
+//! One table covers every kind of mistake a hand-written config can hold.
 
 use std::time::Duration;
 
-use tests::{config, orchestrator, run_with_watchdog, stderr, Scratch};
+use tests::{config, orchestrator, run_with_watchdog, stderr, stdout, Scratch};
 
-fn check(text: &str, expect: &[&str]) {
+fn nav4() -> String {
+    std::fs::read_to_string(config("navigation-4.toml")).unwrap_or_default()
+}
+
+fn perf() -> String {
+    std::fs::read_to_string(config("performance.toml")).unwrap_or_default()
+}
+
+/// Writes `text` and runs `orchestrator <cmd> file`; returns (exit code, stderr).
+fn orchestrate(cmd: &str, text: &str, extra: &[&str]) -> (Option<i32>, String, bool) {
     let dir = Scratch::new("cfg");
     let path = dir.path("bad.toml");
     std::fs::write(&path, text).unwrap_or_else(|e| panic!("write: {e}"));
     let out = dir.path("out");
-    let o = run_with_watchdog(
-        orchestrator(&[
-            "run",
-            path.to_str().unwrap_or_default(),
+    let mut args = vec![cmd, path.to_str().unwrap_or_default()];
+    if cmd == "run" {
+        args.extend([
             "--engine",
             "inprocess",
             "--out",
             out.to_str().unwrap_or_default(),
-        ]),
-        Duration::from_secs(60),
-    );
-    let err = stderr(&o);
-    assert_eq!(o.status.code(), Some(2), "stderr: {err}");
-    for e in expect {
-        assert!(err.contains(e), "expected {e:?} in: {err}");
+        ]);
     }
-    assert!(!out.exists(), "a bad config must not produce results");
-}
-
-fn base() -> String {
-    std::fs::read_to_string(config("navigation-4.toml")).unwrap_or_default()
+    args.extend(extra);
+    let o = run_with_watchdog(orchestrator(&args), Duration::from_secs(60));
+    (o.status.code(), stderr(&o) + &stdout(&o), out.exists())
 }
 
 #[test]
-fn config_errors_name_the_field() {
-    // Wrong type.
-    check(
-        &base().replace("t_c_s = 0.5", "t_c_s = \"fast\""),
-        &["planning.t_c_s"],
-    );
-    // Unknown key.
-    check(
-        &base().replace("t_c_s = 0.5", "t_c_s = 0.5\nspeed = 3"),
-        &["planning", "speed"],
-    );
-    // Missing field.
-    check(
-        &base().replace("v_max_mps = 1.5\n", ""),
-        &["planning", "v_max_mps"],
-    );
-    // Semantic errors, all reported at once.
-    check(
-        &base()
-            .replace("t_p_s = 0.6", "t_p_s = 0.4")
-            .replace("d_safe_m = 0.3", "d_safe_m = -1.0")
-            .replace(
+fn config_error_table() {
+    let n = nav4();
+    let p = perf();
+    // (what, config text, expected substrings of the error)
+    let cases: Vec<(&str, String, Vec<&str>)> = vec![
+        (
+            "wrong type",
+            n.replace("t_c_s = 0.5", "t_c_s = \"fast\""),
+            vec!["planning.t_c_s"],
+        ),
+        (
+            "unknown key",
+            n.replace("t_c_s = 0.5", "t_c_s = 0.5\nspeed = 3"),
+            vec!["planning", "speed"],
+        ),
+        (
+            "missing field",
+            n.replace("v_max_mps = 1.5\n", ""),
+            vec!["planning", "v_max_mps"],
+        ),
+        (
+            "missing section",
+            n.replace("[floor]", "[floorx]"),
+            vec!["floor"],
+        ),
+        (
+            "NaN",
+            n.replace("d_safe_m = 0.3", "d_safe_m = nan"),
+            vec!["planning.d_safe_m", "NaN"],
+        ),
+        (
+            "negative",
+            n.replace("d_safe_m = 0.3", "d_safe_m = -1.0"),
+            vec!["planning.d_safe_m", "-1"],
+        ),
+        (
+            "zero",
+            n.replace("v_max_mps = 1.5", "v_max_mps = 0.0"),
+            vec!["planning.v_max_mps", "0"],
+        ),
+        (
+            "T_p <= T_c",
+            n.replace("t_p_s = 0.6", "t_p_s = 0.4"),
+            vec!["planning.t_p_s", "0.4"],
+        ),
+        (
+            "too many control points",
+            n.replace("control_points = 10", "control_points = 40"),
+            vec!["planning.control_points", "40"],
+        ),
+        (
+            "duplicate resource name",
+            n.replace("name = \"R3\"", "name = \"R2\""),
+            vec!["resources[2].name", "R2"],
+        ),
+        (
+            "resource outside the floor",
+            n.replace("input = [8.0, 0.25]", "input = [80.0, 0.25]"),
+            vec!["resources[2].input", "80"],
+        ),
+        (
+            "unknown candidate",
+            n.replace(
                 "candidates = [\"R2\", \"R3\"]",
                 "candidates = [\"R2\", \"R9\"]",
             ),
-        &[
-            "planning.t_p_s",
-            "0.4",
-            "planning.d_safe_m",
-            "-1",
-            "agents[3].candidates[1]",
-            "R9",
-        ],
+            vec!["agents[3].candidates[1]", "R9"],
+        ),
+        (
+            "starts closer than d_safe",
+            n.replace("start = [4.0, 10.0]", "start = [6.1, 11.0]"),
+            vec!["agents[3].start", "d_safe"],
+        ),
+        (
+            "due before release",
+            n.replace("due_s = 43.0", "due_s = -3.0"),
+            vec!["agents[3].due_s", "-3"],
+        ),
+        (
+            "more agents than the message capacity",
+            p.replace("agents = 10\n", "agents = 500\n"),
+            vec!["random.agents", "500"],
+        ),
+        (
+            "candidate range",
+            p.replace("candidates_max = 3", "candidates_max = 9"),
+            vec!["random.candidates_min", "9"],
+        ),
+        (
+            "obstacle over a resource",
+            n.replace(
+                "[[agents]]",
+                "[[obstacles]]\ncenter = [5.0, 0.0]\nradius_m = 1.0\n\n[[agents]]",
+            ),
+            vec!["obstacles[0]", "resources[1].input"],
+        ),
+        (
+            "unknown solver",
+            n.replace("kind = \"pso\"", "kind = \"magic\""),
+            vec!["solver.kind", "magic"],
+        ),
+        (
+            "bad queue mode",
+            n.replace("mode = \"fixed\"", "mode = \"lifo\""),
+            vec!["queue.mode", "lifo"],
+        ),
+        (
+            "bad prefix",
+            n.replace("[queue]", "[global]\nprefix = \"a/b\"\n\n[queue]"),
+            vec!["global.prefix", "a/b"],
+        ),
+        ("not TOML", "this is [not toml".to_string(), vec!["line 1"]),
+    ];
+    for (what, text, expect) in &cases {
+        let (code, err, _) = orchestrate("check", text, &[]);
+        assert_eq!(code, Some(2), "{what}: exit code; output: {err}");
+        for e in expect {
+            assert!(err.contains(e), "{what}: expected {e:?} in: {err}");
+        }
+    }
+    // Several problems are reported at once.
+    let (code, err, _) = orchestrate(
+        "check",
+        &n.replace("t_p_s = 0.6", "t_p_s = 0.4")
+            .replace("d_safe_m = 0.3", "d_safe_m = -1.0"),
+        &[],
     );
-    // Resource outside the floor.
-    check(
-        &base().replace("input = [8.0, 0.25]", "input = [80.0, 0.25]"),
-        &["resources[2].input", "80"],
+    assert_eq!(code, Some(2));
+    assert!(
+        err.contains("planning.t_p_s") && err.contains("planning.d_safe_m"),
+        "{err}"
     );
-    // Not a file at all.
+}
+
+#[test]
+fn a_bad_config_runs_nothing() {
+    let (code, err, produced) =
+        orchestrate("run", &nav4().replace("t_c_s = 0.5", "t_c_s = -0.5"), &[]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("planning.t_c_s"));
+    assert!(!produced, "a bad config must not produce results");
+}
+
+#[test]
+fn bad_command_lines_exit_2() {
+    // --agents on a scenario with explicit agents.
+    let (code, err, _) = orchestrate("run", &nav4(), &["--agents", "7"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("--agents") && err.contains('7'), "{err}");
+    // Out of range.
+    let (code, err, _) = orchestrate("run", &perf(), &["--agents", "0"]);
+    assert_eq!(code, Some(2), "{err}");
+    // Not a number (clap).
+    let (code, _, _) = orchestrate("run", &perf(), &["--agents", "many"]);
+    assert_eq!(code, Some(2));
+    // Not a file.
     let o = run_with_watchdog(
         orchestrator(&["check", "/nonexistent/agv.toml"]),
         Duration::from_secs(30),
     );
     assert_eq!(o.status.code(), Some(2));
     assert!(stderr(&o).contains("/nonexistent/agv.toml"));
+}
+
+#[test]
+fn a_small_r_com_is_a_warning_not_an_error() {
+    let (code, out, _) = orchestrate("check", &nav4(), &[]);
+    assert_eq!(code, Some(0), "{out}");
+    assert!(
+        out.contains("warning") && out.contains("planning.r_com_m"),
+        "{out}"
+    );
 }
 
 #[test]
