@@ -9,6 +9,7 @@
 //! resource), so a seed fixes the result whatever the thread or process layout.
 
 pub mod budget;
+pub mod node;
 pub mod problem;
 pub mod pso;
 

@@ -13,6 +13,7 @@ use crate::config::{self, ConfigErrors, Scenario};
 use crate::engine::Engine;
 use crate::exit;
 use crate::inprocess::InProcess;
+use crate::processes::{self, ProcessEngine};
 use crate::report;
 use crate::run::{self, Ending, Progress};
 use crate::specs;
@@ -31,6 +32,8 @@ pub struct Cli {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum EngineKind {
+    /// The supervisor and every agent as separate processes over iceoryx2.
+    Processes,
     /// Supervisor and agents as library calls in this process (reference).
     Inprocess,
 }
@@ -38,6 +41,7 @@ pub enum EngineKind {
 impl EngineKind {
     pub fn name(self) -> &'static str {
         match self {
+            EngineKind::Processes => "processes",
             EngineKind::Inprocess => "inprocess",
         }
     }
@@ -47,12 +51,15 @@ impl EngineKind {
 pub enum ClockKind {
     /// The next update starts when every agent has its final trajectory.
     Lockstep,
+    /// An update every T_c of wall time, with step deadlines (processes engine).
+    Realtime,
 }
 
 impl ClockKind {
     pub fn name(self) -> &'static str {
         match self {
             ClockKind::Lockstep => "lockstep",
+            ClockKind::Realtime => "realtime",
         }
     }
 }
@@ -69,7 +76,7 @@ pub enum Command {
         /// Run seed (job specs and solvers); default: the scenario's.
         #[arg(long)]
         seed: Option<u64>,
-        #[arg(long, value_enum, default_value = "inprocess")]
+        #[arg(long, value_enum, default_value = "processes")]
         engine: EngineKind,
         #[arg(long, value_enum, default_value = "lockstep")]
         clock: ClockKind,
@@ -109,16 +116,31 @@ pub enum Command {
     Check { config: PathBuf },
 }
 
-/// Builds the engine that runs one fleet.
+/// Builds the engine that runs one fleet (the process engine spawns and readies
+/// the whole fleet here; `stop` interrupts its startup and its updates).
 pub fn make_engine(
     kind: EngineKind,
-    _clock: ClockKind,
+    clock: ClockKind,
     sc: &Scenario,
     fleet: &specs::Fleet,
     seed: u64,
+    stop: &Arc<AtomicBool>,
 ) -> anyhow::Result<Box<dyn Engine>> {
-    Ok(match kind {
-        EngineKind::Inprocess => Box::new(InProcess::new(sc, fleet, seed)),
+    Ok(match (kind, clock) {
+        (EngineKind::Inprocess, ClockKind::Lockstep) => Box::new(InProcess::new(sc, fleet, seed)),
+        (EngineKind::Inprocess, ClockKind::Realtime) => {
+            anyhow::bail!("--clock realtime needs --engine processes")
+        }
+        (EngineKind::Processes, clock) => {
+            let clock = match clock {
+                ClockKind::Lockstep => processes::Clock::Lockstep,
+                ClockKind::Realtime => processes::Clock::Realtime,
+            };
+            Box::new(
+                ProcessEngine::new(sc, fleet, seed, clock, Arc::clone(stop))
+                    .context("starting the fleet")?,
+            )
+        }
     })
 }
 
@@ -210,9 +232,19 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             let out = out.unwrap_or_else(|| {
                 PathBuf::from("results").join(format!("{}-{}-n{n}-s{seed}", sc.name, engine.name()))
             });
+            if engine == EngineKind::Inprocess && clock == ClockKind::Realtime {
+                return bad_input("--clock realtime needs --engine processes\n");
+            }
             let stop = stop_flag()?;
             let fleet = specs::fleet(&sc, seed);
-            let mut eng = make_engine(engine, clock, &sc, &fleet, seed)?;
+            let mut eng = match make_engine(engine, clock, &sc, &fleet, seed, &stop) {
+                Ok(e) => e,
+                Err(e) if stop.load(std::sync::atomic::Ordering::Relaxed) => {
+                    eprintln!("interrupted while starting the fleet: {e:#}");
+                    return Ok(ExitCode::from(exit::INTERRUPTED));
+                }
+                Err(e) => return Err(e),
+            };
             let mut bar = Bar((!quiet && std::io::stderr().is_terminal()).then(|| {
                 let b = indicatif::ProgressBar::new(n as u64);
                 b.set_style(
@@ -290,7 +322,7 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
                 b
             });
             let factory = |sc: &Scenario, fleet: &specs::Fleet, seed: u64| {
-                make_engine(engine, clock, sc, fleet, seed)
+                make_engine(engine, clock, sc, fleet, seed, &stop)
             };
             let result = sweep::sweep(
                 &sc,

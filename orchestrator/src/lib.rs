@@ -9,6 +9,7 @@ pub mod engine;
 pub mod inprocess;
 pub mod metrics;
 pub mod morm;
+pub mod processes;
 pub mod plot;
 pub mod report;
 pub mod run;

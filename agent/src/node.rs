@@ -1,0 +1,803 @@
+//! The agent process: one [`AgentCore`] driven over iceoryx2. The only module of
+//! this crate that touches iceoryx2, the clock or the outside world.
+//!
+//! Per update it does exactly what the in-process engine does with the same
+//! library calls, so a lockstep run gives the same trajectories:
+//! tick (released now: `activate`) -> state to the supervisor -> directive batch ->
+//! `step1` -> presumed trajectory to the agents that have this one in their
+//! higher-priority list -> presumed trajectories of its own `hp` list (in `hp`
+//! order) -> `step2` -> `advance` -> final trajectory and report to the
+//! orchestrator. It sleeps on its wake-up event between messages (WaitSet), never
+//! spins.
+//!
+//! Realtime clock: the tick carries monotonic deadlines for step 1 and step 2;
+//! planning runs with an anytime budget ending a margin before each; a step that
+//! still ends (or would start) past its deadline is a miss, and the agent keeps
+//! its previous final trajectory for the update.
+
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use clap::Parser;
+
+use shared_types::ipc::{self, Access, Endpoint, Listener, Notifier, Publisher, Subscriber};
+use shared_types::msg::{
+    monotonic_ns, AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FinalReport,
+    FleetCommand, Setup, SolverSettings,
+};
+use shared_types::{AgentId, Directive, Trajectory, MAX_AGENTS};
+
+use crate::budget::{Budget, Unlimited};
+use crate::problem::Sampling;
+use crate::pso::PsoConfig;
+use crate::{AgentCore, SolverConfig};
+
+use shared_types::ipc::wake::AGENT as AGENT_EVENT_BASE;
+
+/// How long a wait lasts at most before the process checks its parent, signals
+/// and every subscriber again.
+const POLL: Duration = Duration::from_millis(100);
+
+/// Realtime: the anytime budget of a step ends this share of its window before
+/// the step's deadline (what is left covers the last solver iteration and the
+/// dense safety re-check).
+const BUDGET_MARGIN_FRAC: f64 = 0.1;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "agent",
+    about = "One AGV planner of a fleet run (started by the orchestrator)"
+)]
+pub struct Args {
+    /// The run's shared-memory prefix (ends in `_`).
+    #[arg(long)]
+    pub prefix: String,
+    /// The run's iceoryx2 root directory.
+    #[arg(long)]
+    pub root: std::path::PathBuf,
+    /// This agent's id, 0-based.
+    #[arg(long)]
+    pub agent: u16,
+    /// Fleet size (sizes the services).
+    #[arg(long)]
+    pub agents: usize,
+    /// The orchestrator's pid: the agent leaves when it is gone.
+    #[arg(long)]
+    pub parent_pid: u32,
+}
+
+/// Why the loop ended without an error.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Leave {
+    /// The orchestrator said stop.
+    Stop,
+    /// SIGINT/SIGTERM.
+    Signal,
+    /// The orchestrator is gone.
+    Orphaned,
+}
+
+/// `SolverConfig` as it travels in the setup (every field: adding one to the
+/// solver's config fails to compile here until it travels too).
+pub fn solver_settings(c: &SolverConfig) -> SolverSettings {
+    let SolverConfig {
+        pso:
+            PsoConfig {
+                particles,
+                iterations,
+                inertia,
+                cognitive,
+                social,
+            },
+        sampling:
+            Sampling {
+                path_samples,
+                conflict_samples,
+                window_samples,
+                due_weight,
+                relaxed_weight,
+            },
+    } = *c;
+    SolverSettings {
+        particles: particles as u32,
+        iterations: iterations as u32,
+        path_samples: path_samples as u32,
+        conflict_samples: conflict_samples as u32,
+        window_samples: window_samples as u32,
+        reserved: 0,
+        inertia,
+        cognitive,
+        social,
+        due_weight,
+        relaxed_weight,
+    }
+}
+
+/// The inverse of [`solver_settings`].
+pub fn solver_config(s: &SolverSettings) -> SolverConfig {
+    SolverConfig {
+        pso: PsoConfig {
+            particles: s.particles as usize,
+            iterations: s.iterations as usize,
+            inertia: s.inertia,
+            cognitive: s.cognitive,
+            social: s.social,
+        },
+        sampling: Sampling {
+            path_samples: s.path_samples as usize,
+            conflict_samples: s.conflict_samples as usize,
+            window_samples: s.window_samples as usize,
+            due_weight: s.due_weight,
+            relaxed_weight: s.relaxed_weight,
+        },
+    }
+}
+
+/// Asks the kernel to send SIGTERM when the parent dies, then checks the parent
+/// did not die before that (the race of `PR_SET_PDEATHSIG`).
+pub fn follow_parent(parent_pid: u32) -> anyhow::Result<()> {
+    // SAFETY: prctl with PR_SET_PDEATHSIG takes a signal number and no pointers.
+    let r = unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) };
+    if r != 0 {
+        bail!("prctl(PR_SET_PDEATHSIG) failed");
+    }
+    if !parent_alive(parent_pid) {
+        bail!("the orchestrator (pid {parent_pid}) is already gone");
+    }
+    Ok(())
+}
+
+pub fn parent_alive(parent_pid: u32) -> bool {
+    // SAFETY: getppid has no preconditions.
+    (unsafe { libc::getppid() }) as u32 == parent_pid
+}
+
+/// The process's whole life: ports, ready, setup, updates until stop.
+pub fn run(args: &Args) -> anyhow::Result<Leave> {
+    let signal = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, std::sync::Arc::clone(&signal))
+            .context("installing the signal handler")?;
+    }
+    follow_parent(args.parent_pid)?;
+    let n = args.agents;
+    if n == 0 || n > MAX_AGENTS || args.agent as usize >= n {
+        bail!("agent {} of a fleet of {n}: out of range", args.agent);
+    }
+    let me = AgentId(args.agent);
+    let cfg = ipc::config(&args.prefix, &args.root)?;
+    let node = ipc::node(&cfg, &format!("agent-{}", me.0))?;
+    let ports = Ports::open(&node, me, n).with_context(|| format!("agent {me}: opening ports"))?;
+    let wake = ipc::listener(&ipc::event(
+        &node,
+        Endpoint::WakeAgent(me),
+        n,
+        Access::Open,
+    )?)?;
+    let ws = ipc::waitset()?;
+    let _guard = ws
+        .attach_notification(&wake)
+        .map_err(|e| anyhow::anyhow!("attaching the wake-up listener: {e:?}"))?;
+    let mut io = Io {
+        me,
+        n,
+        ports,
+        wake: &wake,
+        ws: &ws,
+        signal,
+        parent_pid: args.parent_pid,
+        mail: Mailbox::new(n),
+        n_resources: 0,
+        cycle: 0,
+    };
+    io.send(AgentMsg::new(AgentMsgKind::Ready, me, 0))?;
+    ipc::notify(&io.ports.to_orchestrator)?;
+    let setup = loop {
+        if let Some(s) = io.mail.setup.take() {
+            break s;
+        }
+        if let Err(Interrupt::Leave(l)) = io.pump(POLL, false) {
+            return Ok(l);
+        }
+    };
+    let spec = setup.specs.as_slice()[me.index()];
+    let resources = setup.resources.as_slice();
+    io.n_resources = resources.len();
+    let core = AgentCore::new(
+        spec,
+        setup.params,
+        resources,
+        setup.obstacles.as_slice(),
+        solver_config(&setup.solver),
+        setup.run_seed,
+    );
+    let mut a = Agent {
+        io,
+        core,
+        t_c_s: setup.params.t_c_s,
+        wall_budget_ms: (setup.wall_budget_ms > 0.0).then_some(setup.wall_budget_ms),
+    };
+    drop(setup);
+    a.io.send(AgentMsg::new(AgentMsgKind::Configured, me, 0))?;
+    ipc::notify(&a.io.ports.to_orchestrator)?;
+    a.run()
+}
+
+struct Ports {
+    cmd: Subscriber<FleetCommand>,
+    setup: Subscriber<Setup>,
+    directives: Subscriber<DirectiveBatch>,
+    /// The plan services of the other agents (None: this agent's own).
+    plans: Vec<Option<Subscriber<AgentMsg>>>,
+    plan: Publisher<AgentMsg>,
+    to_orchestrator: Notifier,
+    to_supervisor: Notifier,
+    to_agents: Vec<Option<Notifier>>,
+}
+
+impl Ports {
+    fn open(
+        node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+        me: AgentId,
+        n: usize,
+    ) -> anyhow::Result<Self> {
+        let o = Access::Open;
+        let id = AGENT_EVENT_BASE + me.index();
+        let mut plans = Vec::with_capacity(n);
+        let mut to_agents = Vec::with_capacity(n);
+        let mut plan = None;
+        for j in 0..n {
+            let a = AgentId(j as u16);
+            let svc = ipc::plan(node, a, n, o)?;
+            let ev = ipc::event(node, Endpoint::WakeAgent(a), n, o)?;
+            if a == me {
+                plan = Some(ipc::publisher(&svc)?);
+                plans.push(None);
+                to_agents.push(None);
+            } else {
+                plans.push(Some(ipc::subscriber(&svc)?));
+                to_agents.push(Some(ipc::notifier(&ev, id)?));
+            }
+        }
+        Ok(Self {
+            cmd: ipc::subscriber(&ipc::command(node, n, o)?)?,
+            setup: ipc::subscriber(&ipc::setup(node, n, o)?)?,
+            directives: ipc::subscriber(&ipc::directives(node, n, o)?)?,
+            plans,
+            plan: plan.context("own plan service")?,
+            to_orchestrator: ipc::notifier(
+                &ipc::event(node, Endpoint::WakeOrchestrator, n, o)?,
+                id,
+            )?,
+            to_supervisor: ipc::notifier(&ipc::event(node, Endpoint::WakeSupervisor, n, o)?, id)?,
+            to_agents,
+        })
+    }
+}
+
+/// My directive of an update, and who waits for my presumed trajectory.
+struct MyDirective {
+    cycle: u64,
+    directive: Directive,
+    dependents: Vec<AgentId>,
+    latency_ns: u64,
+}
+
+/// A neighbour's presumed trajectory of an update, as received.
+#[derive(Clone, Copy)]
+struct Presumed {
+    cycle: u64,
+    trajectory: Option<Trajectory>,
+    latency_ns: u64,
+}
+
+/// Everything received and not yet used.
+struct Mailbox {
+    tick: Option<FleetCommand>,
+    stop: bool,
+    lost: Vec<bool>,
+    setup: Option<Box<Setup>>,
+    directive: Option<MyDirective>,
+    presumed: Vec<Option<Presumed>>,
+    invalid: u64,
+    /// Agents whose plan service to drain (notified since the last drain).
+    notified: Vec<usize>,
+}
+
+impl Mailbox {
+    fn new(n: usize) -> Self {
+        Self {
+            tick: None,
+            stop: false,
+            lost: vec![false; n],
+            setup: None,
+            directive: None,
+            presumed: vec![None; n],
+            invalid: 0,
+            notified: Vec::new(),
+        }
+    }
+}
+
+/// The process's ports and what it received.
+struct Io<'w> {
+    me: AgentId,
+    n: usize,
+    ports: Ports,
+    wake: &'w Listener,
+    ws: &'w iceoryx2::prelude::WaitSet<iceoryx2::prelude::ipc::Service>,
+    signal: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    parent_pid: u32,
+    mail: Mailbox,
+    n_resources: usize,
+    /// The update in progress (or the last one).
+    cycle: u64,
+}
+
+struct Agent<'w> {
+    io: Io<'w>,
+    core: AgentCore,
+    t_c_s: f64,
+    wall_budget_ms: Option<f64>,
+}
+
+/// How a wait ended early.
+enum Interrupt {
+    Leave(Leave),
+    /// A newer tick arrived (realtime: this update is over).
+    Superseded,
+}
+
+/// A wall-clock budget: the later of a `Instant` (the solver's own wall budget)
+/// and a monotonic deadline (the realtime step deadline), whichever comes first.
+struct StepBudget {
+    wall: Option<Instant>,
+    deadline_ns: Option<u64>,
+}
+
+impl Budget for StepBudget {
+    fn exhausted(&mut self) -> bool {
+        self.wall.is_some_and(|w| Instant::now() >= w)
+            || self.deadline_ns.is_some_and(|d| monotonic_ns() >= d)
+    }
+}
+
+impl Agent<'_> {
+    fn run(&mut self) -> anyhow::Result<Leave> {
+        loop {
+            let tick = loop {
+                if self.io.mail.stop {
+                    return Ok(Leave::Stop);
+                }
+                if let Some(t) = self.io.mail.tick.take() {
+                    break t;
+                }
+                if let Err(Interrupt::Leave(l)) = self.io.pump(POLL, false) {
+                    return Ok(l);
+                }
+            };
+            match self.update(&tick) {
+                Ok(()) | Err(Interrupt::Superseded) => {}
+                Err(Interrupt::Leave(l)) => return Ok(l),
+            }
+        }
+    }
+
+    /// One update. Ends early (`Superseded`) only on the realtime clock, after
+    /// having followed the previous final trajectory and reported the miss.
+    fn update(&mut self, tick: &FleetCommand) -> Result<(), Interrupt> {
+        let cycle = tick.cycle;
+        self.io.cycle = cycle;
+        let tick_latency_ns = monotonic_ns().saturating_sub(tick.stamp_ns);
+        let realtime = tick.step1_deadline_ns != 0;
+        let waits: Vec<f64> = tick.waits().to_vec();
+        let me = self.io.me;
+        let t_next = tick.tau_s + self.t_c_s;
+        if tick.release.iter().any(|&a| a == me) {
+            self.core.activate(&waits);
+        }
+        let state = self.core.state(cycle);
+        let mut m = AgentMsg::new(AgentMsgKind::State, me, cycle);
+        m.state = state;
+        self.io.send_or_leave(m)?;
+        self.io.notify_supervisor();
+
+        let mut report = FinalReport {
+            tick_latency_ns,
+            resource_before: state.resource,
+            resource: state.resource,
+            ..Default::default()
+        };
+        // The directive batch.
+        let got = self.io.wait_for(
+            |m| m.directive.as_ref().is_some_and(|d| d.cycle == cycle),
+            realtime.then_some(tick.step1_deadline_ns),
+        );
+        let d = match got {
+            Ok(true) => self.io.mail.directive.take(),
+            Ok(false) => None,
+            Err(Interrupt::Superseded) => {
+                self.keep_previous(cycle, t_next, report, true, &[])?;
+                return Err(Interrupt::Superseded);
+            }
+            Err(e) => return Err(e),
+        };
+        let Some(d) = d else {
+            return self.keep_previous(cycle, t_next, report, true, &[]);
+        };
+        report.directive_latency_ns = d.latency_ns;
+        let dir = d.directive;
+        report.sch = dir.sch;
+        report.conflicts = dir.conflicts.len() as u32;
+        if !(self.core.active && dir.active != 0) {
+            if !d.dependents.is_empty() {
+                self.io.send_presumed(cycle, None, &d.dependents)?;
+            }
+            return self.send_final(cycle, None, report);
+        }
+
+        // Step 1.
+        let resource_before = self.core.resource;
+        let mut budget = self
+            .budget(realtime.then(|| step_budget_deadline(tick.stamp_ns, tick.step1_deadline_ns)));
+        let t = Instant::now();
+        self.core.step1(&dir, &waits, budget.as_mut());
+        report.step1_us = t.elapsed().as_micros() as u64;
+        if realtime && monotonic_ns() > tick.step1_deadline_ns {
+            self.core.resource = resource_before;
+            return self.keep_previous(cycle, t_next, report, true, &d.dependents);
+        }
+        let presumed = self.core.presumed().copied();
+        self.io.send_presumed(cycle, presumed, &d.dependents)?;
+
+        // The presumed trajectories of the higher-priority neighbours.
+        let hp: Vec<AgentId> = dir.hp.iter().map(|h| h.agent).collect();
+        let have_all = |m: &Mailbox| {
+            hp.iter().all(|h| {
+                m.lost.get(h.index()).copied().unwrap_or(true)
+                    || m.presumed
+                        .get(h.index())
+                        .copied()
+                        .flatten()
+                        .is_some_and(|p| p.cycle == cycle)
+            })
+        };
+        match self
+            .io
+            .wait_for(have_all, realtime.then_some(tick.step1_deadline_ns))
+        {
+            Ok(_) => {}
+            Err(Interrupt::Superseded) => {
+                self.core.resource = resource_before;
+                self.keep_previous(cycle, t_next, report, false, &[])?;
+                return Err(Interrupt::Superseded);
+            }
+            Err(e) => return Err(e),
+        }
+        let mut neighbours = Vec::with_capacity(hp.len());
+        for h in &hp {
+            if let Some(p) = self.io.mail.presumed.get(h.index()).copied().flatten() {
+                if p.cycle == cycle {
+                    report.presumed_latency_ns = report.presumed_latency_ns.max(p.latency_ns);
+                    if let Some(tr) = p.trajectory {
+                        neighbours.push((*h, tr));
+                    }
+                }
+            }
+        }
+
+        // Step 2.
+        if realtime && monotonic_ns() >= tick.step2_deadline_ns {
+            self.core.resource = resource_before;
+            return self.keep_previous(cycle, t_next, report, false, &[]);
+        }
+        let mut budget = self.budget(
+            realtime.then(|| step_budget_deadline(tick.step1_deadline_ns, tick.step2_deadline_ns)),
+        );
+        let t = Instant::now();
+        let r2 = self.core.step2(&dir, &waits, &neighbours, budget.as_mut());
+        report.step2_us = t.elapsed().as_micros() as u64;
+        // A step 2 that overran its deadline is reported as missed, but its plan
+        // is already the core's: the library has no way to take it back
+        // (docs/performance.md, open points).
+        report.missed_step2 = (realtime && monotonic_ns() > tick.step2_deadline_ns) as u8;
+        let arrival = self.core.advance(t_next);
+        report.has_report = 1;
+        report.resource = self.core.resource;
+        report.neighbours = r2.neighbours as u32;
+        report.violation = r2.violation;
+        report.kept_previous = r2.kept_previous as u8;
+        report.has_arrival = arrival.is_some() as u8;
+        report.arrival_s = arrival.unwrap_or(0.0);
+        self.send_final(cycle, Some(r2.plan.trajectory), report)
+    }
+
+    /// A missed step: follow the previous final trajectory (or stay) for this
+    /// update, and say so.
+    fn keep_previous(
+        &mut self,
+        cycle: u64,
+        t_next: f64,
+        mut report: FinalReport,
+        step1: bool,
+        dependents: &[AgentId],
+    ) -> Result<(), Interrupt> {
+        let tau = t_next - self.t_c_s;
+        let navigating = self.core.active;
+        let previous = self
+            .core
+            .last_final()
+            .copied()
+            .unwrap_or_else(|| Trajectory::hold(self.core.position, tau));
+        if step1 && !dependents.is_empty() {
+            // What it will really follow is what its neighbours must avoid.
+            self.io
+                .send_presumed(cycle, navigating.then_some(previous), dependents)?;
+        }
+        if !navigating {
+            return self.send_final(cycle, None, report);
+        }
+        let arrival = self.core.advance(t_next);
+        report.has_report = 1;
+        report.missed_step1 = step1 as u8;
+        report.missed_step2 = (!step1) as u8;
+        report.resource = self.core.resource;
+        report.has_arrival = arrival.is_some() as u8;
+        report.arrival_s = arrival.unwrap_or(0.0);
+        self.send_final(cycle, Some(previous), report)
+    }
+
+    /// The final message: the trajectory followed from this update and the
+    /// report (`None`: the agent was not navigating), with the next state.
+    fn send_final(
+        &mut self,
+        cycle: u64,
+        trajectory: Option<Trajectory>,
+        mut report: FinalReport,
+    ) -> Result<(), Interrupt> {
+        report.invalid_messages = self.io.mail.invalid;
+        let mut m = AgentMsg::new(AgentMsgKind::Final, self.io.me, cycle);
+        if let Some(t) = trajectory {
+            m.has_trajectory = 1;
+            m.trajectory = t;
+        } else {
+            report.has_report = 0;
+        }
+        m.state = self.core.state(cycle + 1);
+        m.report = report;
+        self.io.send_or_leave(m)?;
+        self.io.notify_orchestrator();
+        Ok(())
+    }
+
+    /// The budget of one step: the solver's wall budget (as in-process) and, on
+    /// the realtime clock, the step's deadline.
+    fn budget(&self, deadline_ns: Option<u64>) -> Box<dyn Budget> {
+        if self.wall_budget_ms.is_none() && deadline_ns.is_none() {
+            return Box::new(Unlimited);
+        }
+        Box::new(StepBudget {
+            wall: self
+                .wall_budget_ms
+                .map(|ms| Instant::now() + Duration::from_secs_f64(ms / 1000.0)),
+            deadline_ns,
+        })
+    }
+}
+
+impl Io<'_> {
+    fn send(&self, mut m: AgentMsg) -> anyhow::Result<()> {
+        m.stamp_ns = monotonic_ns();
+        ipc::send(&self.ports.plan, m)?;
+        Ok(())
+    }
+
+    /// Sending fails only when the shared memory is gone: the run is over.
+    fn send_or_leave(&mut self, m: AgentMsg) -> Result<(), Interrupt> {
+        self.send(m).map_err(|e| {
+            eprintln!("agent {}: {e:#}", self.me);
+            Interrupt::Leave(Leave::Orphaned)
+        })
+    }
+
+    fn notify_supervisor(&self) {
+        // A lost wake-up costs at most one poll period.
+        let _ = ipc::notify(&self.ports.to_supervisor);
+    }
+
+    fn notify_orchestrator(&self) {
+        let _ = ipc::notify(&self.ports.to_orchestrator);
+    }
+
+    fn send_presumed(
+        &mut self,
+        cycle: u64,
+        trajectory: Option<Trajectory>,
+        dependents: &[AgentId],
+    ) -> Result<(), Interrupt> {
+        let mut m = AgentMsg::new(AgentMsgKind::Presumed, self.me, cycle);
+        if let Some(t) = trajectory {
+            m.has_trajectory = 1;
+            m.trajectory = t;
+        }
+        self.send_or_leave(m)?;
+        for j in dependents {
+            if let Some(Some(nt)) = self.ports.to_agents.get(j.index()) {
+                let _ = ipc::notify(nt);
+            }
+        }
+        Ok(())
+    }
+
+    /// Waits until `done(mailbox)` or, with a deadline, until the deadline
+    /// (`Ok(false)`).
+    fn wait_for(
+        &mut self,
+        done: impl Fn(&Mailbox) -> bool,
+        deadline_ns: Option<u64>,
+    ) -> Result<bool, Interrupt> {
+        loop {
+            if done(&self.mail) {
+                return Ok(true);
+            }
+            let timeout = match deadline_ns {
+                Some(d) => {
+                    let now = monotonic_ns();
+                    if now >= d {
+                        return Ok(false);
+                    }
+                    Duration::from_nanos(d - now).min(POLL)
+                }
+                None => POLL,
+            };
+            self.pump(timeout, true)?;
+        }
+    }
+
+    /// Sleeps until a wake-up event or `timeout`, then takes in every message
+    /// that arrived. With `in_update`, a newer tick interrupts the update.
+    fn pump(&mut self, timeout: Duration, in_update: bool) -> Result<(), Interrupt> {
+        let mut woken = false;
+        let res = self.ws.wait_and_process_once_with_timeout(
+            |_| {
+                woken = true;
+                iceoryx2::prelude::CallbackProgression::Continue
+            },
+            timeout,
+        );
+        if res.is_err() {
+            // The WaitSet itself failed: do not spin on it.
+            std::thread::sleep(timeout.min(Duration::from_millis(10)));
+        }
+        if self.signal.load(std::sync::atomic::Ordering::Relaxed) {
+            return Err(Interrupt::Leave(Leave::Signal));
+        }
+        if !parent_alive(self.parent_pid) {
+            return Err(Interrupt::Leave(Leave::Orphaned));
+        }
+        let mut ids = std::mem::take(&mut self.mail.notified);
+        ids.clear();
+        let _ = self.wake.try_wait(|a| {
+            let id = a.id.as_value();
+            if id >= AGENT_EVENT_BASE {
+                ids.push(id - AGENT_EVENT_BASE);
+            }
+        });
+        self.receive_commands();
+        self.receive_setup();
+        self.receive_directives();
+        if woken {
+            for &j in &ids {
+                self.receive_plan(j);
+            }
+        } else {
+            // A timeout: drain every plan service, in case a wake-up was lost.
+            for j in 0..self.n {
+                self.receive_plan(j);
+            }
+        }
+        self.mail.notified = ids;
+        if self.mail.stop {
+            return Err(Interrupt::Leave(Leave::Stop));
+        }
+        if in_update && self.mail.tick.is_some_and(|t| t.cycle > self.cycle) {
+            return Err(Interrupt::Superseded);
+        }
+        Ok(())
+    }
+
+    fn receive_commands(&mut self) {
+        loop {
+            let c = match self.ports.cmd.receive() {
+                Ok(Some(s)) => *s.payload(),
+                Ok(None) | Err(_) => return,
+            };
+            if c.validate(self.n).is_err() {
+                self.mail.invalid += 1;
+                continue;
+            }
+            for a in &c.lost {
+                self.mail.lost[a.index()] = true;
+            }
+            match c.command() {
+                Ok(CommandKind::Tick) => {
+                    if self.mail.tick.is_none_or(|t| c.cycle >= t.cycle) {
+                        self.mail.tick = Some(c);
+                    }
+                }
+                Ok(CommandKind::Stop) => self.mail.stop = true,
+                Ok(CommandKind::Lost) | Err(_) => {}
+            }
+        }
+    }
+
+    fn receive_setup(&mut self) {
+        while let Ok(Some(s)) = self.ports.setup.receive() {
+            let setup = s.payload();
+            if setup.validate(self.n).is_err() {
+                self.mail.invalid += 1;
+                continue;
+            }
+            self.mail.setup = Some(Box::new(*setup));
+        }
+    }
+
+    fn receive_directives(&mut self) {
+        while let Ok(Some(s)) = self.ports.directives.receive() {
+            let now = monotonic_ns();
+            let b = s.payload();
+            if b.validate(self.n, self.n_resources.max(1)).is_err() {
+                self.mail.invalid += 1;
+                continue;
+            }
+            if b.batch() != Ok(BatchKind::Directives) {
+                continue;
+            }
+            let me = self.me;
+            let ds = b.directives.as_slice();
+            let Some(mine) = ds.get(me.index()) else {
+                self.mail.invalid += 1;
+                continue;
+            };
+            let dependents = ds
+                .iter()
+                .filter(|d| d.hp.iter().any(|h| h.agent == me))
+                .map(|d| d.agent)
+                .collect();
+            self.mail.directive = Some(MyDirective {
+                cycle: b.cycle,
+                directive: *mine,
+                dependents,
+                latency_ns: now.saturating_sub(b.stamp_ns),
+            });
+        }
+    }
+
+    fn receive_plan(&mut self, j: usize) {
+        let Some(Some(sub)) = self.ports.plans.get(j) else {
+            return;
+        };
+        let sender = AgentId(j as u16);
+        while let Ok(Some(s)) = sub.receive() {
+            let now = monotonic_ns();
+            let m = s.payload();
+            if m.validate(sender, self.n, self.n_resources.max(1)).is_err() {
+                self.mail.invalid += 1;
+                continue;
+            }
+            if m.msg() == Ok(AgentMsgKind::Presumed) {
+                self.mail.presumed[j] = Some(Presumed {
+                    cycle: m.cycle,
+                    trajectory: (m.has_trajectory != 0).then_some(m.trajectory),
+                    latency_ns: now.saturating_sub(m.stamp_ns),
+                });
+            }
+        }
+    }
+}
+
+/// The end of a step's anytime budget: a margin before its deadline.
+fn step_budget_deadline(window_start_ns: u64, deadline_ns: u64) -> u64 {
+    let window = deadline_ns.saturating_sub(window_start_ns);
+    deadline_ns.saturating_sub((window as f64 * BUDGET_MARGIN_FRAC) as u64)
+}

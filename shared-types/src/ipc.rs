@@ -1,0 +1,500 @@
+//! The runtime's iceoryx2 services, built in one place from a per-run prefix.
+//!
+//! [`service_spec`] is the single function that names every service of a run and
+//! sizes its QoS limits from the fleet: the orchestrator creates each service with
+//! these limits before it spawns anything, and the supervisor and agents open them
+//! with the very same limits (an opener never asks for more than the creator).
+//!
+//! | endpoint | pattern | publishers / notifiers | subscribers / listeners |
+//! |---|---|---|---|
+//! | `cmd` | pub-sub [`FleetCommand`] | orchestrator | supervisor, agents |
+//! | `setup` | pub-sub [`Setup`] | orchestrator | supervisor, agents |
+//! | `directives` | pub-sub [`DirectiveBatch`] | supervisor | agents, orchestrator |
+//! | `plan/i` | pub-sub [`AgentMsg`] | agent i | other agents, supervisor, orchestrator |
+//! | `wake/orchestrator` | event | supervisor, agents | orchestrator |
+//! | `wake/supervisor` | event | orchestrator, agents | supervisor |
+//! | `wake/agent/i` | event | orchestrator, supervisor, other agents | agent i |
+//!
+//! Every process of a run uses the run's prefix (it ends in `_` and names every
+//! `/dev/shm` file) and its own root directory (sockets, node and service tags), so
+//! two runs never see each other and [`purge`] can remove everything a run leaves.
+
+use std::fmt::Debug;
+use std::path::{Path, PathBuf};
+
+use iceoryx2::prelude::*;
+use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
+
+use crate::ids::AgentId;
+use crate::msg::{AgentMsg, DirectiveBatch, FleetCommand, Setup, ZeroValid};
+use crate::MAX_AGENTS;
+
+/// The socket of an event listener is `<root>/<prefix><id>.event` and must fit in
+/// `sun_path` (108 bytes, with an id of up to 39 digits): root plus prefix stay
+/// within this.
+pub const MAX_ROOT_AND_PREFIX_LEN: usize = 60;
+
+/// Why a service or port could not be set up.
+#[derive(Debug, thiserror::Error)]
+pub enum IpcError {
+    #[error("invalid ipc name {name:?}: {reason}")]
+    Name { name: String, reason: String },
+    #[error("root {root:?} plus prefix {prefix:?} exceed {MAX_ROOT_AND_PREFIX_LEN} characters (unix socket path limit)")]
+    TooLong { root: String, prefix: String },
+    #[error("fleet of {0} agents exceeds MAX_AGENTS = {MAX_AGENTS}")]
+    FleetTooLarge(usize),
+    #[error("{what} {name:?}: {reason}")]
+    Service {
+        what: &'static str,
+        name: String,
+        reason: String,
+    },
+    #[error("{what}: {reason}")]
+    Port { what: &'static str, reason: String },
+}
+
+fn port_err(what: &'static str) -> impl FnOnce(String) -> IpcError {
+    move |reason| IpcError::Port { what, reason }
+}
+
+/// The iceoryx2 configuration of a run: its prefix and root, nothing read from
+/// files (`Config::default()`, not `global_config()`), and iceoryx2's own logging
+/// quiet unless `IOX2_LOG_LEVEL` says otherwise.
+pub fn config(prefix: &str, root: &Path) -> Result<Config, IpcError> {
+    set_log_level_from_env_or(LogLevel::Fatal);
+    let root_s = root.to_string_lossy().to_string();
+    if root_s.len() + prefix.len() > MAX_ROOT_AND_PREFIX_LEN {
+        return Err(IpcError::TooLong {
+            root: root_s,
+            prefix: prefix.to_string(),
+        });
+    }
+    let name_err = |name: &str, e: &dyn Debug| IpcError::Name {
+        name: name.to_string(),
+        reason: format!("{e:?}"),
+    };
+    let mut cfg = Config::default();
+    cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| name_err(prefix, &e))?;
+    let path =
+        iceoryx2::prelude::Path::new(root_s.as_bytes()).map_err(|e| name_err(&root_s, &e))?;
+    cfg.global.set_root_path(&path);
+    Ok(cfg)
+}
+
+/// A node of the run, with iceoryx2's signal handling off: every binary handles
+/// SIGINT/SIGTERM itself (signal-hook) and leaves through its normal path.
+pub fn node(cfg: &Config, name: &str) -> Result<Node<ipc::Service>, IpcError> {
+    let node_name = NodeName::new(name).map_err(|e| IpcError::Name {
+        name: name.to_string(),
+        reason: format!("{e:?}"),
+    })?;
+    NodeBuilder::new()
+        .name(&node_name)
+        .config(cfg)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| IpcError::Service {
+            what: "node",
+            name: name.to_string(),
+            reason: format!("{e:?}"),
+        })
+}
+
+/// A WaitSet without iceoryx2's signal handling (see [`node`]).
+pub fn waitset() -> Result<WaitSet<ipc::Service>, IpcError> {
+    WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| IpcError::Port {
+            what: "waitset",
+            reason: format!("{e:?}"),
+        })
+}
+
+/// A service of the runtime.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Endpoint {
+    Command,
+    Setup,
+    Directives,
+    Plan(AgentId),
+    WakeOrchestrator,
+    WakeSupervisor,
+    WakeAgent(AgentId),
+}
+
+/// Name and QoS limits of one service.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct ServiceSpec {
+    pub name: String,
+    /// Publishers (pub-sub) or notifiers (event).
+    pub senders: usize,
+    /// Subscribers (pub-sub) or listeners (event).
+    pub receivers: usize,
+    pub nodes: usize,
+    /// Pub-sub only: queue length per subscriber (oldest dropped when full).
+    pub buffer: usize,
+    /// Pub-sub only: samples a subscriber may hold at once.
+    pub borrowed: usize,
+}
+
+/// Event ids carried by the wake-up events (informative: a woken process drains
+/// every subscriber it waits on anyway).
+pub mod wake {
+    pub const COMMAND: usize = 1;
+    pub const SETUP: usize = 2;
+    pub const DIRECTIVES: usize = 3;
+    pub const PRESUMED: usize = 4;
+    pub const STATE: usize = 5;
+    pub const FINAL: usize = 6;
+    pub const READY: usize = 7;
+    /// A process sending on behalf of agent `i` uses `AGENT + i`, so the woken
+    /// process drains only that agent's plan service.
+    pub const AGENT: usize = 16;
+    pub const MAX: usize = AGENT + crate::MAX_AGENTS;
+}
+
+/// THE service table: the name and limits of every service of a run of `n_agents`.
+/// Every process calls it with the same `n_agents`, so creator and openers agree.
+pub fn service_spec(ep: Endpoint, n_agents: usize) -> ServiceSpec {
+    let n = n_agents.max(1);
+    // Every process of the run may hold a port of any service: N agents, the
+    // supervisor and the orchestrator.
+    let nodes = n + 2;
+    let spec = |name: String, senders, receivers, buffer, borrowed| ServiceSpec {
+        name,
+        senders,
+        receivers,
+        nodes,
+        buffer,
+        borrowed,
+    };
+    match ep {
+        // Tick, lost, stop: a few may queue up while a process computes.
+        Endpoint::Command => spec("agv/cmd".into(), 1, n + 1, 4, 1),
+        Endpoint::Setup => spec("agv/setup".into(), 1, n + 1, 1, 1),
+        // One batch per update (~370 KiB): only the newest matters, and every
+        // subscriber gets at most one queued plus one held.
+        Endpoint::Directives => spec("agv/directives".into(), 1, n + 1, 1, 1),
+        // Up to three messages per update (state, presumed, final); the readers
+        // look for the current update's among the newest.
+        Endpoint::Plan(a) => spec(format!("agv/plan/{}", a.0), 1, n + 1, 4, 1),
+        Endpoint::WakeOrchestrator => spec("agv/wake/orchestrator".into(), n + 1, 1, 0, 0),
+        Endpoint::WakeSupervisor => spec("agv/wake/supervisor".into(), n + 1, 1, 0, 0),
+        Endpoint::WakeAgent(a) => spec(format!("agv/wake/agent/{}", a.0), n + 1, 1, 0, 0),
+    }
+}
+
+/// Whether this process creates the service (the orchestrator) or opens it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Access {
+    Create,
+    Open,
+}
+
+pub type PubSub<T> = PubSubFactory<ipc::Service, T, ()>;
+pub type Event = EventFactory<ipc::Service>;
+pub type Publisher<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
+pub type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+pub type Notifier = iceoryx2::port::notifier::Notifier<ipc::Service>;
+pub type Listener = iceoryx2::port::listener::Listener<ipc::Service>;
+
+fn service_name(spec: &ServiceSpec) -> Result<ServiceName, IpcError> {
+    ServiceName::new(&spec.name).map_err(|e| IpcError::Name {
+        name: spec.name.clone(),
+        reason: format!("{e:?}"),
+    })
+}
+
+fn pubsub<T: Debug + ZeroCopySend>(
+    node: &Node<ipc::Service>,
+    ep: Endpoint,
+    n_agents: usize,
+    access: Access,
+) -> Result<PubSub<T>, IpcError> {
+    if n_agents > MAX_AGENTS {
+        return Err(IpcError::FleetTooLarge(n_agents));
+    }
+    let spec = service_spec(ep, n_agents);
+    let b = node
+        .service_builder(&service_name(&spec)?)
+        .publish_subscribe::<T>()
+        .max_publishers(spec.senders)
+        .max_subscribers(spec.receivers)
+        .max_nodes(spec.nodes)
+        .history_size(0)
+        .subscriber_max_buffer_size(spec.buffer)
+        .subscriber_max_borrowed_samples(spec.borrowed)
+        .enable_safe_overflow(true);
+    let r = match access {
+        Access::Create => b.create().map_err(|e| format!("{e:?}")),
+        Access::Open => b.open().map_err(|e| format!("{e:?}")),
+    };
+    r.map_err(|reason| IpcError::Service {
+        what: match access {
+            Access::Create => "creating service",
+            Access::Open => "opening service",
+        },
+        name: spec.name,
+        reason,
+    })
+}
+
+pub fn command(
+    node: &Node<ipc::Service>,
+    n: usize,
+    access: Access,
+) -> Result<PubSub<FleetCommand>, IpcError> {
+    pubsub(node, Endpoint::Command, n, access)
+}
+
+pub fn setup(
+    node: &Node<ipc::Service>,
+    n: usize,
+    access: Access,
+) -> Result<PubSub<Setup>, IpcError> {
+    pubsub(node, Endpoint::Setup, n, access)
+}
+
+pub fn directives(
+    node: &Node<ipc::Service>,
+    n: usize,
+    access: Access,
+) -> Result<PubSub<DirectiveBatch>, IpcError> {
+    pubsub(node, Endpoint::Directives, n, access)
+}
+
+pub fn plan(
+    node: &Node<ipc::Service>,
+    agent: AgentId,
+    n: usize,
+    access: Access,
+) -> Result<PubSub<AgentMsg>, IpcError> {
+    pubsub(node, Endpoint::Plan(agent), n, access)
+}
+
+/// An event service (`WakeOrchestrator`, `WakeSupervisor` or `WakeAgent`).
+pub fn event(
+    node: &Node<ipc::Service>,
+    ep: Endpoint,
+    n_agents: usize,
+    access: Access,
+) -> Result<Event, IpcError> {
+    if n_agents > MAX_AGENTS {
+        return Err(IpcError::FleetTooLarge(n_agents));
+    }
+    let spec = service_spec(ep, n_agents);
+    let b = node
+        .service_builder(&service_name(&spec)?)
+        .event()
+        .max_notifiers(spec.senders)
+        .max_listeners(spec.receivers)
+        .max_nodes(spec.nodes)
+        .event_id_max_value(wake::MAX);
+    let r = match access {
+        Access::Create => b.create().map_err(|e| format!("{e:?}")),
+        Access::Open => b.open().map_err(|e| format!("{e:?}")),
+    };
+    r.map_err(|reason| IpcError::Service {
+        what: match access {
+            Access::Create => "creating event",
+            Access::Open => "opening event",
+        },
+        name: spec.name,
+        reason,
+    })
+}
+
+pub fn publisher<T: Debug + ZeroCopySend>(f: &PubSub<T>) -> Result<Publisher<T>, IpcError> {
+    f.publisher_builder()
+        .max_loaned_samples(1)
+        .create()
+        .map_err(|e| format!("{e:?}"))
+        .map_err(port_err("creating publisher"))
+}
+
+pub fn subscriber<T: Debug + ZeroCopySend>(f: &PubSub<T>) -> Result<Subscriber<T>, IpcError> {
+    f.subscriber_builder()
+        .create()
+        .map_err(|e| format!("{e:?}"))
+        .map_err(port_err("creating subscriber"))
+}
+
+pub fn notifier(f: &Event, id: usize) -> Result<Notifier, IpcError> {
+    f.notifier_builder()
+        .default_event_id(EventId::new(id))
+        .create()
+        .map_err(|e| format!("{e:?}"))
+        .map_err(port_err("creating notifier"))
+}
+
+pub fn listener(f: &Event) -> Result<Listener, IpcError> {
+    f.listener_builder()
+        .create()
+        .map_err(|e| format!("{e:?}"))
+        .map_err(port_err("creating listener"))
+}
+
+/// Publishes a copy of `value` (small messages); returns the subscribers reached.
+pub fn send<T: Debug + ZeroCopySend + Copy>(p: &Publisher<T>, value: T) -> Result<usize, IpcError> {
+    p.send_copy(value)
+        .map_err(|e| format!("{e:?}"))
+        .map_err(port_err("sending"))
+}
+
+/// Publishes a large message written in place: the sample is zeroed in shared
+/// memory, `fill` writes it, then it is sent (no stack copy of the payload).
+pub fn send_in_place<T: Debug + ZeroCopySend + ZeroValid>(
+    p: &Publisher<T>,
+    fill: impl FnOnce(&mut T),
+) -> Result<usize, IpcError> {
+    let mut s = p
+        .loan_uninit()
+        .map_err(|e| format!("{e:?}"))
+        .map_err(port_err("loaning"))?;
+    // SAFETY: `T: ZeroValid` guarantees the all-zero pattern is a valid `T`, so
+    // after `write_bytes(0, 1)` the payload is initialized.
+    let mut s = unsafe {
+        s.payload_mut().as_mut_ptr().write_bytes(0, 1);
+        s.assume_init()
+    };
+    fill(s.payload_mut());
+    s.send()
+        .map_err(|e| format!("{e:?}"))
+        .map_err(port_err("sending"))
+}
+
+/// Wakes the listener of an event service.
+pub fn notify(n: &Notifier) -> Result<(), IpcError> {
+    n.notify()
+        .map(|_| ())
+        .map_err(|e| format!("{e:?}"))
+        .map_err(port_err("notifying"))
+}
+
+/// Drains a listener without blocking (a WaitSet wakes again at once otherwise).
+pub fn drain(l: &Listener) {
+    let _ = l.try_wait(|_| {});
+}
+
+/// The prefix of a run: the configured base (which should end in `_`) and a
+/// unique run id without `_`, then `_`, so that one run's prefix is never the
+/// beginning of another's.
+pub fn run_prefix(base: &str, run_id: &str) -> String {
+    let base = if base.ends_with('_') {
+        base.to_string()
+    } else {
+        format!("{base}_")
+    };
+    format!("{base}{}_", run_id.replace('_', ""))
+}
+
+/// A run id: this process's id and the current time, base 36 (no `_`).
+pub fn run_id() -> String {
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos())
+        .unwrap_or(0);
+    // The time modulo 36^8 ns (~47 min) keeps the id short; with the pid it is
+    // unique among the runs alive on a machine.
+    format!(
+        "p{}t{}",
+        std::process::id(),
+        base36((nanos % 2_821_109_907_456) as u64)
+    )
+}
+
+fn base36(mut x: u64) -> String {
+    let digits = b"0123456789abcdefghijklmnopqrstuvwxyz";
+    let mut out = Vec::new();
+    loop {
+        out.push(digits[(x % 36) as usize]);
+        x /= 36;
+        if x == 0 {
+            break;
+        }
+    }
+    out.reverse();
+    String::from_utf8_lossy(&out).to_string()
+}
+
+/// The root directory of a run (short: it counts towards the socket path limit).
+pub fn run_root(run_id: &str) -> PathBuf {
+    PathBuf::from("/tmp").join(format!("agv-{run_id}"))
+}
+
+/// The shared-memory files a run left (`/dev/shm/<prefix>*`).
+pub fn leftovers(prefix: &str) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+        for e in rd.flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                out.push(e.path());
+            }
+        }
+    }
+    out
+}
+
+/// Removes everything a run left: `/dev/shm/<prefix>*` and its root directory.
+/// Call only when no process of the run is alive. Refuses a prefix that does not
+/// end in `_` or is too short to be a run's. Returns how many entries went.
+pub fn purge(prefix: &str, root: &Path) -> std::io::Result<usize> {
+    if prefix.len() < 8 || !prefix.ends_with('_') || prefix.contains('/') {
+        return Err(std::io::Error::new(
+            std::io::ErrorKind::InvalidInput,
+            format!("refusing to purge with prefix {prefix:?}"),
+        ));
+    }
+    let mut n = 0;
+    for p in leftovers(prefix) {
+        match std::fs::remove_file(&p) {
+            Ok(()) => n += 1,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e),
+        }
+    }
+    match std::fs::remove_dir_all(root) {
+        Ok(()) => n += 1,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+        Err(e) => return Err(e),
+    }
+    Ok(n)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn prefixes_end_in_an_underscore_and_never_nest() {
+        assert_eq!(run_prefix("agvfleet_", "p1t2"), "agvfleet_p1t2_");
+        assert_eq!(run_prefix("agv", "p_1"), "agv_p1_");
+        let a = run_prefix("x_", "p12t3");
+        let b = run_prefix("x_", "p12t34");
+        assert!(!b.starts_with(&a) && !a.starts_with(&b));
+    }
+
+    #[test]
+    fn every_process_gets_the_same_limits() {
+        for ep in [
+            Endpoint::Command,
+            Endpoint::Directives,
+            Endpoint::Plan(AgentId(3)),
+            Endpoint::WakeAgent(AgentId(3)),
+        ] {
+            assert_eq!(service_spec(ep, 100), service_spec(ep, 100));
+            assert!(service_spec(ep, 100).nodes >= 102);
+        }
+        assert_ne!(
+            service_spec(Endpoint::Plan(AgentId(1)), 4).name,
+            service_spec(Endpoint::Plan(AgentId(2)), 4).name
+        );
+    }
+
+    #[test]
+    fn purge_refuses_a_short_prefix() {
+        assert!(purge("a_", Path::new("/nonexistent")).is_err());
+    }
+}

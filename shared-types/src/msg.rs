@@ -1,0 +1,675 @@
+//! The messages of the multi-process runtime, one struct per direction:
+//!
+//! | message | from -> to | service |
+//! |---|---|---|
+//! | [`FleetCommand`] | orchestrator -> supervisor, agents | `cmd` (tick, lost agents, stop) |
+//! | [`Setup`] | orchestrator -> supervisor, agents | `setup` (world, params, job specs) |
+//! | [`DirectiveBatch`] | supervisor -> agents, orchestrator | `directives` (ready, configured, one batch per update) |
+//! | [`AgentMsg`] | agent i -> other agents, supervisor, orchestrator | `plan/i` (ready, configured, state, presumed, final) |
+//!
+//! Every payload is `#[repr(C)]`, holds fixed arrays plus counts (the core's own
+//! `Directive`, `Trajectory`, `JobSpec`, `AgentState`, ... travel unchanged, so floats
+//! cross bit-exactly), carries a versioned `type_name` and has its size pinned by a
+//! const assert: changing a layout without bumping the version fails to compile.
+//! Enumerations travel as integers and are checked on receipt by the `validate`
+//! methods, which the receivers call on every message before using it.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::fixed::FixedVec;
+use crate::ids::{AgentId, ResourceId};
+use crate::{
+    AgentState, Directive, JobSpec, Obstacle, PlanningParams, ResourceSite, Trajectory, MAX_AGENTS,
+    MAX_CANDIDATES, MAX_OBSTACLES, MAX_RESOURCES,
+};
+
+/// Why a received message was dropped.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum MsgError {
+    #[error("unknown message kind {0}")]
+    Kind(u32),
+    #[error("agent id {id} out of range (fleet of {n})")]
+    AgentId { id: u16, n: usize },
+    #[error("{field}: count {count} exceeds {limit}")]
+    Count {
+        field: &'static str,
+        count: u32,
+        limit: usize,
+    },
+    #[error("{0}: not a finite number")]
+    NotFinite(&'static str),
+    #[error("{0}: flag is neither 0 nor 1")]
+    Flag(&'static str),
+    #[error("{0}: invalid trajectory")]
+    Trajectory(&'static str),
+    #[error("resource id {0} out of range")]
+    ResourceId(u8),
+    #[error("cycle {got}, expected {expected}")]
+    Cycle { got: u64, expected: u64 },
+    #[error("sender {got} on the service of {expected}")]
+    Sender { got: u16, expected: u16 },
+}
+
+fn agent_ok(a: AgentId, n: usize) -> Result<(), MsgError> {
+    if a.index() < n.min(MAX_AGENTS) {
+        Ok(())
+    } else {
+        Err(MsgError::AgentId { id: a.0, n })
+    }
+}
+
+fn count_ok<T: Copy + Default, const N: usize>(
+    v: &FixedVec<T, N>,
+    field: &'static str,
+    limit: usize,
+) -> Result<(), MsgError> {
+    let count = v.raw_len();
+    if (count as usize) <= limit.min(N) {
+        Ok(())
+    } else {
+        Err(MsgError::Count {
+            field,
+            count,
+            limit: limit.min(N),
+        })
+    }
+}
+
+fn finite(x: f64, field: &'static str) -> Result<(), MsgError> {
+    if x.is_finite() {
+        Ok(())
+    } else {
+        Err(MsgError::NotFinite(field))
+    }
+}
+
+fn flag(x: u8, field: &'static str) -> Result<(), MsgError> {
+    if x <= 1 {
+        Ok(())
+    } else {
+        Err(MsgError::Flag(field))
+    }
+}
+
+fn resource_ok(r: ResourceId, n_resources: usize) -> Result<(), MsgError> {
+    if r.index() < n_resources.min(MAX_RESOURCES) {
+        Ok(())
+    } else {
+        Err(MsgError::ResourceId(r.0))
+    }
+}
+
+fn state_ok(s: &AgentState, n: usize, n_resources: usize) -> Result<(), MsgError> {
+    agent_ok(s.agent, n)?;
+    flag(s.active, "state.active")?;
+    flag(s.arrived, "state.arrived")?;
+    resource_ok(s.resource, n_resources)?;
+    if !(s.position.is_finite() && s.velocity.is_finite()) {
+        return Err(MsgError::NotFinite("state.position"));
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------- orchestrator -> fleet
+
+/// What a [`FleetCommand`] asks.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum CommandKind {
+    /// Start update `cycle` at `tau_s`.
+    Tick = 1,
+    /// The agents in `lost` died; stop waiting for them.
+    Lost = 2,
+    /// Leave: the run is over.
+    Stop = 3,
+}
+
+impl CommandKind {
+    pub fn from_u32(k: u32) -> Result<Self, MsgError> {
+        match k {
+            1 => Ok(Self::Tick),
+            2 => Ok(Self::Lost),
+            3 => Ok(Self::Stop),
+            _ => Err(MsgError::Kind(k)),
+        }
+    }
+}
+
+/// Orchestrator -> supervisor and agents: the update tick (with M.O.R.M.'s
+/// published waiting times and the agents released now), lost agents, stop.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("agv::FleetCommand.v1")]
+pub struct FleetCommand {
+    /// A [`CommandKind`] as an integer.
+    pub kind: u32,
+    /// Resources in `waits_s`.
+    pub n_resources: u32,
+    pub cycle: u64,
+    /// Update time `tau_k`, s.
+    pub tau_s: f64,
+    /// `CLOCK_MONOTONIC` at publication, ns.
+    pub stamp_ns: u64,
+    /// Realtime clock: monotonic deadlines of step 1 and step 2, ns; 0 in lockstep.
+    pub step1_deadline_ns: u64,
+    pub step2_deadline_ns: u64,
+    /// Waiting time `w_b` of every resource published at `tau_k`, s.
+    pub waits_s: [f64; MAX_RESOURCES],
+    /// Agents M.O.R.M. releases onto the floor at this update.
+    pub release: FixedVec<AgentId, MAX_AGENTS>,
+    /// Every agent the orchestrator knows to be dead.
+    pub lost: FixedVec<AgentId, MAX_AGENTS>,
+}
+const _: () = assert!(core::mem::size_of::<FleetCommand>() == 696);
+
+impl FleetCommand {
+    pub fn command(&self) -> Result<CommandKind, MsgError> {
+        CommandKind::from_u32(self.kind)
+    }
+
+    pub fn waits(&self) -> &[f64] {
+        &self.waits_s[..(self.n_resources as usize).min(MAX_RESOURCES)]
+    }
+
+    pub fn validate(&self, n_agents: usize) -> Result<(), MsgError> {
+        self.command()?;
+        if self.n_resources as usize > MAX_RESOURCES {
+            return Err(MsgError::Count {
+                field: "n_resources",
+                count: self.n_resources,
+                limit: MAX_RESOURCES,
+            });
+        }
+        finite(self.tau_s, "tau_s")?;
+        for &w in self.waits() {
+            finite(w, "waits_s")?;
+        }
+        count_ok(&self.release, "release", n_agents)?;
+        count_ok(&self.lost, "lost", n_agents)?;
+        for &a in self.release.iter().chain(self.lost.iter()) {
+            agent_ok(a, n_agents)?;
+        }
+        Ok(())
+    }
+}
+
+/// The agent's solver settings (`agent::SolverConfig` as plain integers and floats).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct SolverSettings {
+    pub particles: u32,
+    pub iterations: u32,
+    pub path_samples: u32,
+    pub conflict_samples: u32,
+    pub window_samples: u32,
+    pub reserved: u32,
+    pub inertia: f64,
+    pub cognitive: f64,
+    pub social: f64,
+    pub due_weight: f64,
+    pub relaxed_weight: f64,
+}
+const _: () = assert!(core::mem::size_of::<SolverSettings>() == 64);
+
+/// Orchestrator -> supervisor and agents, once after every process is ready: the
+/// world, the method's parameters and every job spec.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("agv::Setup.v1")]
+pub struct Setup {
+    pub run_seed: u64,
+    pub stamp_ns: u64,
+    /// Wall-clock budget per optimization, ms; 0: off.
+    pub wall_budget_ms: f64,
+    pub n_agents: u32,
+    /// 0: lockstep, 1: realtime.
+    pub realtime: u32,
+    pub params: PlanningParams,
+    pub solver: SolverSettings,
+    pub resources: FixedVec<ResourceSite, MAX_RESOURCES>,
+    pub obstacles: FixedVec<Obstacle, MAX_OBSTACLES>,
+    pub specs: FixedVec<JobSpec, MAX_AGENTS>,
+}
+const _: () = assert!(core::mem::size_of::<Setup>() == 16608);
+
+impl Setup {
+    pub fn validate(&self, n_agents: usize) -> Result<(), MsgError> {
+        if self.n_agents as usize != n_agents || self.specs.raw_len() != self.n_agents {
+            return Err(MsgError::Count {
+                field: "specs",
+                count: self.specs.raw_len(),
+                limit: n_agents,
+            });
+        }
+        count_ok(&self.specs, "specs", n_agents)?;
+        count_ok(&self.resources, "resources", MAX_RESOURCES)?;
+        count_ok(&self.obstacles, "obstacles", MAX_OBSTACLES)?;
+        flag(self.realtime as u8, "realtime")?;
+        finite(self.wall_budget_ms, "wall_budget_ms")?;
+        let p = &self.params;
+        for (x, f) in [
+            (p.t_c_s, "params.t_c_s"),
+            (p.t_p_s, "params.t_p_s"),
+            (p.v_max_mps, "params.v_max_mps"),
+            (p.d_safe_m, "params.d_safe_m"),
+            (p.xi_m, "params.xi_m"),
+            (p.r_com_m, "params.r_com_m"),
+            (p.priority_hysteresis, "params.priority_hysteresis"),
+            (self.solver.inertia, "solver.inertia"),
+            (self.solver.cognitive, "solver.cognitive"),
+            (self.solver.social, "solver.social"),
+            (self.solver.due_weight, "solver.due_weight"),
+            (self.solver.relaxed_weight, "solver.relaxed_weight"),
+        ] {
+            finite(x, f)?;
+        }
+        if !(p.t_c_s > 0.0 && p.v_max_mps > 0.0) {
+            return Err(MsgError::NotFinite("params.t_c_s"));
+        }
+        let nr = self.resources.len();
+        for r in &self.resources {
+            if !(r.input.is_finite() && r.output.is_finite()) {
+                return Err(MsgError::NotFinite("resources"));
+            }
+        }
+        for o in &self.obstacles {
+            if !(o.center.is_finite() && o.radius_m.is_finite()) {
+                return Err(MsgError::NotFinite("obstacles"));
+            }
+        }
+        for (i, s) in self.specs.iter().enumerate() {
+            if s.agent.index() != i {
+                return Err(MsgError::Sender {
+                    got: s.agent.0,
+                    expected: i as u16,
+                });
+            }
+            count_ok(&s.candidates, "specs.candidates", MAX_CANDIDATES)?;
+            for &c in &s.candidates {
+                resource_ok(c, nr)?;
+            }
+            if !s.start.is_finite() {
+                return Err(MsgError::NotFinite("specs.start"));
+            }
+            finite(s.t_init_s, "specs.t_init_s")?;
+            finite(s.due_s, "specs.due_s")?;
+            for &o in &s.opt_s[..s.candidates.len()] {
+                finite(o, "specs.opt_s")?;
+            }
+        }
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------- supervisor -> agents
+
+/// What a [`DirectiveBatch`] carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum BatchKind {
+    /// The supervisor's ports are up.
+    Ready = 1,
+    /// The supervisor received the setup.
+    Configured = 2,
+    /// The directives of update `cycle`.
+    Directives = 3,
+}
+
+impl BatchKind {
+    pub fn from_u32(k: u32) -> Result<Self, MsgError> {
+        match k {
+            1 => Ok(Self::Ready),
+            2 => Ok(Self::Configured),
+            3 => Ok(Self::Directives),
+            _ => Err(MsgError::Kind(k)),
+        }
+    }
+}
+
+/// Supervisor -> agents and orchestrator: every directive of an update in one
+/// zero-copy sample (one publication per update).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("agv::DirectiveBatch.v1")]
+pub struct DirectiveBatch {
+    /// A [`BatchKind`] as an integer.
+    pub kind: u32,
+    pub n_agents: u32,
+    pub cycle: u64,
+    pub stamp_ns: u64,
+    /// Compute time of `Supervisor::update`, us.
+    pub supervisor_us: u64,
+    /// Messages the supervisor dropped as invalid so far.
+    pub invalid_messages: u64,
+    /// Publish-to-receive latency of each agent's state message, ns (0: none).
+    pub state_latency_ns: [u64; MAX_AGENTS],
+    /// One directive per agent, indexed by agent id.
+    pub directives: FixedVec<Directive, MAX_AGENTS>,
+}
+const _: () = assert!(core::mem::size_of::<Directive>() == 2944);
+const _: () = assert!(core::mem::size_of::<DirectiveBatch>() == 377904);
+
+impl DirectiveBatch {
+    pub fn batch(&self) -> Result<BatchKind, MsgError> {
+        BatchKind::from_u32(self.kind)
+    }
+
+    /// Checks the header and, for a batch of directives, every directive.
+    pub fn validate(&self, n_agents: usize, n_resources: usize) -> Result<(), MsgError> {
+        if self.batch()? != BatchKind::Directives {
+            return Ok(());
+        }
+        if self.n_agents as usize != n_agents || self.directives.raw_len() != self.n_agents {
+            return Err(MsgError::Count {
+                field: "directives",
+                count: self.directives.raw_len(),
+                limit: n_agents,
+            });
+        }
+        for (i, d) in self.directives.iter().enumerate() {
+            if d.agent.index() != i {
+                return Err(MsgError::Sender {
+                    got: d.agent.0,
+                    expected: i as u16,
+                });
+            }
+            validate_directive(d, n_agents, n_resources)?;
+            if d.cycle != self.cycle {
+                return Err(MsgError::Cycle {
+                    got: d.cycle,
+                    expected: self.cycle,
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A directive as received: ids in range, counts within capacity, finite numbers.
+pub fn validate_directive(d: &Directive, n: usize, n_resources: usize) -> Result<(), MsgError> {
+    agent_ok(d.agent, n)?;
+    flag(d.sch, "directive.sch")?;
+    flag(d.active, "directive.active")?;
+    finite(d.tau_s, "directive.tau_s")?;
+    finite(d.ip, "directive.ip")?;
+    resource_ok(d.current_resource, n_resources)?;
+    resource_ok(d.presumed_resource, n_resources)?;
+    for &g in &d.guess_duration_s {
+        finite(g, "directive.guess_duration_s")?;
+    }
+    count_ok(&d.hp, "directive.hp", crate::MAX_NEIGHBOURS)?;
+    count_ok(&d.conflicts, "directive.conflicts", crate::MAX_CONFLICTS)?;
+    for h in &d.hp {
+        agent_ok(h.agent, n)?;
+        resource_ok(h.resource, n_resources)?;
+        finite(h.opt_s, "directive.hp.opt_s")?;
+    }
+    for c in &d.conflicts {
+        agent_ok(c.other, n)?;
+        resource_ok(c.resource, n_resources)?;
+        finite(c.from_s, "directive.conflicts.from_s")?;
+        finite(c.to_s, "directive.conflicts.to_s")?;
+        let g = &c.guess;
+        if !(g.from.is_finite() && g.to.is_finite() && g.t0_s.is_finite()) {
+            return Err(MsgError::NotFinite("directive.conflicts.guess"));
+        }
+        finite(g.duration_s, "directive.conflicts.guess")?;
+    }
+    Ok(())
+}
+
+// ---------------------------------------------------------------- agent -> fleet
+
+/// What an [`AgentMsg`] carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u32)]
+pub enum AgentMsgKind {
+    /// The agent's ports are up.
+    Ready = 1,
+    /// The agent built its planner from the setup.
+    Configured = 2,
+    /// Its state at update `cycle` (after release), for the supervisor.
+    State = 3,
+    /// Its presumed trajectory (step 1), for its lower-priority neighbours;
+    /// `has_trajectory = 0`: it has none at this update.
+    Presumed = 4,
+    /// Its final trajectory (step 2) and report, for the orchestrator;
+    /// `report.has_report = 0`: it was not navigating at this update.
+    Final = 5,
+}
+
+impl AgentMsgKind {
+    pub fn from_u32(k: u32) -> Result<Self, MsgError> {
+        match k {
+            1 => Ok(Self::Ready),
+            2 => Ok(Self::Configured),
+            3 => Ok(Self::State),
+            4 => Ok(Self::Presumed),
+            5 => Ok(Self::Final),
+            _ => Err(MsgError::Kind(k)),
+        }
+    }
+}
+
+/// What an agent did in one update (the orchestrator's `AgentReport` as plain data).
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct FinalReport {
+    /// 1 when the agent was navigating and planned (the rest is meaningful).
+    pub has_report: u8,
+    pub sch: u8,
+    pub kept_previous: u8,
+    pub missed_step1: u8,
+    pub missed_step2: u8,
+    pub has_arrival: u8,
+    pub resource_before: ResourceId,
+    pub resource: ResourceId,
+    pub conflicts: u32,
+    pub neighbours: u32,
+    pub step1_us: u64,
+    pub step2_us: u64,
+    /// Dense violation of (22)-(23) of the trajectory kept, m.
+    pub violation: f64,
+    /// Arrival time at the resource input, s (when `has_arrival`).
+    pub arrival_s: f64,
+    /// Publish-to-receive latencies this agent observed in this update, ns (0: none):
+    /// the tick, the directive batch, the slowest presumed trajectory.
+    pub tick_latency_ns: u64,
+    pub directive_latency_ns: u64,
+    pub presumed_latency_ns: u64,
+    /// Messages this agent dropped as invalid so far.
+    pub invalid_messages: u64,
+}
+const _: () = assert!(core::mem::size_of::<FinalReport>() == 80);
+
+/// Agent i -> the other agents, the supervisor and the orchestrator, on the
+/// agent's own `plan/i` service.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("agv::AgentMsg.v1")]
+pub struct AgentMsg {
+    /// An [`AgentMsgKind`] as an integer.
+    pub kind: u32,
+    pub agent: AgentId,
+    /// 1 when `trajectory` is meaningful.
+    pub has_trajectory: u8,
+    pub reserved: u8,
+    pub cycle: u64,
+    pub stamp_ns: u64,
+    /// `State`: the state at `cycle`; `Final`: the state at the next update.
+    pub state: AgentState,
+    /// `Presumed`: the presumed trajectory; `Final`: the final one.
+    pub trajectory: Trajectory,
+    pub report: FinalReport,
+}
+const _: () = assert!(core::mem::size_of::<AgentMsg>() == 432);
+
+impl AgentMsg {
+    pub fn new(kind: AgentMsgKind, agent: AgentId, cycle: u64) -> Self {
+        Self {
+            kind: kind as u32,
+            agent,
+            has_trajectory: 0,
+            reserved: 0,
+            cycle,
+            stamp_ns: 0,
+            state: AgentState::default(),
+            trajectory: Trajectory::default(),
+            report: FinalReport::default(),
+        }
+    }
+
+    pub fn msg(&self) -> Result<AgentMsgKind, MsgError> {
+        AgentMsgKind::from_u32(self.kind)
+    }
+
+    /// Checks a message received on the service of agent `sender`.
+    pub fn validate(
+        &self,
+        sender: AgentId,
+        n_agents: usize,
+        n_resources: usize,
+    ) -> Result<(), MsgError> {
+        let kind = self.msg()?;
+        if self.agent != sender {
+            return Err(MsgError::Sender {
+                got: self.agent.0,
+                expected: sender.0,
+            });
+        }
+        agent_ok(self.agent, n_agents)?;
+        flag(self.has_trajectory, "has_trajectory")?;
+        if self.has_trajectory != 0 && !self.trajectory.is_valid() {
+            return Err(MsgError::Trajectory("trajectory"));
+        }
+        match kind {
+            AgentMsgKind::Ready | AgentMsgKind::Configured | AgentMsgKind::Presumed => {}
+            AgentMsgKind::State => {
+                state_ok(&self.state, n_agents, n_resources)?;
+                if self.state.agent != sender {
+                    return Err(MsgError::Sender {
+                        got: self.state.agent.0,
+                        expected: sender.0,
+                    });
+                }
+                if self.state.cycle != self.cycle {
+                    return Err(MsgError::Cycle {
+                        got: self.state.cycle,
+                        expected: self.cycle,
+                    });
+                }
+            }
+            AgentMsgKind::Final => {
+                let r = &self.report;
+                for (f, name) in [
+                    (r.has_report, "report.has_report"),
+                    (r.sch, "report.sch"),
+                    (r.kept_previous, "report.kept_previous"),
+                    (r.missed_step1, "report.missed_step1"),
+                    (r.missed_step2, "report.missed_step2"),
+                    (r.has_arrival, "report.has_arrival"),
+                ] {
+                    flag(f, name)?;
+                }
+                if r.has_report != 0 {
+                    if self.has_trajectory == 0 {
+                        return Err(MsgError::Trajectory("final trajectory missing"));
+                    }
+                    state_ok(&self.state, n_agents, n_resources)?;
+                    resource_ok(r.resource_before, n_resources)?;
+                    resource_ok(r.resource, n_resources)?;
+                    finite(r.violation, "report.violation")?;
+                    if r.has_arrival != 0 {
+                        finite(r.arrival_s, "report.arrival_s")?;
+                    }
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+/// `CLOCK_MONOTONIC`, ns: the one clock every process of a machine shares, for
+/// publish-to-receive latencies and realtime deadlines (`std::time::Instant` is
+/// not comparable across processes).
+pub fn monotonic_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on
+    // Linux, so the call cannot fail.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    (ts.tv_sec as u64)
+        .saturating_mul(1_000_000_000)
+        .saturating_add(ts.tv_nsec as u64)
+}
+
+/// Types whose all-zero bit pattern is a valid value (integers, floats, arrays and
+/// `FixedVec`s of them: no references, no enums, no `bool`), so a large payload can
+/// be initialized in shared memory without a stack copy.
+///
+/// # Safety
+/// Implement only for types for which `core::mem::zeroed()` is sound.
+pub unsafe trait ZeroValid: Sized {}
+
+// SAFETY: all four are #[repr(C)] structs of integers, floats and arrays or
+// FixedVecs of such structs (AgentId, ResourceId, Vec2, Directive, JobSpec, ...),
+// none of which holds a reference, enum or bool.
+unsafe impl ZeroValid for FleetCommand {}
+// SAFETY: as above.
+unsafe impl ZeroValid for Setup {}
+// SAFETY: as above.
+unsafe impl ZeroValid for DirectiveBatch {}
+// SAFETY: as above.
+unsafe impl ZeroValid for AgentMsg {}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_zeroed_command_is_rejected_for_its_kind() {
+        let c = FleetCommand::default();
+        assert_eq!(c.validate(4), Err(MsgError::Kind(0)));
+    }
+
+    #[test]
+    fn counts_beyond_the_fleet_are_rejected() {
+        let mut c = FleetCommand {
+            kind: CommandKind::Tick as u32,
+            ..Default::default()
+        };
+        c.release.push(AgentId(3));
+        assert!(c.validate(4).is_ok());
+        assert!(matches!(c.validate(3), Err(MsgError::AgentId { .. })));
+        c.waits_s[0] = f64::NAN;
+        c.n_resources = 1;
+        assert_eq!(c.validate(4), Err(MsgError::NotFinite("waits_s")));
+    }
+
+    #[test]
+    fn an_agent_message_from_the_wrong_sender_is_rejected() {
+        let m = AgentMsg::new(AgentMsgKind::Ready, AgentId(2), 0);
+        assert!(m.validate(AgentId(2), 4, 1).is_ok());
+        assert!(matches!(
+            m.validate(AgentId(1), 4, 1),
+            Err(MsgError::Sender { .. })
+        ));
+        let mut bad = m;
+        bad.kind = 99;
+        assert_eq!(bad.validate(AgentId(2), 4, 1), Err(MsgError::Kind(99)));
+        let mut f = AgentMsg::new(AgentMsgKind::Final, AgentId(2), 0);
+        f.report.has_report = 1;
+        assert!(
+            f.validate(AgentId(2), 4, 1).is_err(),
+            "a report needs a trajectory"
+        );
+        f.has_trajectory = 1;
+        f.trajectory = Trajectory::hold(crate::Vec2::new(1.0, 2.0), 0.0);
+        f.state.agent = AgentId(2);
+        assert!(f.validate(AgentId(2), 4, 1).is_ok());
+        f.trajectory.duration_s = f64::INFINITY;
+        assert!(f.validate(AgentId(2), 4, 1).is_err());
+    }
+}
