@@ -333,6 +333,7 @@ pub fn p_percent(path: &Path, title: &str, series: &[(String, PSeries)]) -> anyh
     }
     chart
         .configure_series_labels()
+        .position(SeriesLabelPosition::LowerLeft)
         .background_style(WHITE.mix(0.8))
         .border_style(BLACK)
         .draw()
