@@ -189,6 +189,7 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
         mail: Mailbox::new(n),
         n_resources: 0,
         cycle: 0,
+        ready_ns: 0,
     };
     io.send(AgentMsg::new(AgentMsgKind::Ready, me, 0))?;
     ipc::notify(&io.ports.to_orchestrator)?;
@@ -294,6 +295,7 @@ struct Presumed {
 /// Everything received and not yet used.
 struct Mailbox {
     tick: Option<FleetCommand>,
+    tick_latency_ns: u64,
     stop: bool,
     lost: Vec<bool>,
     setup: Option<Box<Setup>>,
@@ -308,6 +310,7 @@ impl Mailbox {
     fn new(n: usize) -> Self {
         Self {
             tick: None,
+            tick_latency_ns: 0,
             stop: false,
             lost: vec![false; n],
             setup: None,
@@ -332,6 +335,8 @@ struct Io<'w> {
     n_resources: usize,
     /// The update in progress (or the last one).
     cycle: u64,
+    /// When the process last became ready to receive (the start of its wait).
+    ready_ns: u64,
 }
 
 struct Agent<'w> {
@@ -388,7 +393,7 @@ impl Agent<'_> {
     fn update(&mut self, tick: &FleetCommand) -> Result<(), Interrupt> {
         let cycle = tick.cycle;
         self.io.cycle = cycle;
-        let tick_latency_ns = monotonic_ns().saturating_sub(tick.stamp_ns);
+        let tick_latency_ns = self.io.mail.tick_latency_ns;
         let realtime = tick.step1_deadline_ns != 0;
         let waits: Vec<f64> = tick.waits().to_vec();
         let me = self.io.me;
@@ -657,6 +662,7 @@ impl Io<'_> {
     /// Sleeps until a wake-up event or `timeout`, then takes in every message
     /// that arrived. With `in_update`, a newer tick interrupts the update.
     fn pump(&mut self, timeout: Duration, in_update: bool) -> Result<(), Interrupt> {
+        self.ready_ns = monotonic_ns();
         let mut woken = false;
         let res = self.ws.wait_and_process_once_with_timeout(
             |_| {
@@ -723,6 +729,8 @@ impl Io<'_> {
                 Ok(CommandKind::Tick) => {
                     if self.mail.tick.is_none_or(|t| c.cycle >= t.cycle) {
                         self.mail.tick = Some(c);
+                        self.mail.tick_latency_ns =
+                            latency(monotonic_ns(), c.stamp_ns, self.ready_ns);
                     }
                 }
                 Ok(CommandKind::Stop) => self.mail.stop = true,
@@ -768,7 +776,7 @@ impl Io<'_> {
                 cycle: b.cycle,
                 directive: *mine,
                 dependents,
-                latency_ns: now.saturating_sub(b.stamp_ns),
+                latency_ns: latency(now, b.stamp_ns, self.ready_ns),
             });
         }
     }
@@ -789,7 +797,7 @@ impl Io<'_> {
                 self.mail.presumed[j] = Some(Presumed {
                     cycle: m.cycle,
                     trajectory: (m.has_trajectory != 0).then_some(m.trajectory),
-                    latency_ns: now.saturating_sub(m.stamp_ns),
+                    latency_ns: latency(now, m.stamp_ns, self.ready_ns),
                 });
             }
         }
@@ -800,4 +808,11 @@ impl Io<'_> {
 fn step_budget_deadline(window_start_ns: u64, deadline_ns: u64) -> u64 {
     let window = deadline_ns.saturating_sub(window_start_ns);
     deadline_ns.saturating_sub((window as f64 * BUDGET_MARGIN_FRAC) as u64)
+}
+
+/// Publish-to-receive latency of a message, counted from when the receiver was
+/// ready: a message that arrives while its receiver computes waits for the
+/// computation, which is not communication.
+pub fn latency(rx_ns: u64, stamp_ns: u64, ready_ns: u64) -> u64 {
+    rx_ns.saturating_sub(stamp_ns.max(ready_ns)).max(1)
 }

@@ -46,7 +46,9 @@ pub enum Clock {
     Realtime,
 }
 
-/// How long the children get to leave after `Stop` before they are killed.
+/// How long the children get to leave after `Stop` before they get SIGTERM, and
+/// before they are killed.
+const TERM_AFTER: Duration = Duration::from_secs(1);
 const STOP_GRACE: Duration = Duration::from_secs(5);
 /// Longest sleep of a wait before the engine checks its children and the stop flag.
 const POLL: Duration = Duration::from_millis(20);
@@ -233,7 +235,7 @@ impl ProcessEngine {
         let bins = bin_dir()?;
         let run_id = ipc::run_id();
         let prefix = ipc::run_prefix(&sc.prefix, &run_id);
-        let run_dir = ipc::run_root(&run_id);
+        let run_dir = ipc::run_dir(&run_id);
         let iox_root = run_dir.join("x");
         std::fs::create_dir_all(run_dir.join("logs"))
             .with_context(|| format!("creating {}", run_dir.display()))?;
@@ -274,6 +276,7 @@ impl ProcessEngine {
         let t = Instant::now();
         eng.start(sc, fleet, run_seed, &bins)?;
         eng.startup = t.elapsed();
+
         Ok(eng)
     }
 
@@ -588,6 +591,8 @@ impl Engine for ProcessEngine {
             };
             ids.clear();
             let mut woken = false;
+            // Latencies count from when this process was ready to receive.
+            let ready_ns = monotonic_ns();
             {
                 let ports = self.ports.as_ref().context("the fleet is stopped")?;
                 let invalid = &mut self.invalid;
@@ -613,7 +618,8 @@ impl Engine for ProcessEngine {
                         batch_seen = true;
                         last_progress = Instant::now();
                         out.supervisor_us = b.supervisor_us;
-                        out.latencies_us.push(rx.saturating_sub(b.stamp_ns) / 1000);
+                        out.latencies_us
+                            .push(rx.saturating_sub(b.stamp_ns.max(ready_ns)) / 1000);
                         out.latencies_us.extend(
                             b.state_latency_ns[..n]
                                 .iter()
@@ -641,7 +647,8 @@ impl Engine for ProcessEngine {
                             continue;
                         }
                         if m.msg() == Ok(AgentMsgKind::Final) && m.cycle == cycle {
-                            out.latencies_us.push(rx.saturating_sub(m.stamp_ns) / 1000);
+                            out.latencies_us
+                                .push(rx.saturating_sub(m.stamp_ns.max(ready_ns)) / 1000);
                             finals[j] = Some(*m);
                             last_rx_ns = rx;
                             last_progress = Instant::now();
@@ -657,6 +664,9 @@ impl Engine for ProcessEngine {
                     return Ok(out);
                 }
                 if !died.is_empty() {
+                    if let Some(node) = &self.node {
+                        let _ = node.try_cleanup_dead_nodes();
+                    }
                     out.failed.extend_from_slice(&died);
                     self.send_command(CommandKind::Lost, |c| c.cycle = cycle)?;
                 }
@@ -780,8 +790,10 @@ impl Engine for ProcessEngine {
         if self.ports.is_some() {
             let _ = self.send_command(CommandKind::Stop, |_| {});
         }
-        // Wait for every child, then kill what is left.
-        let end = Instant::now() + STOP_GRACE;
+        // Wait for every child; SIGTERM those that did not see the stop (a child
+        // still opening its ports has no subscriber yet), then kill what is left.
+        let start = Instant::now();
+        let mut termed = false;
         loop {
             let alive = self
                 .supervisor
@@ -789,8 +801,18 @@ impl Engine for ProcessEngine {
                 .chain(self.agents.iter_mut())
                 .map(|p| p.poll_exit().is_none() as usize)
                 .sum::<usize>();
-            if alive == 0 || Instant::now() >= end {
+            if alive == 0 || start.elapsed() >= STOP_GRACE {
                 break;
+            }
+            if !termed && start.elapsed() >= TERM_AFTER {
+                termed = true;
+                for p in self.supervisor.iter_mut().chain(self.agents.iter_mut()) {
+                    if p.poll_exit().is_none() {
+                        // SAFETY: kill(2) on the pid of our own unreaped child
+                        // (it cannot have been recycled before we wait for it).
+                        unsafe { libc::kill(p.child.id() as libc::pid_t, libc::SIGTERM) };
+                    }
+                }
             }
             std::thread::sleep(Duration::from_millis(10));
         }

@@ -79,6 +79,13 @@ pub fn config(prefix: &str, root: &Path) -> Result<Config, IpcError> {
     let path =
         iceoryx2::prelude::Path::new(root_s.as_bytes()).map_err(|e| name_err(&root_s, &e))?;
     cfg.global.set_root_path(&path);
+    // Dead-node cleanup on every service open and node creation scans every node
+    // of the run: O(N) per open, O(N^3) for a fleet that opens O(N^2) services
+    // (100 agents did not start in 20 s with it). The orchestrator owns a run's
+    // lifetime instead: it cleans up after a child it saw die, and purges the
+    // run's files at the end.
+    cfg.global.service.cleanup_dead_nodes_on_open = false;
+    cfg.global.node.cleanup_dead_nodes_on_creation = false;
     Ok(cfg)
 }
 
@@ -390,18 +397,18 @@ pub fn run_prefix(base: &str, run_id: &str) -> String {
     format!("{base}{}_", run_id.replace('_', ""))
 }
 
-/// A run id: this process's id and the current time, base 36 (no `_`).
+/// A run id: this process's id and the current time in microseconds modulo
+/// 36^6 (about 36 min), both base 36, no `_`: short (the socket path limit) and
+/// unique among the runs alive on a machine.
 pub fn run_id() -> String {
-    let nanos = std::time::SystemTime::now()
+    let micros = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos())
+        .map(|d| d.as_micros())
         .unwrap_or(0);
-    // The time modulo 36^8 ns (~47 min) keeps the id short; with the pid it is
-    // unique among the runs alive on a machine.
     format!(
-        "p{}t{}",
-        std::process::id(),
-        base36((nanos % 2_821_109_907_456) as u64)
+        "{}t{}",
+        base36(std::process::id() as u64),
+        base36((micros % 2_176_782_336) as u64)
     )
 }
 
@@ -419,9 +426,11 @@ fn base36(mut x: u64) -> String {
     String::from_utf8_lossy(&out).to_string()
 }
 
-/// The root directory of a run (short: it counts towards the socket path limit).
-pub fn run_root(run_id: &str) -> PathBuf {
-    PathBuf::from("/tmp").join(format!("agv-{run_id}"))
+/// The directory of a run: on tmpfs (`/dev/shm/agv-<run id>/`, so iceoryx2's
+/// many small node and service files cost no disk writes), holding the iceoryx2
+/// root (`x/`) and the children's stderr (`logs/`).
+pub fn run_dir(run_id: &str) -> PathBuf {
+    PathBuf::from("/dev/shm").join(format!("agv-{run_id}"))
 }
 
 /// The shared-memory files a run left (`/dev/shm/<prefix>*`).

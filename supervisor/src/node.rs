@@ -137,6 +137,8 @@ struct Io<'w> {
     n_resources: usize,
     invalid: u64,
     ids: Vec<usize>,
+    /// When the process last became ready to receive (the start of its wait).
+    ready_ns: u64,
 }
 
 /// The process's whole life: ports, ready, setup, updates until stop.
@@ -179,6 +181,7 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
         n_resources: 0,
         invalid: 0,
         ids: Vec::new(),
+        ready_ns: 0,
     };
     io.send_header(BatchKind::Ready)?;
     let setup = loop {
@@ -315,6 +318,7 @@ impl Io<'_> {
 
     /// Sleeps until a wake-up event or `timeout`, then takes in what arrived.
     fn pump(&mut self, timeout: Duration) -> Option<Leave> {
+        self.ready_ns = monotonic_ns();
         let mut woken = false;
         let res = self.ws.wait_and_process_once_with_timeout(
             |_| {
@@ -406,7 +410,7 @@ impl Io<'_> {
             if m.msg() == Ok(AgentMsgKind::State) {
                 self.states[j] = Some(Received {
                     state: m.state,
-                    latency_ns: now.saturating_sub(m.stamp_ns),
+                    latency_ns: now.saturating_sub(m.stamp_ns.max(self.ready_ns)).max(1),
                 });
             }
         }
