@@ -235,7 +235,7 @@ impl ProcessEngine {
         let bins = bin_dir()?;
         let run_id = ipc::run_id();
         let prefix = ipc::run_prefix(&sc.prefix, &run_id);
-        let run_dir = ipc::run_dir(&run_id);
+        let run_dir = ipc::run_dir(&prefix);
         let iox_root = run_dir.join("x");
         std::fs::create_dir_all(run_dir.join("logs"))
             .with_context(|| format!("creating {}", run_dir.display()))?;

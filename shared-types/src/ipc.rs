@@ -31,9 +31,9 @@ use crate::msg::{AgentMsg, DirectiveBatch, FleetCommand, Setup, ZeroValid};
 use crate::MAX_AGENTS;
 
 /// The socket of an event listener is `<root>/<prefix><id>.event` and must fit in
-/// `sun_path` (108 bytes, with an id of up to 39 digits): root plus prefix stay
-/// within this.
-pub const MAX_ROOT_AND_PREFIX_LEN: usize = 60;
+/// `sun_path` (108 bytes with its terminating nul, an id of up to 39 digits): root
+/// plus prefix stay within `108 - 1 - 1 - 39 - 6`.
+pub const MAX_ROOT_AND_PREFIX_LEN: usize = 61;
 
 /// Why a service or port could not be set up.
 #[derive(Debug, thiserror::Error)]
@@ -426,14 +426,15 @@ fn base36(mut x: u64) -> String {
     String::from_utf8_lossy(&out).to_string()
 }
 
-/// The directory of a run: on tmpfs (`/dev/shm/agv-<run id>/`, so iceoryx2's
-/// many small node and service files cost no disk writes), holding the iceoryx2
-/// root (`x/`) and the children's stderr (`logs/`).
-pub fn run_dir(run_id: &str) -> PathBuf {
-    PathBuf::from("/dev/shm").join(format!("agv-{run_id}"))
+/// The directory of a run: `/dev/shm/<prefix>d/`, on tmpfs (iceoryx2's many
+/// small node and service files cost no disk writes) and named by the prefix (so
+/// [`purge`] and [`leftovers`] see it with the run's shared-memory files). It
+/// holds the iceoryx2 root (`x/`) and the children's stderr (`logs/`).
+pub fn run_dir(prefix: &str) -> PathBuf {
+    PathBuf::from("/dev/shm").join(format!("{prefix}d"))
 }
 
-/// The shared-memory files a run left (`/dev/shm/<prefix>*`).
+/// The shared-memory files (and the run directory) a run left (`/dev/shm/<prefix>*`).
 pub fn leftovers(prefix: &str) -> Vec<PathBuf> {
     let mut out = Vec::new();
     if let Ok(rd) = std::fs::read_dir("/dev/shm") {
@@ -446,7 +447,8 @@ pub fn leftovers(prefix: &str) -> Vec<PathBuf> {
     out
 }
 
-/// Removes everything a run left: `/dev/shm/<prefix>*` and its root directory.
+/// Removes everything a run left: `/dev/shm/<prefix>*` (files and the run
+/// directory) and the iceoryx2 root `root` if it lies elsewhere.
 /// Call only when no process of the run is alive. Refuses a prefix that does not
 /// end in `_` or is too short to be a run's. Returns how many entries went.
 pub fn purge(prefix: &str, root: &Path) -> std::io::Result<usize> {
@@ -458,7 +460,12 @@ pub fn purge(prefix: &str, root: &Path) -> std::io::Result<usize> {
     }
     let mut n = 0;
     for p in leftovers(prefix) {
-        match std::fs::remove_file(&p) {
+        let r = if p.is_dir() {
+            std::fs::remove_dir_all(&p)
+        } else {
+            std::fs::remove_file(&p)
+        };
+        match r {
             Ok(()) => n += 1,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
             Err(e) => return Err(e),
