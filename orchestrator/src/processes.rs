@@ -673,11 +673,13 @@ impl Engine for ProcessEngine {
             }
             if period_end.is_none() && last_progress.elapsed() > LOCKSTEP_STALL {
                 // Hang guard: whoever is still silent is lost.
-                for i in 0..n {
-                    if !self.known[i].lost && finals[i].is_none() {
-                        self.known[i].lost = true;
-                        self.known[i].navigating = false;
-                        let _ = self.agents[i].child.kill();
+                for (i, (k, f)) in self.known.iter_mut().zip(&finals).enumerate() {
+                    if !k.lost && f.is_none() {
+                        k.lost = true;
+                        k.navigating = false;
+                        if let Some(p) = self.agents.get_mut(i) {
+                            let _ = p.child.kill();
+                        }
                         out.failed.push(AgentId(i as u16));
                     }
                 }
@@ -693,12 +695,11 @@ impl Engine for ProcessEngine {
             out.cycle_us = out.cycle_us.max(t_c_ns / 1000 + 1);
         }
         let t_next = input.tau_s + self.t_c_s;
-        for i in 0..n {
-            let k = &mut self.known[i];
+        for (i, (k, f)) in self.known.iter_mut().zip(&finals).enumerate() {
             if k.lost {
                 continue;
             }
-            match finals[i] {
+            match *f {
                 Some(m) => {
                     let r = &m.report;
                     out.invalid_messages = out.invalid_messages.max(r.invalid_messages);

@@ -231,8 +231,8 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
         });
         // The state of every agent at this update.
         loop {
-            let missing = (0..n)
-                .any(|i| !io.lost[i] && !io.states[i].is_some_and(|r| r.state.cycle == cycle));
+            let missing =
+                (0..n).any(|i| !io.lost[i] && io.states[i].is_none_or(|r| r.state.cycle != cycle));
             if !missing || io.tick.is_some_and(|t| t.cycle > cycle) {
                 break;
             }
