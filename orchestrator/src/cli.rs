@@ -114,6 +114,12 @@ pub enum Command {
     },
     /// Validate a scenario file and print what it describes.
     Check { config: PathBuf },
+    /// Internal: an agent process, when the `agent` binary is not built.
+    #[command(hide = true)]
+    Agent(agent::node::Args),
+    /// Internal: the supervisor process, when the `supervisor` binary is not built.
+    #[command(hide = true)]
+    Supervisor(supervisor::node::Args),
 }
 
 /// Builds the engine that runs one fleet (the process engine spawns and readies
@@ -192,6 +198,20 @@ impl Drop for Bar {
 
 pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
+        Command::Agent(args) => Ok(match agent::node::run(&args) {
+            Ok(_) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("agent {}: error: {e:#}", args.agent);
+                ExitCode::FAILURE
+            }
+        }),
+        Command::Supervisor(args) => Ok(match supervisor::node::run(&args) {
+            Ok(_) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("supervisor: error: {e:#}");
+                ExitCode::FAILURE
+            }
+        }),
         Command::Check { config } => match scenario(Some(&config), None) {
             Ok(sc) => {
                 println!(

@@ -56,23 +56,46 @@ const POLL: Duration = Duration::from_millis(20);
 /// agents as failed (a hang guard, far above any planning time).
 const LOCKSTEP_STALL: Duration = Duration::from_secs(120);
 
+/// How to start a child: its program and the arguments before its own.
+#[derive(Debug, Clone)]
+pub struct Launcher {
+    pub agent: (PathBuf, Vec<String>),
+    pub supervisor: (PathBuf, Vec<String>),
+}
+
 /// Where the `supervisor` and `agent` binaries are: `$AGV_BIN_DIR`, else next to
 /// this executable, else one directory up (`target/release/deps/` for benches and
-/// tests).
-pub fn bin_dir() -> anyhow::Result<PathBuf> {
-    if let Some(d) = std::env::var_os("AGV_BIN_DIR") {
-        return Ok(PathBuf::from(d));
-    }
+/// tests). Without them (`cargo run -p orchestrator` builds only the
+/// orchestrator), the `orchestrator` binary itself plays both roles through its
+/// hidden `agent` and `supervisor` subcommands.
+pub fn launcher() -> anyhow::Result<Launcher> {
     let exe = std::env::current_exe().context("locating this executable")?;
-    let mut dir = exe.parent().map(Path::to_path_buf);
-    while let Some(d) = dir {
-        if d.join("agent").is_file() && d.join("supervisor").is_file() {
-            return Ok(d);
+    let found = |d: &Path| d.join("agent").is_file() && d.join("supervisor").is_file();
+    let mut dir = std::env::var_os("AGV_BIN_DIR").map(PathBuf::from);
+    if dir.is_none() {
+        let mut d = exe.parent().map(Path::to_path_buf);
+        while let Some(p) = d {
+            if found(&p) {
+                dir = Some(p);
+                break;
+            }
+            if p.ends_with("target") {
+                break;
+            }
+            d = p.parent().map(Path::to_path_buf);
         }
-        dir = d.parent().map(Path::to_path_buf);
-        if dir.as_ref().is_some_and(|p| p.ends_with("target")) {
-            break;
-        }
+    }
+    if let Some(d) = dir {
+        return Ok(Launcher {
+            agent: (d.join("agent"), Vec::new()),
+            supervisor: (d.join("supervisor"), Vec::new()),
+        });
+    }
+    if exe.file_name().is_some_and(|n| n == "orchestrator") {
+        return Ok(Launcher {
+            agent: (exe.clone(), vec!["agent".into()]),
+            supervisor: (exe, vec!["supervisor".into()]),
+        });
     }
     bail!(
         "the agent and supervisor binaries are not next to {}: build the workspace \
@@ -232,7 +255,7 @@ impl ProcessEngine {
         if sc.resources.len() > MAX_RESOURCES {
             bail!("{} resources exceed MAX_RESOURCES", sc.resources.len());
         }
-        let bins = bin_dir()?;
+        let bins = launcher()?;
         let run_id = ipc::run_id();
         let prefix = ipc::run_prefix(&sc.prefix, &run_id);
         let run_dir = ipc::run_dir(&prefix);
@@ -290,7 +313,7 @@ impl ProcessEngine {
         sc: &Scenario,
         fleet: &Fleet,
         run_seed: u64,
-        bins: &Path,
+        bins: &Launcher,
     ) -> anyhow::Result<()> {
         let n = self.n;
         let cfg = ipc::config(&self.prefix, &self.iox_root)?;
@@ -327,11 +350,13 @@ impl ProcessEngine {
                 exited: None,
             })
         };
-        let mut c = Command::new(bins.join("supervisor"));
+        let mut c = Command::new(&bins.supervisor.0);
+        c.args(&bins.supervisor.1);
         common(&mut c);
         self.supervisor = Some(spawn("supervisor".into(), c, &self.run_dir)?);
         for i in 0..n {
-            let mut c = Command::new(bins.join("agent"));
+            let mut c = Command::new(&bins.agent.0);
+            c.args(&bins.agent.1);
             common(&mut c);
             c.arg("--agent").arg(i.to_string());
             let p = spawn(format!("agent-{i}"), c, &self.run_dir)?;
