@@ -16,6 +16,10 @@ use shared_types::{
     MAX_CONTROL_POINTS, MAX_OBSTACLES, MAX_RESOURCES,
 };
 
+/// Longest `global.prefix`: the run id and iceoryx2's own names are appended, and
+/// listener socket paths must fit 108 bytes.
+pub const MAX_PREFIX_LEN: usize = 11;
+
 /// The default scenario, compiled in: what `orchestrator run` plays without a file.
 pub const DEFAULT_CONFIG: &str = include_str!("../../configs/performance.toml");
 pub const DEFAULT_CONFIG_NAME: &str = "configs/performance.toml (embedded)";
@@ -835,14 +839,16 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
 
     let prefix = raw.global.prefix.clone();
     if prefix.is_empty()
-        || prefix.len() > 32
+        || prefix.len() > MAX_PREFIX_LEN
         || !prefix
             .chars()
             .all(|ch| ch.is_ascii_alphanumeric() || ch == '_' || ch == '-')
     {
         c.err(
             "global.prefix",
-            format!("must be 1..=32 characters of [A-Za-z0-9_-], got {prefix:?}"),
+            format!(
+                "must be 1..={MAX_PREFIX_LEN} characters of [A-Za-z0-9_-] (a longer one overflows the 108-byte socket path of the run's event listeners), got {prefix:?}"
+            ),
         );
     }
 
