@@ -613,3 +613,14 @@ fn greville(n: usize) -> [f64; shared_types::MAX_CONTROL_POINTS] {
 
 #[cfg(test)]
 mod tests;
+
+// ---------------------------------------------------------------------------
+// Runtime add-on (issue 5, faults; kept apart from the solver code above): the
+// agent process adds the last known position of a dead agent as a fixed disc
+// obstacle, which OPT1 then avoids like any obstacle of the scenario.
+impl AgentCore {
+    /// Adds a fixed obstacle for the rest of the run (a dead agent where it stopped).
+    pub fn add_obstacle(&mut self, o: Obstacle) {
+        self.obstacles.push(o);
+    }
+}

@@ -13,7 +13,18 @@
 //! Realtime clock: the tick carries monotonic deadlines for step 1 and step 2;
 //! planning runs with an anytime budget ending a margin before each; a step that
 //! still ends (or would start) past its deadline is a miss, and the agent keeps
-//! its previous final trajectory for the update.
+//! its previous final trajectory for the update. A higher-priority neighbour
+//! whose presumed trajectory has not come by the step-1 deadline is taken to
+//! follow its last final trajectory (what a late agent does).
+//!
+//! Faults: an agent that was stalled (stopped, swapped out) past whole updates
+//! takes the newest tick, first follows its previous final trajectory to that
+//! update's time (what the orchestrator recorded for the updates it missed),
+//! and takes any release it missed: it rejoins at the right update and place.
+//! Agents the supervisor lists as dead become fixed obstacles at their last
+//! known position. Every message is validated, and a message of an older update
+//! than one already received from its sender (a stale or replayed one) is
+//! dropped and counted like an invalid one.
 
 use std::time::{Duration, Instant};
 
@@ -22,10 +33,10 @@ use clap::Parser;
 
 use shared_types::ipc::{self, Access, Endpoint, Listener, Notifier, Publisher, Subscriber};
 use shared_types::msg::{
-    monotonic_ns, AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FinalReport,
-    FleetCommand, Setup, SolverSettings,
+    monotonic_ns, AgentMsg, AgentMsgKind, BatchKind, CommandKind, CycleGate, DirectiveBatch,
+    FinalReport, FleetCommand, LostAgent, Setup, SolverSettings,
 };
-use shared_types::{AgentId, Directive, Trajectory, MAX_AGENTS};
+use shared_types::{AgentId, Directive, Obstacle, Trajectory, MAX_AGENTS};
 
 use crate::budget::{Budget, Unlimited};
 use crate::problem::Sampling;
@@ -215,6 +226,9 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
     let mut a = Agent {
         io,
         core,
+        last_cycle: None,
+        obstacle_for: vec![false; n],
+        d_safe_m: setup.params.d_safe_m,
         t_c_s: setup.params.t_c_s,
         wall_budget_ms: (setup.wall_budget_ms > 0.0).then_some(setup.wall_budget_ms),
     };
@@ -281,6 +295,8 @@ struct MyDirective {
     cycle: u64,
     directive: Directive,
     dependents: Vec<AgentId>,
+    /// The agents the supervisor knows to be dead, where they stopped.
+    lost: Vec<LostAgent>,
     latency_ns: u64,
 }
 
@@ -301,9 +317,17 @@ struct Mailbox {
     setup: Option<Box<Setup>>,
     directive: Option<MyDirective>,
     presumed: Vec<Option<Presumed>>,
+    /// Each other agent's last final trajectory (what it follows while silent).
+    finals: Vec<Option<Trajectory>>,
+    /// This agent was in the release list of a tick it never ran (a stall).
+    released: bool,
     invalid: u64,
     /// Agents whose plan service to drain (notified since the last drain).
     notified: Vec<usize>,
+    /// Stale-message filters: ticks, directive batches, each agent's plan service.
+    tick_gate: CycleGate,
+    batch_gate: CycleGate,
+    plan_gates: Vec<CycleGate>,
 }
 
 impl Mailbox {
@@ -316,8 +340,13 @@ impl Mailbox {
             setup: None,
             directive: None,
             presumed: vec![None; n],
+            finals: vec![None; n],
+            released: false,
             invalid: 0,
             notified: Vec::new(),
+            tick_gate: CycleGate::default(),
+            batch_gate: CycleGate::default(),
+            plan_gates: vec![CycleGate::default(); n],
         }
     }
 }
@@ -342,6 +371,11 @@ struct Io<'w> {
 struct Agent<'w> {
     io: Io<'w>,
     core: AgentCore,
+    /// The last update this agent ran.
+    last_cycle: Option<u64>,
+    /// Dead agents already added as obstacles.
+    obstacle_for: Vec<bool>,
+    d_safe_m: f64,
     t_c_s: f64,
     wall_budget_ms: Option<f64>,
 }
@@ -398,7 +432,17 @@ impl Agent<'_> {
         let waits: Vec<f64> = tick.waits().to_vec();
         let me = self.io.me;
         let t_next = tick.tau_s + self.t_c_s;
-        if tick.release.iter().any(|&a| a == me) {
+        // Back from a stall that skipped updates: the orchestrator recorded it
+        // following its previous final trajectory meanwhile; so does the core.
+        if self.last_cycle.is_some_and(|l| cycle > l + 1) && self.core.active {
+            self.core.advance(tick.tau_s);
+        }
+        self.last_cycle = Some(cycle);
+        let released = std::mem::take(&mut self.io.mail.released);
+        if (released || tick.release.iter().any(|&a| a == me))
+            && !self.core.active
+            && !self.core.arrived
+        {
             self.core.activate(&waits);
         }
         let state = self.core.state(cycle);
@@ -431,6 +475,18 @@ impl Agent<'_> {
             return self.keep_previous(cycle, t_next, report, true, &[]);
         };
         report.directive_latency_ns = d.latency_ns;
+        for l in &d.lost {
+            let j = l.agent.index();
+            if j != me.index() && !self.obstacle_for[j] {
+                self.obstacle_for[j] = true;
+                self.io.mail.lost[j] = true;
+                // A disc of d_safe / 2: OPT1 keeps d_safe / 2 + xi off its edge.
+                self.core.add_obstacle(Obstacle {
+                    center: l.position,
+                    radius_m: self.d_safe_m / 2.0,
+                });
+            }
+        }
         let dir = d.directive;
         report.sch = dir.sch;
         report.conflicts = dir.conflicts.len() as u32;
@@ -481,13 +537,20 @@ impl Agent<'_> {
         }
         let mut neighbours = Vec::with_capacity(hp.len());
         for h in &hp {
-            if let Some(p) = self.io.mail.presumed.get(h.index()).copied().flatten() {
-                if p.cycle == cycle {
+            match self.io.mail.presumed.get(h.index()).copied().flatten() {
+                Some(p) if p.cycle == cycle => {
                     report.presumed_latency_ns = report.presumed_latency_ns.max(p.latency_ns);
                     if let Some(tr) = p.trajectory {
                         neighbours.push((*h, tr));
                     }
                 }
+                // Realtime, late neighbour: it will follow its last final.
+                _ if !self.io.mail.lost.get(h.index()).copied().unwrap_or(true) => {
+                    if let Some(tr) = self.io.mail.finals.get(h.index()).copied().flatten() {
+                        neighbours.push((*h, tr));
+                    }
+                }
+                _ => {}
             }
         }
 
@@ -722,16 +785,25 @@ impl Io<'_> {
                 self.mail.invalid += 1;
                 continue;
             }
+            if c.command() == Ok(CommandKind::Tick)
+                && self.mail.tick_gate.admit_newer(c.cycle).is_err()
+            {
+                // A replayed or stale tick: never run an update twice.
+                self.mail.invalid += 1;
+                continue;
+            }
             for a in &c.lost {
                 self.mail.lost[a.index()] = true;
             }
             match c.command() {
                 Ok(CommandKind::Tick) => {
-                    if self.mail.tick.is_none_or(|t| c.cycle >= t.cycle) {
-                        self.mail.tick = Some(c);
-                        self.mail.tick_latency_ns =
-                            latency(monotonic_ns(), c.stamp_ns, self.ready_ns);
+                    // A newer tick replaces one not yet run (a stall): keep its
+                    // release.
+                    if let Some(old) = self.mail.tick {
+                        self.mail.released |= old.release.iter().any(|&a| a == self.me);
                     }
+                    self.mail.tick = Some(c);
+                    self.mail.tick_latency_ns = latency(monotonic_ns(), c.stamp_ns, self.ready_ns);
                 }
                 Ok(CommandKind::Stop) => self.mail.stop = true,
                 Ok(CommandKind::Lost) | Err(_) => {}
@@ -754,7 +826,9 @@ impl Io<'_> {
         while let Ok(Some(s)) = self.ports.directives.receive() {
             let now = monotonic_ns();
             let b = s.payload();
-            if b.validate(self.n, self.n_resources.max(1)).is_err() {
+            if b.validate(self.n, self.n_resources.max(1)).is_err()
+                || self.mail.batch_gate.admit(b.cycle).is_err()
+            {
                 self.mail.invalid += 1;
                 continue;
             }
@@ -776,6 +850,7 @@ impl Io<'_> {
                 cycle: b.cycle,
                 directive: *mine,
                 dependents,
+                lost: b.lost.as_slice().to_vec(),
                 latency_ns: latency(now, b.stamp_ns, self.ready_ns),
             });
         }
@@ -789,9 +864,14 @@ impl Io<'_> {
         while let Ok(Some(s)) = sub.receive() {
             let now = monotonic_ns();
             let m = s.payload();
-            if m.validate(sender, self.n, self.n_resources.max(1)).is_err() {
+            if m.validate(sender, self.n, self.n_resources.max(1)).is_err()
+                || self.mail.plan_gates[j].admit(m.cycle).is_err()
+            {
                 self.mail.invalid += 1;
                 continue;
+            }
+            if m.msg() == Ok(AgentMsgKind::Final) && m.report.has_report != 0 {
+                self.mail.finals[j] = Some(m.trajectory);
             }
             if m.msg() == Ok(AgentMsgKind::Presumed) {
                 self.mail.presumed[j] = Some(Presumed {

@@ -12,6 +12,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use crate::config::{self, ConfigErrors, Scenario};
 use crate::engine::Engine;
 use crate::exit;
+use crate::inject;
 use crate::inprocess::InProcess;
 use crate::processes::{self, ProcessEngine};
 use crate::report;
@@ -89,6 +90,11 @@ pub enum Command {
         /// Print only the summary file's path.
         #[arg(long)]
         quiet: bool,
+        /// Inject a fault (repeatable; processes engine): kill:agent=A,cycle=K,
+        /// kill:supervisor,cycle=K, stall:agent=A,cycle=K,ms=M, garbage:cycle=K
+        /// (agents numbered from 1, as in the reports; see docs/reliability.md).
+        #[arg(long, value_name = "FAULT")]
+        inject: Vec<String>,
     },
     /// Run every (agent count, seed) combination and tabulate like Table III.
     Sweep {
@@ -131,6 +137,7 @@ pub fn make_engine(
     fleet: &specs::Fleet,
     seed: u64,
     stop: &Arc<AtomicBool>,
+    faults: &[inject::Fault],
 ) -> anyhow::Result<Box<dyn Engine>> {
     Ok(match (kind, clock) {
         (EngineKind::Inprocess, ClockKind::Lockstep) => Box::new(InProcess::new(sc, fleet, seed)),
@@ -143,7 +150,7 @@ pub fn make_engine(
                 ClockKind::Realtime => processes::Clock::Realtime,
             };
             Box::new(
-                ProcessEngine::new(sc, fleet, seed, clock, Arc::clone(stop))
+                ProcessEngine::with_faults(sc, fleet, seed, clock, Arc::clone(stop), faults)
                     .context("starting the fleet")?,
             )
         }
@@ -239,6 +246,7 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             out,
             no_anticipation,
             quiet,
+            inject,
         } => {
             let mut sc = match scenario(config.as_deref(), agents) {
                 Ok(sc) => sc,
@@ -255,9 +263,19 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             if engine == EngineKind::Inprocess && clock == ClockKind::Realtime {
                 return bad_input("--clock realtime needs --engine processes\n");
             }
+            let mut faults = Vec::with_capacity(inject.len());
+            for v in &inject {
+                match inject::parse(v, n) {
+                    Ok(f) => faults.push(f),
+                    Err(e) => return bad_input(format!("error: {e}\n")),
+                }
+            }
+            if !faults.is_empty() && engine != EngineKind::Processes {
+                return bad_input("--inject needs --engine processes\n");
+            }
             let stop = stop_flag()?;
             let fleet = specs::fleet(&sc, seed);
-            let mut eng = match make_engine(engine, clock, &sc, &fleet, seed, &stop) {
+            let mut eng = match make_engine(engine, clock, &sc, &fleet, seed, &stop, &faults) {
                 Ok(e) => e,
                 Err(e) if stop.load(std::sync::atomic::Ordering::Relaxed) => {
                     eprintln!("interrupted while starting the fleet: {e:#}");
@@ -277,7 +295,8 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             }));
             let rec = run::play(&sc, &fleet, eng.as_mut(), &stop, &mut bar)?;
             drop(bar);
-            let summary = report::summarize(&sc, &rec, eng.name(), clock.name(), seed, 0);
+            let mut summary = report::summarize(&sc, &rec, eng.name(), clock.name(), seed, 0);
+            summary.injected = faults.iter().map(|f| f.to_string()).collect();
             report::write_all(&out, &summary, &rec)?;
             plot::trajectories(&out.join("trajectories.svg"), &sc, &rec, seed)?;
             plot::step_times(&out.join("step_times.svg"), &sc, &rec)?;
@@ -342,7 +361,7 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
                 b
             });
             let factory = |sc: &Scenario, fleet: &specs::Fleet, seed: u64| {
-                make_engine(engine, clock, sc, fleet, seed, &stop)
+                make_engine(engine, clock, sc, fleet, seed, &stop, &[])
             };
             let result = sweep::sweep(
                 &sc,

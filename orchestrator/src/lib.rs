@@ -6,6 +6,7 @@
 pub mod cli;
 pub mod config;
 pub mod engine;
+pub mod inject;
 pub mod inprocess;
 pub mod metrics;
 pub mod morm;

@@ -15,6 +15,15 @@
 //! `runtime.step1_deadline_frac` / `step2_deadline_frac` of `T_c`; an agent whose
 //! final trajectory has not arrived when the period ends is reported as having
 //! missed step 2 and following its previous final trajectory (what it does).
+//!
+//! Faults: a child that exits mid-run is found within one poll (`try_wait`),
+//! reported in `CycleOutput.failed`, its dead iceoryx2 node cleaned up, and
+//! announced to the others (`Lost`); a dead supervisor fails every agent and
+//! ends the run. Before it creates anything, a run removes the leftovers of dead
+//! runs of its prefix base (`ipc::clean_stale_runs`: orchestrators killed with
+//! SIGKILL). Injected faults (`crate::inject`) are carried out at the start of
+//! their update, before its tick. Every message received is validated and gated
+//! against stale updates; `invalid_messages` counts the drops of every process.
 
 use std::fs::File;
 use std::path::{Path, PathBuf};
@@ -35,7 +44,9 @@ use shared_types::{AgentId, AgentState, FixedVec, Trajectory, Vec2, MAX_AGENTS, 
 
 use crate::config::Scenario;
 use crate::engine::{AgentReport, CycleInput, CycleOutput, Engine};
+use crate::inject::{self, Fault, Target};
 use crate::specs::Fleet;
+use shared_types::msg::CycleGate;
 
 /// How the updates are paced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -112,6 +123,9 @@ struct Ports {
     wake: Listener,
     to_supervisor: Notifier,
     to_agents: Vec<Notifier>,
+    /// `--inject garbage`: a second publisher on `directives` and on agent 1's
+    /// plan service, sending bad messages as if it were them.
+    spare: Option<(Publisher<DirectiveBatch>, Publisher<AgentMsg>)>,
     // The orchestrator creates every service; it keeps their factories until the
     // end so that no service disappears while a child restarts a port.
     _factories: Factories,
@@ -126,18 +140,19 @@ struct Factories {
 }
 
 impl Ports {
-    fn create(node: &Node<Ipc>, n: usize) -> anyhow::Result<Self> {
+    fn create(node: &Node<Ipc>, n: usize, spare: bool) -> anyhow::Result<Self> {
         let c = Access::Create;
+        let cs = if spare { Access::CreateWithSpare } else { c };
         let cmd_f = ipc::command(node, n, c)?;
         let setup_f = ipc::setup(node, n, c)?;
-        let dir_f = ipc::directives(node, n, c)?;
+        let dir_f = ipc::directives(node, n, cs)?;
         let mut plan_f = Vec::with_capacity(n);
         let mut plans = Vec::with_capacity(n);
         let mut events = Vec::with_capacity(n + 2);
         let mut to_agents = Vec::with_capacity(n);
         for j in 0..n {
             let a = AgentId(j as u16);
-            let f = ipc::plan(node, a, n, c)?;
+            let f = ipc::plan(node, a, n, if j == 0 { cs } else { c })?;
             plans.push(ipc::subscriber(&f)?);
             plan_f.push(f);
             let e = ipc::event(node, Endpoint::WakeAgent(a), n, c)?;
@@ -146,7 +161,13 @@ impl Ports {
         }
         let wake_f = ipc::event(node, Endpoint::WakeOrchestrator, n, c)?;
         let sup_f = ipc::event(node, Endpoint::WakeSupervisor, n, c)?;
+        let spare = if spare {
+            Some((ipc::publisher(&dir_f)?, ipc::publisher(&plan_f[0])?))
+        } else {
+            None
+        };
         let ports = Self {
+            spare,
             cmd: ipc::publisher(&cmd_f)?,
             setup: ipc::publisher(&setup_f)?,
             directives: ipc::subscriber(&dir_f)?,
@@ -231,7 +252,17 @@ pub struct ProcessEngine {
     known: Vec<Known>,
     /// Realtime: monotonic time of update 0's tick.
     t0_ns: Option<u64>,
+    /// Messages this process dropped, not yet reported.
     invalid: u64,
+    /// The drop counts the supervisor and each agent reported last (cumulative).
+    invalid_supervisor: u64,
+    invalid_agents: Vec<u64>,
+    /// Stale-message filters: the directive batches, each agent's plan service.
+    batch_gate: CycleGate,
+    plan_gates: Vec<CycleGate>,
+    faults: Vec<Fault>,
+    /// Agents stopped by a `stall` fault, and when to continue them.
+    stalled: Vec<(usize, Instant)>,
     shut_down: bool,
     /// Startup time: spawn to every process configured.
     pub startup: Duration,
@@ -248,6 +279,18 @@ impl ProcessEngine {
         clock: Clock,
         stop: Arc<AtomicBool>,
     ) -> anyhow::Result<Self> {
+        Self::with_faults(sc, fleet, run_seed, clock, stop, &[])
+    }
+
+    /// [`ProcessEngine::new`], with faults to inject during the run.
+    pub fn with_faults(
+        sc: &Scenario,
+        fleet: &Fleet,
+        run_seed: u64,
+        clock: Clock,
+        stop: Arc<AtomicBool>,
+        faults: &[Fault],
+    ) -> anyhow::Result<Self> {
         let n = fleet.specs.len();
         if n == 0 || n > MAX_AGENTS {
             bail!("a fleet of {n} agents: the process engine runs 1..={MAX_AGENTS}");
@@ -256,6 +299,14 @@ impl ProcessEngine {
             bail!("{} resources exceed MAX_RESOURCES", sc.resources.len());
         }
         let bins = launcher()?;
+        let stale = ipc::clean_stale_runs(&sc.prefix);
+        if !stale.is_empty() {
+            eprintln!(
+                "note: removed the shared memory of {} dead runs ({})",
+                stale.len(),
+                stale.join(", ")
+            );
+        }
         let run_id = ipc::run_id();
         let prefix = ipc::run_prefix(&sc.prefix, &run_id);
         let run_dir = ipc::run_dir(&prefix);
@@ -293,6 +344,12 @@ impl ProcessEngine {
                 .collect(),
             t0_ns: None,
             invalid: 0,
+            invalid_supervisor: 0,
+            invalid_agents: vec![0; n],
+            batch_gate: CycleGate::default(),
+            plan_gates: vec![CycleGate::default(); n],
+            faults: faults.to_vec(),
+            stalled: Vec::new(),
             shut_down: false,
             startup: Duration::ZERO,
         };
@@ -318,7 +375,11 @@ impl ProcessEngine {
         let n = self.n;
         let cfg = ipc::config(&self.prefix, &self.iox_root)?;
         let node = ipc::node(&cfg, "orchestrator")?;
-        self.ports = Some(Ports::create(&node, n).context("creating the run's services")?);
+        let spare = self
+            .faults
+            .iter()
+            .any(|f| matches!(f, Fault::Garbage { .. }));
+        self.ports = Some(Ports::create(&node, n, spare).context("creating the run's services")?);
         self.node = Some(node);
         let pid = std::process::id().to_string();
         let ns = n.to_string();
@@ -529,6 +590,101 @@ impl ProcessEngine {
         (died, sup)
     }
 
+    /// Carries out the faults due at the start of update `cycle`.
+    fn inject(&mut self, cycle: u64) -> anyhow::Result<()> {
+        let signal = |p: &mut Proc, sig: libc::c_int| {
+            if p.poll_exit().is_none() {
+                // SAFETY: kill(2) on the pid of our own unreaped child (it
+                // cannot have been recycled before we wait for it).
+                unsafe { libc::kill(p.child.id() as libc::pid_t, sig) };
+            }
+        };
+        for f in self.faults.clone() {
+            match f {
+                Fault::Kill { target, cycle: c } if c == cycle => {
+                    let p = match target {
+                        Target::Agent(a) => self.agents.get_mut(a.index()),
+                        Target::Supervisor => self.supervisor.as_mut(),
+                    };
+                    if let Some(p) = p {
+                        eprintln!("inject: {f}: SIGKILL to {}", p.name);
+                        signal(p, libc::SIGKILL);
+                    }
+                }
+                Fault::Stall {
+                    agent,
+                    cycle: c,
+                    ms,
+                } if c == cycle => {
+                    if let Some(p) = self.agents.get_mut(agent.index()) {
+                        eprintln!("inject: {f}: SIGSTOP to {} for {ms} ms", p.name);
+                        signal(p, libc::SIGSTOP);
+                        self.stalled
+                            .push((agent.index(), Instant::now() + Duration::from_millis(ms)));
+                    }
+                }
+                Fault::Garbage { cycle: c }
+                    if (c..c + inject::GARBAGE_UPDATES).contains(&cycle) =>
+                {
+                    self.send_garbage(cycle - c, cycle)?;
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    /// One bad message on each of `cmd`, `directives` and `plan/1`, then a
+    /// wake-up to everybody (they drain what came and drop it).
+    fn send_garbage(&mut self, k: u64, cycle: u64) -> anyhow::Result<()> {
+        let n = self.n;
+        let ports = self.ports()?;
+        ipc::send(&ports.cmd, inject::bad_command(k, cycle, n))?;
+        if let Some((dir, plan)) = &ports.spare {
+            ipc::send_in_place(dir, |b| inject::bad_batch(k, cycle, n, b))?;
+            ipc::send(plan, inject::bad_plan(k, cycle, n))?;
+        }
+        self.wake_all(wake::COMMAND);
+        Ok(())
+    }
+
+    /// Continues the stalled agents whose time is up (all of them with `all`).
+    fn resume_stalled(&mut self, all: bool) {
+        let now = Instant::now();
+        let agents = &mut self.agents;
+        self.stalled.retain(|&(i, at)| {
+            if !all && now < at {
+                return true;
+            }
+            if let Some(p) = agents.get_mut(i) {
+                if p.poll_exit().is_none() {
+                    // SAFETY: as in `inject`: our own unreaped child.
+                    unsafe { libc::kill(p.child.id() as libc::pid_t, libc::SIGCONT) };
+                }
+            }
+            false
+        });
+    }
+
+    /// Drop counts reported by the supervisor and the agents are cumulative:
+    /// takes the increase.
+    fn count_reported_invalid(&mut self, supervisor: Option<u64>, agent: Option<(usize, u64)>) {
+        if let Some(v) = supervisor {
+            if v > self.invalid_supervisor {
+                self.invalid += v - self.invalid_supervisor;
+                self.invalid_supervisor = v;
+            }
+        }
+        if let Some((i, v)) = agent {
+            if let Some(old) = self.invalid_agents.get_mut(i) {
+                if v > *old {
+                    self.invalid += v - *old;
+                    *old = v;
+                }
+            }
+        }
+    }
+
     fn lost_all(&mut self, out: &mut CycleOutput) {
         for (i, k) in self.known.iter_mut().enumerate() {
             if !k.lost {
@@ -555,6 +711,7 @@ impl Engine for ProcessEngine {
             let t0 = *self.t0_ns.get_or_insert_with(monotonic_ns);
             let at = t0 + input.cycle * t_c_ns;
             loop {
+                self.resume_stalled(false);
                 let now = monotonic_ns();
                 if now >= at || self.stop.load(Ordering::Relaxed) {
                     break;
@@ -562,6 +719,8 @@ impl Engine for ProcessEngine {
                 std::thread::sleep(Duration::from_nanos(at - now).min(POLL));
             }
         }
+        self.resume_stalled(false);
+        self.inject(input.cycle)?;
         for a in input.release {
             if let Some(k) = self.known.get_mut(a.index()) {
                 k.navigating = !k.lost;
@@ -598,7 +757,9 @@ impl Engine for ProcessEngine {
         let mut last_progress = Instant::now();
         let mut last_reap = Instant::now();
         let mut ids: Vec<usize> = Vec::new();
+        let mut sup_invalid: Option<u64> = None;
         loop {
+            self.resume_stalled(false);
             let done = batch_seen && (0..n).all(|i| self.known[i].lost || finals[i].is_some());
             if done {
                 break;
@@ -621,6 +782,8 @@ impl Engine for ProcessEngine {
             {
                 let ports = self.ports.as_ref().context("the fleet is stopped")?;
                 let invalid = &mut self.invalid;
+                let batch_gate = &mut self.batch_gate;
+                let plan_gates = &mut self.plan_gates;
                 if let Ok(c) = ports.wake.timed_wait(
                     |a| {
                         let id = a.id.as_value();
@@ -635,9 +798,12 @@ impl Engine for ProcessEngine {
                 while let Ok(Some(s)) = ports.directives.receive() {
                     let rx = monotonic_ns();
                     let b = s.payload();
-                    if b.validate(n, MAX_RESOURCES).is_err() {
+                    if b.validate(n, MAX_RESOURCES).is_err() || batch_gate.admit(b.cycle).is_err() {
                         *invalid += 1;
                         continue;
+                    }
+                    if b.batch() == Ok(BatchKind::Directives) {
+                        sup_invalid = Some(sup_invalid.unwrap_or(0).max(b.invalid_messages));
                     }
                     if b.batch() == Ok(BatchKind::Directives) && b.cycle == cycle {
                         batch_seen = true;
@@ -667,7 +833,9 @@ impl Engine for ProcessEngine {
                     while let Ok(Some(s)) = sub.receive() {
                         let rx = monotonic_ns();
                         let m = s.payload();
-                        if m.validate(AgentId(j as u16), n, MAX_RESOURCES).is_err() {
+                        if m.validate(AgentId(j as u16), n, MAX_RESOURCES).is_err()
+                            || plan_gates[j].admit(m.cycle).is_err()
+                        {
                             *invalid += 1;
                             continue;
                         }
@@ -685,7 +853,24 @@ impl Engine for ProcessEngine {
                 last_reap = Instant::now();
                 let (died, sup_died) = self.reap();
                 if sup_died {
+                    let why = self
+                        .supervisor
+                        .as_ref()
+                        .map(|p| {
+                            format!(
+                                "{}; stderr: {}",
+                                p.exited.map(|s| s.to_string()).unwrap_or_default(),
+                                p.stderr_tail()
+                            )
+                        })
+                        .unwrap_or_default();
+                    eprintln!(
+                        "error: the supervisor died during update {cycle} ({why}): no agent can plan \
+                         without it, so every agent stops where it is and the run ends here"
+                    );
                     self.lost_all(&mut out);
+                    self.count_reported_invalid(sup_invalid, None);
+                    out.invalid_messages += std::mem::take(&mut self.invalid);
                     return Ok(out);
                 }
                 if !died.is_empty() {
@@ -720,6 +905,12 @@ impl Engine for ProcessEngine {
             out.cycle_us = out.cycle_us.max(t_c_ns / 1000 + 1);
         }
         let t_next = input.tau_s + self.t_c_s;
+        self.count_reported_invalid(sup_invalid, None);
+        for (i, f) in finals.iter().enumerate() {
+            if let Some(m) = f {
+                self.count_reported_invalid(None, Some((i, m.report.invalid_messages)));
+            }
+        }
         for (i, (k, f)) in self.known.iter_mut().zip(&finals).enumerate() {
             if k.lost {
                 continue;
@@ -727,7 +918,6 @@ impl Engine for ProcessEngine {
             match *f {
                 Some(m) => {
                     let r = &m.report;
-                    out.invalid_messages = out.invalid_messages.max(r.invalid_messages);
                     for l in [
                         r.tick_latency_ns,
                         r.directive_latency_ns,
@@ -813,6 +1003,8 @@ impl Engine for ProcessEngine {
             return Ok(());
         }
         self.shut_down = true;
+        // A stopped (stalled) process would not see the stop nor SIGTERM.
+        self.resume_stalled(true);
         if self.ports.is_some() {
             let _ = self.send_command(CommandKind::Stop, |_| {});
         }

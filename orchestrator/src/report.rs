@@ -70,6 +70,8 @@ pub struct Summary {
     pub max_violation_m: f64,
     pub invalid_messages: u64,
     pub failed_agents: Vec<FailedAgent>,
+    /// Faults injected with `--inject` (docs/reliability.md), as given.
+    pub injected: Vec<String>,
     pub trajectory_digest: String,
     pub chosen_resource_per_agent: Vec<Option<String>>,
     pub per_agent: Vec<AgentSummary>,
@@ -185,6 +187,7 @@ pub fn summarize(
                 cycle: c,
             })
             .collect(),
+        injected: Vec::new(),
         trajectory_digest: rec.digest.hex(),
         chosen_resource_per_agent: rec.final_resource.iter().map(|r| r.map(name)).collect(),
         per_agent,
@@ -293,6 +296,15 @@ pub fn human(s: &Summary) -> String {
     }
     for f in &s.failed_agents {
         let _ = writeln!(o, "FAILED: agent A{} at update {}", f.agent, f.cycle);
+    }
+    if !s.injected.is_empty() {
+        let _ = writeln!(
+            o,
+            "injected: {}; invalid messages dropped: {}, step deadline misses: {}",
+            s.injected.join(" "),
+            s.invalid_messages,
+            s.step_deadline_misses
+        );
     }
     for w in &s.warnings {
         let _ = writeln!(o, "warning: {w}");

@@ -111,6 +111,10 @@ pub fn play(
     let mut on_floor: Vec<Option<Vec2>> = vec![None; n];
     let mut following: Vec<Option<Trajectory>> = vec![None; n];
     let mut finished = vec![false; n];
+    // Faults (issue 5, docs/reliability.md): an agent whose process died while on
+    // the floor stays there, stopped at its last known position, for the rest of
+    // the run: a stationary body in the collision check and the release check.
+    let mut dead_at: Vec<Option<Vec2>> = vec![None; n];
     let mut waits = Vec::new();
     let mut release = Vec::new();
     let mut cycle: u64 = 0;
@@ -179,6 +183,7 @@ pub fn play(
         for &f in &out.failed {
             if !finished[f.index()] {
                 finished[f.index()] = true;
+                dead_at[f.index()] = on_floor[f.index()];
                 rec.failed.push((f, cycle));
             }
         }
@@ -230,6 +235,16 @@ pub fn play(
                 following[i] = Some(r.trajectory);
             }
         }
+        for (i, q) in dead_at.iter().enumerate() {
+            if let Some(q) = *q {
+                segments.push(Segment {
+                    agent: i as u16,
+                    trajectory: Trajectory::hold(q, tau),
+                    from_s: tau,
+                    to_s: t_next,
+                });
+            }
+        }
         closest_approaches(
             &segments,
             p.v_max_mps,
@@ -252,8 +267,8 @@ pub fn play(
         );
         for (i, f) in finished.iter().enumerate() {
             if *f {
-                on_floor[i] = None;
-                following[i] = None;
+                on_floor[i] = dead_at[i];
+                following[i] = dead_at[i].map(|q| Trajectory::hold(q, t_next));
             }
         }
         rec.cycles.push(CycleRecord {

@@ -18,10 +18,14 @@
 //! Every process of a run uses the run's prefix (it ends in `_` and names every
 //! `/dev/shm` file) and its own root directory (sockets, node and service tags), so
 //! two runs never see each other and [`purge`] can remove everything a run leaves.
+//! [`node_liveness`] is iceoryx2's dead-node detection for one run (a supervisor
+//! that waits for a state asks it which agents died); [`clean_stale_runs`] removes
+//! what runs whose orchestrator was killed left behind, never touching a live run.
 
 use std::fmt::Debug;
 use std::path::{Path, PathBuf};
 
+use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
@@ -179,7 +183,7 @@ pub fn service_spec(ep: Endpoint, n_agents: usize) -> ServiceSpec {
     };
     match ep {
         // Tick, lost, stop: a few may queue up while a process computes.
-        Endpoint::Command => spec("agv/cmd".into(), 1, n + 1, 4, 1),
+        Endpoint::Command => spec("agv/cmd".into(), 1, n + 1, 8, 1),
         Endpoint::Setup => spec("agv/setup".into(), 1, n + 1, 1, 1),
         // One batch per update (~370 KiB): only the newest matters, and every
         // subscriber gets at most one queued plus one held.
@@ -197,7 +201,22 @@ pub fn service_spec(ep: Endpoint, n_agents: usize) -> ServiceSpec {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Access {
     Create,
+    /// Create with one more publisher than the table says, for a fault injector
+    /// that sends bad messages on the run's own services (`--inject garbage`).
+    /// Openers still ask for the table's limits, which are lower: allowed.
+    CreateWithSpare,
     Open,
+}
+
+impl Access {
+    fn what(self, kind: &'static str) -> &'static str {
+        match (self, kind) {
+            (Access::Open, "event") => "opening event",
+            (Access::Open, _) => "opening service",
+            (_, "event") => "creating event",
+            _ => "creating service",
+        }
+    }
 }
 
 pub type PubSub<T> = PubSubFactory<ipc::Service, T, ()>;
@@ -224,10 +243,11 @@ fn pubsub<T: Debug + ZeroCopySend>(
         return Err(IpcError::FleetTooLarge(n_agents));
     }
     let spec = service_spec(ep, n_agents);
+    let spare = (access == Access::CreateWithSpare) as usize;
     let b = node
         .service_builder(&service_name(&spec)?)
         .publish_subscribe::<T>()
-        .max_publishers(spec.senders)
+        .max_publishers(spec.senders + spare)
         .max_subscribers(spec.receivers)
         .max_nodes(spec.nodes)
         .history_size(0)
@@ -235,14 +255,11 @@ fn pubsub<T: Debug + ZeroCopySend>(
         .subscriber_max_borrowed_samples(spec.borrowed)
         .enable_safe_overflow(true);
     let r = match access {
-        Access::Create => b.create().map_err(|e| format!("{e:?}")),
+        Access::Create | Access::CreateWithSpare => b.create().map_err(|e| format!("{e:?}")),
         Access::Open => b.open().map_err(|e| format!("{e:?}")),
     };
     r.map_err(|reason| IpcError::Service {
-        what: match access {
-            Access::Create => "creating service",
-            Access::Open => "opening service",
-        },
+        what: access.what("pubsub"),
         name: spec.name,
         reason,
     })
@@ -292,22 +309,20 @@ pub fn event(
         return Err(IpcError::FleetTooLarge(n_agents));
     }
     let spec = service_spec(ep, n_agents);
+    let spare = (access == Access::CreateWithSpare) as usize;
     let b = node
         .service_builder(&service_name(&spec)?)
         .event()
-        .max_notifiers(spec.senders)
+        .max_notifiers(spec.senders + spare)
         .max_listeners(spec.receivers)
         .max_nodes(spec.nodes)
         .event_id_max_value(wake::MAX);
     let r = match access {
-        Access::Create => b.create().map_err(|e| format!("{e:?}")),
+        Access::Create | Access::CreateWithSpare => b.create().map_err(|e| format!("{e:?}")),
         Access::Open => b.open().map_err(|e| format!("{e:?}")),
     };
     r.map_err(|reason| IpcError::Service {
-        what: match access {
-            Access::Create => "creating event",
-            Access::Open => "opening event",
-        },
+        what: access.what("event"),
         name: spec.name,
         reason,
     })
@@ -479,9 +494,130 @@ pub fn purge(prefix: &str, root: &Path) -> std::io::Result<usize> {
     Ok(n)
 }
 
+/// The nodes of a run as iceoryx2's dead-node detection sees them (a liveness
+/// lock per node: a killed process shows as dead at once): `(name, alive)` for
+/// every alive or dead node with readable details, and how many other nodes
+/// there are (inaccessible, undefined, in transition: they may be anyone). One
+/// scan of the run's node directory.
+pub fn node_liveness(cfg: &Config) -> Result<(Vec<(String, bool)>, usize), IpcError> {
+    let mut out = Vec::new();
+    let mut unknown = 0;
+    Node::<ipc::Service>::list(cfg, |state| {
+        let entry = match &state {
+            NodeState::Alive(v) => v.details().as_ref().map(|d| (d.name().to_string(), true)),
+            NodeState::Dead(v) => v.details().as_ref().map(|d| (d.name().to_string(), false)),
+            NodeState::Inaccessible(_) | NodeState::Undefined(_) => None,
+        };
+        match entry {
+            Some(e) => out.push(e),
+            None => unknown += 1,
+        }
+        CallbackProgression::Continue
+    })
+    .map_err(|e| IpcError::Port {
+        what: "listing nodes",
+        reason: format!("{e:?}"),
+    })?;
+    Ok((out, unknown))
+}
+
+/// Whether a process with this pid exists (`kill(pid, 0)`; EPERM: it exists but
+/// is someone else's).
+fn pid_alive(pid: u32) -> bool {
+    let Ok(pid) = libc::pid_t::try_from(pid) else {
+        return false;
+    };
+    if pid <= 0 {
+        return false;
+    }
+    // SAFETY: signal 0 only checks that the process exists; nothing is sent.
+    let r = unsafe { libc::kill(pid, 0) };
+    r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
+}
+
+/// The orchestrator pid encoded in a run id (`<pid base 36>t<time base 36>`).
+fn run_id_pid(run_id: &str) -> Option<u32> {
+    let (pid, time) = run_id.split_once('t')?;
+    let ok = |s: &str| {
+        !s.is_empty()
+            && s.bytes()
+                .all(|b| b.is_ascii_digit() || b.is_ascii_lowercase())
+    };
+    if !(ok(pid) && ok(time)) {
+        return None;
+    }
+    u32::from_str_radix(pid, 36).ok()
+}
+
+/// Removes the leftovers of dead runs of this prefix base: a run whose
+/// orchestrator was killed (SIGKILL: no cleanup) leaves its `/dev/shm/<prefix>*`
+/// files and, until iceoryx2 cleans them, its dead nodes. A run counts as dead
+/// only when its orchestrator's pid (in the run id) no longer exists AND
+/// iceoryx2's node list of the run shows no alive node (an orphaned child that
+/// still runs keeps the run's files). Dead nodes are cleaned through iceoryx2
+/// (`try_remove_stale_resources`), then everything left is purged. Returns the
+/// prefixes of the runs removed. Entries that are not a run of this base (no run
+/// id after it) are never touched.
+pub fn clean_stale_runs(base: &str) -> Vec<String> {
+    let base = if base.ends_with('_') {
+        base.to_string()
+    } else {
+        format!("{base}_")
+    };
+    let mut runs: Vec<String> = Vec::new();
+    if let Ok(rd) = std::fs::read_dir("/dev/shm") {
+        for e in rd.flatten() {
+            let name = e.file_name().to_string_lossy().to_string();
+            let Some(rest) = name.strip_prefix(&base) else {
+                continue;
+            };
+            let Some((id, _)) = rest.split_once('_') else {
+                continue;
+            };
+            let prefix = format!("{base}{id}_");
+            if !runs.contains(&prefix) && run_id_pid(id).is_some_and(|p| !pid_alive(p)) {
+                runs.push(prefix);
+            }
+        }
+    }
+    let mut removed = Vec::new();
+    for prefix in runs {
+        let root = run_dir(&prefix).join("x");
+        if let Ok(cfg) = config(&prefix, &root) {
+            if root.is_dir() {
+                match node_liveness(&cfg) {
+                    Ok((nodes, unknown)) if unknown > 0 || nodes.iter().any(|(_, a)| *a) => {
+                        continue
+                    }
+                    _ => {}
+                }
+                let _ = Node::<ipc::Service>::list(&cfg, |state| {
+                    if let NodeState::Dead(view) = state {
+                        let _ = view.try_remove_stale_resources();
+                    }
+                    CallbackProgression::Continue
+                });
+            }
+        }
+        if purge(&prefix, &root).is_ok() {
+            removed.push(prefix);
+        }
+    }
+    removed
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_run_id_names_its_orchestrator() {
+        let id = run_id();
+        assert_eq!(run_id_pid(&id), Some(std::process::id()));
+        assert!(pid_alive(std::process::id()));
+        assert_eq!(run_id_pid("x"), None);
+        assert_eq!(run_id_pid("ab_t1"), None);
+    }
 
     #[test]
     fn prefixes_end_in_an_underscore_and_never_nest() {

@@ -12,15 +12,18 @@
 //! cross bit-exactly), carries a versioned `type_name` and has its size pinned by a
 //! const assert: changing a layout without bumping the version fails to compile.
 //! Enumerations travel as integers and are checked on receipt by the `validate`
-//! methods, which the receivers call on every message before using it.
+//! methods, which the receivers call on every message before using it; a
+//! [`CycleGate`] per sender then drops messages whose update number goes
+//! backwards (a stale or replayed message: every publisher of the runtime sends
+//! its updates in order).
 
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::fixed::FixedVec;
 use crate::ids::{AgentId, ResourceId};
 use crate::{
-    AgentState, Directive, JobSpec, Obstacle, PlanningParams, ResourceSite, Trajectory, MAX_AGENTS,
-    MAX_CANDIDATES, MAX_OBSTACLES, MAX_RESOURCES,
+    AgentState, Directive, JobSpec, Obstacle, PlanningParams, ResourceSite, Trajectory, Vec2,
+    MAX_AGENTS, MAX_CANDIDATES, MAX_OBSTACLES, MAX_RESOURCES,
 };
 
 /// Why a received message was dropped.
@@ -48,6 +51,48 @@ pub enum MsgError {
     Cycle { got: u64, expected: u64 },
     #[error("sender {got} on the service of {expected}")]
     Sender { got: u16, expected: u16 },
+    #[error("stale update {got}: update {newest} was already received from this sender")]
+    Stale { got: u64, newest: u64 },
+}
+
+/// Drops messages whose update number goes backwards. Every publisher of the
+/// runtime sends its updates in increasing order (ticks, batches, an agent's
+/// state, presumed and final trajectories), so a message older than the newest
+/// valid one of its sender is a replay or a lie: the receiver drops and counts it.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct CycleGate {
+    newest: Option<u64>,
+}
+
+impl CycleGate {
+    /// Admits `cycle` (and remembers it) unless an older update than one already
+    /// admitted.
+    pub fn admit(&mut self, cycle: u64) -> Result<(), MsgError> {
+        match self.newest {
+            Some(newest) if cycle < newest => Err(MsgError::Stale { got: cycle, newest }),
+            _ => {
+                self.newest = Some(cycle);
+                Ok(())
+            }
+        }
+    }
+
+    /// Admits only a newer update than every one admitted so far (ticks: the
+    /// orchestrator sends each update's tick once, so a repeat is a replay).
+    pub fn admit_newer(&mut self, cycle: u64) -> Result<(), MsgError> {
+        match self.newest {
+            Some(newest) if cycle <= newest => Err(MsgError::Stale { got: cycle, newest }),
+            _ => {
+                self.newest = Some(cycle);
+                Ok(())
+            }
+        }
+    }
+
+    /// The newest update admitted so far.
+    pub fn newest(&self) -> Option<u64> {
+        self.newest
+    }
 }
 
 fn agent_ok(a: AgentId, n: usize) -> Result<(), MsgError> {
@@ -326,11 +371,22 @@ impl BatchKind {
     }
 }
 
+/// An agent the supervisor knows to be dead, and where it stopped (its last known
+/// position): the surviving agents avoid it as a fixed obstacle.
+#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[repr(C)]
+pub struct LostAgent {
+    pub agent: AgentId,
+    pub reserved: [u8; 6],
+    pub position: Vec2,
+}
+const _: () = assert!(core::mem::size_of::<LostAgent>() == 24);
+
 /// Supervisor -> agents and orchestrator: every directive of an update in one
 /// zero-copy sample (one publication per update).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::DirectiveBatch.v1")]
+#[type_name("agv::DirectiveBatch.v2")]
 pub struct DirectiveBatch {
     /// A [`BatchKind`] as an integer.
     pub kind: u32,
@@ -345,9 +401,12 @@ pub struct DirectiveBatch {
     pub state_latency_ns: [u64; MAX_AGENTS],
     /// One directive per agent, indexed by agent id.
     pub directives: FixedVec<Directive, MAX_AGENTS>,
+    /// Every agent the supervisor knows to be dead (it gets no more directives:
+    /// `active = 0`), with its last known position.
+    pub lost: FixedVec<LostAgent, MAX_AGENTS>,
 }
 const _: () = assert!(core::mem::size_of::<Directive>() == 2944);
-const _: () = assert!(core::mem::size_of::<DirectiveBatch>() == 377904);
+const _: () = assert!(core::mem::size_of::<DirectiveBatch>() == 380984);
 
 impl DirectiveBatch {
     pub fn batch(&self) -> Result<BatchKind, MsgError> {
@@ -379,6 +438,13 @@ impl DirectiveBatch {
                     got: d.cycle,
                     expected: self.cycle,
                 });
+            }
+        }
+        count_ok(&self.lost, "lost", n_agents)?;
+        for l in &self.lost {
+            agent_ok(l.agent, n_agents)?;
+            if !l.position.is_finite() {
+                return Err(MsgError::NotFinite("lost.position"));
             }
         }
         Ok(())
@@ -627,6 +693,16 @@ unsafe impl ZeroValid for AgentMsg {}
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_gate_drops_updates_that_go_backwards() {
+        let mut g = CycleGate::default();
+        assert!(g.admit(3).is_ok());
+        assert!(g.admit(3).is_ok(), "several messages of one update");
+        assert!(g.admit(4).is_ok());
+        assert_eq!(g.admit(2), Err(MsgError::Stale { got: 2, newest: 4 }));
+        assert_eq!(g.newest(), Some(4));
+    }
 
     #[test]
     fn a_zeroed_command_is_rejected_for_its_kind() {

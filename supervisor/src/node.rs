@@ -8,6 +8,14 @@
 //!
 //! Realtime clock: states that have not arrived when a share of the step-1 window
 //! is gone are taken as last known (the agent is late and will miss anyway).
+//!
+//! Dead agents: an agent is lost when the orchestrator says so (`lost` in a
+//! command: it saw the process exit) or when the supervisor, waiting for its
+//! state, finds its node dead or gone in iceoryx2's node list (checked every
+//! [`LIVENESS_EVERY`] of waiting). A lost agent gets no more directives
+//! (`active = 0`), leaves the priority order, the neighbour lists and the
+//! resource queues of the supervisor, and every batch lists it with its last
+//! known position, which the surviving agents avoid as a fixed obstacle.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
@@ -19,8 +27,8 @@ use iceoryx2::prelude::{ipc::Service as Ipc, CallbackProgression, Node, WaitSet}
 
 use shared_types::ipc::{self, wake, Access, Endpoint, Listener, Notifier, Publisher, Subscriber};
 use shared_types::msg::{
-    monotonic_ns, AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand,
-    Setup,
+    monotonic_ns, AgentMsg, AgentMsgKind, BatchKind, CommandKind, CycleGate, DirectiveBatch,
+    FleetCommand, LostAgent, Setup,
 };
 use shared_types::{AgentId, AgentState, Directive, JobSpec, MAX_AGENTS};
 
@@ -33,6 +41,10 @@ const POLL: Duration = Duration::from_millis(100);
 /// Realtime: the supervisor waits for states at most this share of the step-1
 /// window (tick to step-1 deadline).
 pub const STATE_WAIT_FRAC: f64 = 0.2;
+
+/// While states are missing, how often the supervisor asks iceoryx2 which agent
+/// nodes are dead (one scan of the run's node directory).
+pub const LIVENESS_EVERY: Duration = Duration::from_millis(200);
 
 #[derive(Debug, Parser)]
 #[command(
@@ -134,6 +146,13 @@ struct Io<'w> {
     lost: Vec<bool>,
     setup: Option<Box<Setup>>,
     states: Vec<Option<Received>>,
+    /// The state each agent announced in its last final message (where it is at
+    /// the next update): the last known position of an agent that then dies.
+    final_states: Vec<Option<AgentState>>,
+    /// Per agent: drops messages of an older update than one already received.
+    plan_gates: Vec<CycleGate>,
+    /// Drops a tick that is not newer than every tick received.
+    tick_gate: CycleGate,
     n_resources: usize,
     invalid: u64,
     ids: Vec<usize>,
@@ -178,6 +197,9 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
         lost: vec![false; n],
         setup: None,
         states: vec![None; n],
+        final_states: vec![None; n],
+        plan_gates: vec![CycleGate::default(); n],
+        tick_gate: CycleGate::default(),
         n_resources: 0,
         invalid: 0,
         ids: Vec::new(),
@@ -211,6 +233,7 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
     let mut directives: Vec<Directive> = Vec::with_capacity(n);
     let mut states: Vec<AgentState> = Vec::with_capacity(n);
     let mut latency = [0u64; MAX_AGENTS];
+    let mut lost: Vec<LostAgent> = Vec::with_capacity(n);
     loop {
         let tick = loop {
             if io.stop {
@@ -230,11 +253,17 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
             tick.stamp_ns + (window as f64 * STATE_WAIT_FRAC) as u64
         });
         // The state of every agent at this update.
+        let mut last_liveness = Instant::now();
         loop {
             let missing =
                 (0..n).any(|i| !io.lost[i] && io.states[i].is_none_or(|r| r.state.cycle != cycle));
             if !missing || io.tick.is_some_and(|t| t.cycle > cycle) {
                 break;
+            }
+            if last_liveness.elapsed() >= LIVENESS_EVERY {
+                last_liveness = Instant::now();
+                io.find_dead_agents(&cfg, cycle);
+                continue;
             }
             let timeout = match state_deadline {
                 Some(d) => {
@@ -255,17 +284,38 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
         }
         states.clear();
         latency.fill(0);
+        lost.clear();
         for i in 0..n {
             match io.states[i] {
-                Some(r) if r.state.cycle == cycle => {
+                Some(r) if r.state.cycle == cycle && !io.lost[i] => {
                     known[i] = r.state;
                     latency[i] = r.latency_ns.max(1);
                 }
                 _ => {
-                    known[i].cycle = cycle;
                     if io.lost[i] {
+                        // Stopped where it was last known to be: its newest
+                        // state, or where its last final trajectory took it.
+                        if let Some(r) = io.states[i] {
+                            if r.state.cycle >= known[i].cycle {
+                                known[i] = r.state;
+                            }
+                        }
+                        if let Some(f) = io.final_states[i] {
+                            if f.cycle >= known[i].cycle {
+                                known[i] = f;
+                            }
+                        }
                         known[i].active = 0;
+                        known[i].velocity = shared_types::Vec2::ZERO;
+                        if known[i].arrived == 0 {
+                            lost.push(LostAgent {
+                                agent: AgentId(i as u16),
+                                reserved: [0; 6],
+                                position: known[i].position,
+                            });
+                        }
                     }
+                    known[i].cycle = cycle;
                 }
             }
             states.push(known[i]);
@@ -291,6 +341,9 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
             for d in &directives {
                 b.directives.push(*d);
             }
+            for l in &lost {
+                b.lost.push(*l);
+            }
             b.stamp_ns = monotonic_ns();
         });
         if let Err(e) = sent {
@@ -305,6 +358,30 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
 }
 
 impl Io<'_> {
+    /// iceoryx2's dead-node detection: every agent whose node is dead or gone
+    /// (the orchestrator cleans up dead nodes it saw) is lost from now on.
+    fn find_dead_agents(&mut self, cfg: &iceoryx2::prelude::Config, cycle: u64) {
+        let Ok((nodes, unknown)) = ipc::node_liveness(cfg) else {
+            return;
+        };
+        for i in 0..self.n {
+            if self.lost[i] {
+                continue;
+            }
+            let name = format!("agent-{i}");
+            let entry = nodes.iter().find(|(nm, _)| *nm == name);
+            // Dead, or gone while every node of the list could be read.
+            let dead = match entry {
+                Some((_, alive)) => !alive,
+                None => unknown == 0,
+            };
+            if dead {
+                eprintln!("supervisor: agent {i} is dead (node list) at update {cycle}: no more directives");
+                self.lost[i] = true;
+            }
+        }
+    }
+
     fn send_header(&mut self, kind: BatchKind) -> anyhow::Result<()> {
         let n = self.n as u32;
         ipc::send_in_place(&self.ports.directives, |b| {
@@ -369,15 +446,17 @@ impl Io<'_> {
                 self.invalid += 1;
                 continue;
             }
+            if c.command() == Ok(CommandKind::Tick) && self.tick_gate.admit_newer(c.cycle).is_err()
+            {
+                // A replayed or stale tick: never run an update twice.
+                self.invalid += 1;
+                continue;
+            }
             for a in &c.lost {
                 self.lost[a.index()] = true;
             }
             match c.command() {
-                Ok(CommandKind::Tick) => {
-                    if self.tick.is_none_or(|t| c.cycle >= t.cycle) {
-                        self.tick = Some(c);
-                    }
-                }
+                Ok(CommandKind::Tick) => self.tick = Some(c),
                 Ok(CommandKind::Stop) => self.stop = true,
                 Ok(CommandKind::Lost) | Err(_) => {}
             }
@@ -403,9 +482,14 @@ impl Io<'_> {
         while let Ok(Some(s)) = sub.receive() {
             let now = monotonic_ns();
             let m = s.payload();
-            if m.validate(sender, self.n, self.n_resources.max(1)).is_err() {
+            if m.validate(sender, self.n, self.n_resources.max(1)).is_err()
+                || self.plan_gates[j].admit(m.cycle).is_err()
+            {
                 self.invalid += 1;
                 continue;
+            }
+            if m.msg() == Ok(AgentMsgKind::Final) && m.report.has_report != 0 {
+                self.final_states[j] = Some(m.state);
             }
             if m.msg() == Ok(AgentMsgKind::State) {
                 self.states[j] = Some(Received {

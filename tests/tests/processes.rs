@@ -1,88 +1,18 @@
 //! The multi-process runtime (`--engine processes`), through the real binaries:
 //! the same trajectories as the in-process reference, concurrent runs that do not
-//! see each other, the realtime clock, a clean stop on SIGINT, and nothing left in
+//! see each other, the realtime clock, a clean stop on SIGINT and SIGTERM, and nothing left in
 //! `/dev/shm` or the process table afterwards. Every test has its own shared-memory
 //! prefix; no test asserts a timing.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+mod common;
+
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use tests::{config, orchestrator, run_with_watchdog, stderr, summary, Scratch};
-
-const LIMIT: Duration = Duration::from_secs(600);
-
-/// A copy of a shipped config with its own `global.prefix` (at most 11 characters:
-/// the run id and the iceoryx2 root must still fit a unix socket path).
-fn with_prefix(dir: &Scratch, name: &str, prefix: &str) -> PathBuf {
-    let text = std::fs::read_to_string(config(name)).unwrap_or_default();
-    assert!(
-        !text.contains("[global]"),
-        "{name} already has a [global] section"
-    );
-    let p = dir.path(&format!("{prefix}{name}"));
-    std::fs::write(&p, format!("{text}\n[global]\nprefix = \"{prefix}\"\n"))
-        .unwrap_or_else(|e| panic!("write {}: {e}", p.display()));
-    p
-}
-
-/// Everything in `/dev/shm` that belongs to runs with this prefix.
-fn shm_leftovers(prefix: &str) -> Vec<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|rd| {
-            rd.flatten()
-                .map(|e| e.file_name().to_string_lossy().to_string())
-                .filter(|n| n.starts_with(prefix))
-                .collect()
-        })
-        .unwrap_or_default()
-}
-
-/// Processes whose command line names this prefix (children of our runs).
-fn live_children(prefix: &str) -> Vec<String> {
-    let mut out = Vec::new();
-    if let Ok(rd) = std::fs::read_dir("/proc") {
-        for e in rd.flatten() {
-            let cmd = std::fs::read(e.path().join("cmdline")).unwrap_or_default();
-            let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
-            if cmd.contains("--prefix") && cmd.contains(prefix) {
-                out.push(cmd);
-            }
-        }
-    }
-    out
-}
-
-fn assert_clean(prefix: &str) {
-    let left = shm_leftovers(prefix);
-    assert!(left.is_empty(), "/dev/shm leftovers of {prefix}: {left:?}");
-    let alive = live_children(prefix);
-    assert!(
-        alive.is_empty(),
-        "processes of {prefix} still alive: {alive:?}"
-    );
-}
-
-fn run_args<'a>(cfg: &'a Path, out: &'a Path, engine: &'a str, rest: &[&'a str]) -> Vec<&'a str> {
-    let mut v = vec![
-        "run",
-        cfg.to_str().unwrap_or_default(),
-        "--engine",
-        engine,
-        "--quiet",
-        "--out",
-        out.to_str().unwrap_or_default(),
-    ];
-    v.extend_from_slice(rest);
-    v
-}
-
-fn digest(out: &Path) -> String {
-    summary(out)["trajectory_digest"]
-        .as_str()
-        .unwrap_or_default()
-        .to_string()
-}
+use common::{
+    assert_clean, await_children, digest, run_args, signal, wait_child, with_prefix, LIMIT,
+};
+use tests::{orchestrator, run_with_watchdog, stderr, summary, Scratch};
 
 /// Runs scenario C with `n` agents on both engines (lockstep) and compares.
 fn same_digest(n: &str, prefix: &str) {
@@ -209,11 +139,11 @@ fn realtime_clock_runs_to_the_end() {
     assert_clean(prefix);
 }
 
-/// SIGINT mid-run: the fleet stops, what was recorded is written, exit 130, and
-/// nothing is left behind.
-#[test]
-fn sigint_stops_the_fleet_cleanly() {
-    let prefix = "agvti_";
+/// A signal mid-run: the fleet stops, what was recorded is written, exit 130,
+/// and nothing is left behind. Prints the measured stop time (signal to exit of
+/// the orchestrator, which has then waited for every child): a watchdog guards
+/// against a hang, the time itself is not asserted (docs/reliability.md).
+fn signal_stops_the_fleet_cleanly(sig: &str, prefix: &str) {
     let dir = Scratch::new(prefix);
     let cfg = with_prefix(&dir, "navigation-4.toml", prefix);
     let out = dir.path("int");
@@ -225,39 +155,29 @@ fn sigint_stops_the_fleet_cleanly() {
         .spawn()
         .unwrap_or_else(|e| panic!("spawn: {e}"));
     // Wait until the fleet is up (its children exist), then interrupt.
-    let start = Instant::now();
-    while live_children(prefix).len() < 5 && start.elapsed() < Duration::from_secs(60) {
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    await_children(prefix, 5);
     std::thread::sleep(Duration::from_millis(1500));
-    let pid = child.id().to_string();
-    let killed = Command::new("kill").args(["-INT", &pid]).status();
-    assert!(killed.is_ok_and(|s| s.success()), "kill -INT failed");
-    let o = run_with_watchdog_child(&mut child);
+    let t = Instant::now();
+    signal(child.id(), sig);
+    let o = wait_child(&mut child, LIMIT);
+    eprintln!(
+        "SIG{sig}: the fleet stopped {:?} after the signal",
+        t.elapsed()
+    );
     assert_eq!(o.0, Some(130), "stderr: {}", o.1);
     let s = summary(&out);
     assert_eq!(s["ending"], "interrupted");
+    assert!(s["cycles"].as_u64().unwrap_or(0) > 0, "partial results");
+    assert!(out.join("trajectories.csv").is_file());
     assert_clean(prefix);
 }
 
-fn run_with_watchdog_child(child: &mut std::process::Child) -> (Option<i32>, String) {
-    let start = Instant::now();
-    loop {
-        match child.try_wait() {
-            Ok(Some(st)) => {
-                let mut err = String::new();
-                if let Some(mut e) = child.stderr.take() {
-                    use std::io::Read;
-                    let _ = e.read_to_string(&mut err);
-                }
-                return (st.code(), err);
-            }
-            Ok(None) if start.elapsed() > LIMIT => {
-                let _ = child.kill();
-                panic!("watchdog: interrupted run still alive after {LIMIT:?}");
-            }
-            Ok(None) => std::thread::sleep(Duration::from_millis(20)),
-            Err(e) => panic!("wait: {e}"),
-        }
-    }
+#[test]
+fn sigint_stops_the_fleet_cleanly() {
+    signal_stops_the_fleet_cleanly("INT", "agvti_");
+}
+
+#[test]
+fn sigterm_stops_the_fleet_cleanly() {
+    signal_stops_the_fleet_cleanly("TERM", "agvtt_");
 }

@@ -1,0 +1,294 @@
+//! Fault injection (`orchestrator run --inject FAULT`, repeatable): what to break,
+//! at which update, parsed and validated before anything starts. The process
+//! engine carries the faults out (`processes.rs`); the summary lists them
+//! (`injected`).
+//!
+//! | fault | what the engine does at the start of update `cycle`, before its tick |
+//! |---|---|
+//! | `kill:agent=A,cycle=K` | SIGKILL to agent A's process (A is 1-based, as in the reports) |
+//! | `kill:supervisor,cycle=K` | SIGKILL to the supervisor |
+//! | `stall:agent=A,cycle=K,ms=M` | SIGSTOP to agent A, SIGCONT M ms later: the process is frozen (not scheduled, swapped out), as a real stall |
+//! | `garbage:cycle=K` | from update K on, one bad message per update on each of `cmd`, `directives` and `plan/1` (unknown kind, ids out of range, counts over capacity, NaN numbers, stale updates), sent by a spare publisher the orchestrator holds on the run's own services |
+//!
+//! A stall is a signal rather than a sleep inside the agent: the agent binary has
+//! no test hook, and the frozen process is indistinguishable from one the machine
+//! did not schedule.
+
+use std::fmt;
+
+use shared_types::msg::{
+    AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand,
+};
+use shared_types::{AgentId, Directive, FixedVec, Trajectory, Vec2, MAX_AGENTS};
+
+/// Updates over which `garbage` spreads its bad messages (one per service and
+/// update, so no queue overflows and every one is seen).
+pub const GARBAGE_UPDATES: u64 = 5;
+
+/// What a `kill` hits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Target {
+    Agent(AgentId),
+    Supervisor,
+}
+
+/// One injected fault.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Fault {
+    Kill { target: Target, cycle: u64 },
+    Stall { agent: AgentId, cycle: u64, ms: u64 },
+    Garbage { cycle: u64 },
+}
+
+impl Fault {
+    pub fn cycle(&self) -> u64 {
+        match *self {
+            Fault::Kill { cycle, .. } | Fault::Stall { cycle, .. } | Fault::Garbage { cycle } => {
+                cycle
+            }
+        }
+    }
+}
+
+impl fmt::Display for Fault {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match *self {
+            Fault::Kill {
+                target: Target::Agent(a),
+                cycle,
+            } => write!(f, "kill:agent={},cycle={cycle}", a.0 + 1),
+            Fault::Kill {
+                target: Target::Supervisor,
+                cycle,
+            } => write!(f, "kill:supervisor,cycle={cycle}"),
+            Fault::Stall { agent, cycle, ms } => {
+                write!(f, "stall:agent={},cycle={cycle},ms={ms}", agent.0 + 1)
+            }
+            Fault::Garbage { cycle } => write!(f, "garbage:cycle={cycle}"),
+        }
+    }
+}
+
+/// Why an `--inject` value was refused.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("--inject {value:?}: {reason}")]
+pub struct InjectError {
+    pub value: String,
+    pub reason: String,
+}
+
+/// Parses one `--inject` value for a fleet of `n_agents`.
+pub fn parse(value: &str, n_agents: usize) -> Result<Fault, InjectError> {
+    let err = |reason: String| InjectError {
+        value: value.to_string(),
+        reason,
+    };
+    let (kind, rest) = value.split_once(':').unwrap_or((value, ""));
+    let mut agent: Option<u64> = None;
+    let mut cycle: Option<u64> = None;
+    let mut ms: Option<u64> = None;
+    let mut supervisor = false;
+    for part in rest.split(',').filter(|p| !p.is_empty()) {
+        if part == "supervisor" {
+            supervisor = true;
+            continue;
+        }
+        let Some((key, v)) = part.split_once('=') else {
+            return Err(err(format!("expected key=value, got {part:?}")));
+        };
+        let num = v
+            .parse::<u64>()
+            .map_err(|_| err(format!("{key}: expected a non-negative integer, got {v:?}")))?;
+        let slot = match key {
+            "agent" => &mut agent,
+            "cycle" => &mut cycle,
+            "ms" => &mut ms,
+            _ => return Err(err(format!("unknown key {key:?} (agent, cycle, ms)"))),
+        };
+        if slot.replace(num).is_some() {
+            return Err(err(format!("{key} given twice")));
+        }
+    }
+    let cycle = cycle.ok_or_else(|| err("cycle=K is missing".into()))?;
+    let agent_id = |a: Option<u64>| -> Result<AgentId, InjectError> {
+        let a = a.ok_or_else(|| err("agent=A is missing".into()))?;
+        if a == 0 || a as usize > n_agents {
+            return Err(err(format!(
+                "agent: expected 1..={n_agents} (agents are numbered from 1), got {a}"
+            )));
+        }
+        Ok(AgentId((a - 1) as u16))
+    };
+    let no = |what: &str, present: bool| -> Result<(), InjectError> {
+        if present {
+            Err(err(format!("{what} does not apply to {kind}")))
+        } else {
+            Ok(())
+        }
+    };
+    match kind {
+        "kill" => {
+            no("ms", ms.is_some())?;
+            let target = match (supervisor, agent) {
+                (true, None) => Target::Supervisor,
+                (true, Some(_)) => return Err(err("kill either agent=A or supervisor".into())),
+                (false, a) => Target::Agent(agent_id(a)?),
+            };
+            Ok(Fault::Kill { target, cycle })
+        }
+        "stall" => {
+            no("supervisor", supervisor)?;
+            let ms = ms.ok_or_else(|| err("ms=M is missing".into()))?;
+            if ms == 0 || ms > 600_000 {
+                return Err(err(format!("ms: expected 1..=600000, got {ms}")));
+            }
+            Ok(Fault::Stall {
+                agent: agent_id(agent)?,
+                cycle,
+                ms,
+            })
+        }
+        "garbage" => {
+            no("agent", agent.is_some())?;
+            no("ms", ms.is_some())?;
+            no("supervisor", supervisor)?;
+            if cycle < 2 {
+                return Err(err(format!(
+                    "cycle: expected >= 2 (the stale messages replay older updates), got {cycle}"
+                )));
+            }
+            Ok(Fault::Garbage { cycle })
+        }
+        _ => Err(err(format!(
+            "unknown fault {kind:?} (kill, stall, garbage)"
+        ))),
+    }
+}
+
+/// Sets the count of a `FixedVec` past its capacity: a count no honest sender
+/// writes, for the `garbage` fault.
+fn overfill<T: Copy + Default, const N: usize>(v: &mut FixedVec<T, N>, count: u32) {
+    // SAFETY: `FixedVec` is `#[repr(C)]` with `len: u32` as its first field, so
+    // it sits at offset 0; only that integer is written.
+    unsafe { (v as *mut FixedVec<T, N>).cast::<u32>().write(count) };
+}
+
+/// The bad command of garbage update `k` (0-based) at update `cycle`.
+pub fn bad_command(k: u64, cycle: u64, n_agents: usize) -> FleetCommand {
+    let mut c = FleetCommand {
+        kind: CommandKind::Tick as u32,
+        cycle,
+        ..Default::default()
+    };
+    match k {
+        0 => c.kind = 99,
+        1 => overfill(&mut c.release, MAX_AGENTS as u32 + 7),
+        2 => c.tau_s = f64::NAN,
+        3 => {
+            c.lost.push(AgentId(n_agents as u16 + 40));
+        }
+        // A well-formed tick of an update already run (a replay).
+        _ => c.cycle = cycle.saturating_sub(1),
+    }
+    c
+}
+
+/// Fills the bad directive batch of garbage update `k` at update `cycle`.
+pub fn bad_batch(k: u64, cycle: u64, n_agents: usize, b: &mut DirectiveBatch) {
+    b.kind = BatchKind::Directives as u32;
+    b.n_agents = n_agents as u32;
+    b.cycle = cycle;
+    for i in 0..n_agents {
+        b.directives.push(Directive {
+            agent: AgentId(i as u16),
+            cycle,
+            ..Default::default()
+        });
+    }
+    match k {
+        0 => b.kind = 42,
+        1 => overfill(&mut b.directives, n_agents as u32 + 3),
+        2 => b.directives.as_mut_slice()[0].tau_s = f64::NAN,
+        3 => b.directives.as_mut_slice()[0].current_resource = shared_types::ResourceId(250),
+        // Well-formed, of an older update (a replay).
+        _ => {
+            let stale = cycle.saturating_sub(2);
+            b.cycle = stale;
+            for d in b.directives.as_mut_slice() {
+                d.cycle = stale;
+            }
+        }
+    }
+}
+
+/// The bad message of garbage update `k` on the plan service of agent 1.
+pub fn bad_plan(k: u64, cycle: u64, n_agents: usize) -> AgentMsg {
+    let me = AgentId(0);
+    let mut m = AgentMsg::new(AgentMsgKind::State, me, cycle);
+    m.state.agent = me;
+    m.state.cycle = cycle;
+    match k {
+        0 => m.kind = 77,
+        1 => m.state.position = Vec2::new(f64::NAN, 1.0),
+        2 => m.state.agent = AgentId(n_agents as u16 + 9),
+        3 => {
+            m.kind = AgentMsgKind::Presumed as u32;
+            m.has_trajectory = 1;
+            m.trajectory = Trajectory::hold(Vec2::new(1.0, 1.0), 0.0);
+            m.trajectory.duration_s = f64::INFINITY;
+        }
+        // Well-formed, of an older update (a replay).
+        _ => {
+            let stale = cycle.saturating_sub(2);
+            m.cycle = stale;
+            m.state.cycle = stale;
+        }
+    }
+    m
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn faults_parse_and_print_back() {
+        for s in [
+            "kill:agent=3,cycle=10",
+            "kill:supervisor,cycle=4",
+            "stall:agent=2,cycle=5,ms=800",
+            "garbage:cycle=5",
+        ] {
+            assert_eq!(parse(s, 4).map(|f| f.to_string()), Ok(s.to_string()));
+        }
+    }
+
+    #[test]
+    fn bad_values_are_named() {
+        for (s, needle) in [
+            ("kill:agent=0,cycle=3", "got 0"),
+            ("kill:agent=5,cycle=3", "1..=4"),
+            ("kill:agent=x,cycle=3", "\"x\""),
+            ("kill:agent=1", "cycle"),
+            ("stall:agent=1,cycle=2", "ms"),
+            ("boom:cycle=1", "boom"),
+            ("garbage:cycle=1", ">= 2"),
+            ("kill:agent=1,cycle=2,speed=3", "speed"),
+        ] {
+            let e = parse(s, 4).expect_err(s).to_string();
+            assert!(e.contains(needle) && e.contains(s), "{s}: {e}");
+        }
+    }
+
+    #[test]
+    fn every_bad_message_is_rejected() {
+        for k in 0..GARBAGE_UPDATES {
+            assert!(
+                bad_command(k, 6, 4).validate(4).is_err() || k == 4,
+                "command {k}"
+            );
+            let m = bad_plan(k, 6, 4);
+            assert!(m.validate(AgentId(0), 4, 3).is_err() || k == 4, "plan {k}");
+        }
+    }
+}
