@@ -263,6 +263,8 @@ pub struct ProcessEngine {
     faults: Vec<Fault>,
     /// Agents stopped by a `stall` fault, and when to continue them.
     stalled: Vec<(usize, Instant)>,
+    /// When the last `kill` fault was carried out (to report the detection time).
+    killed_at: Option<Instant>,
     shut_down: bool,
     /// Startup time: spawn to every process configured.
     pub startup: Duration,
@@ -350,6 +352,7 @@ impl ProcessEngine {
             plan_gates: vec![CycleGate::default(); n],
             faults: faults.to_vec(),
             stalled: Vec::new(),
+            killed_at: None,
             shut_down: false,
             startup: Duration::ZERO,
         };
@@ -609,6 +612,7 @@ impl ProcessEngine {
                     if let Some(p) = p {
                         eprintln!("inject: {f}: SIGKILL to {}", p.name);
                         signal(p, libc::SIGKILL);
+                        self.killed_at = Some(Instant::now());
                     }
                 }
                 Fault::Stall {
@@ -853,12 +857,16 @@ impl Engine for ProcessEngine {
                 last_reap = Instant::now();
                 let (died, sup_died) = self.reap();
                 if sup_died {
+                    let since = self
+                        .killed_at
+                        .map(|t| format!(", {:?} after the injected kill", t.elapsed()))
+                        .unwrap_or_default();
                     let why = self
                         .supervisor
                         .as_ref()
                         .map(|p| {
                             format!(
-                                "{}; stderr: {}",
+                                "{}{since}; stderr: {}",
                                 p.exited.map(|s| s.to_string()).unwrap_or_default(),
                                 p.stderr_tail()
                             )
@@ -874,6 +882,19 @@ impl Engine for ProcessEngine {
                     return Ok(out);
                 }
                 if !died.is_empty() {
+                    let since = self
+                        .killed_at
+                        .map(|t| format!(", {:?} after the injected kill", t.elapsed()))
+                        .unwrap_or_default();
+                    for a in &died {
+                        if let Some(p) = self.agents.get(a.index()) {
+                            eprintln!(
+                                "error: {} died during update {cycle} ({}{since}): lost, it stops where it is",
+                                p.name,
+                                p.exited.map(|s| s.to_string()).unwrap_or_default(),
+                            );
+                        }
+                    }
                     if let Some(node) = &self.node {
                         let _ = node.try_cleanup_dead_nodes();
                     }
