@@ -4,145 +4,19 @@
 //! from random starts; then every agent's step 1 and step 2 of the next update are
 //! timed on copies of its state. Run: `cargo bench -p agent --bench steps`.
 
+mod common;
+
 use std::hint::black_box;
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
-use rand::{Rng, SeedableRng};
-use rand_chacha::ChaCha8Rng;
 
 use agent::budget::Unlimited;
-use agent::{AgentCore, SolverConfig};
-use shared_types::{
-    AgentId, Directive, FixedVec, JobSpec, PlanningParams, ResourceId, ResourceSite, Trajectory,
-    Vec2, MAX_CANDIDATES,
-};
-use supervisor::Supervisor;
-
-fn resources() -> Vec<ResourceSite> {
-    [
-        ((13.0, 30.0), (16.0, 30.0)),
-        ((3.0, 16.0), (3.0, 19.0)),
-        ((27.0, 16.0), (27.0, 19.0)),
-        ((3.0, 3.0), (3.0, 6.0)),
-        ((27.0, 4.0), (27.0, 7.0)),
-    ]
-    .iter()
-    .enumerate()
-    .map(|(k, &(i, o))| ResourceSite {
-        id: ResourceId(k as u8),
-        input: Vec2::new(i.0, i.1),
-        output: Vec2::new(o.0, o.1),
-    })
-    .collect()
-}
-
-/// One update's inputs for every agent, just before step 1.
-struct Situation {
-    agents: Vec<AgentCore>,
-    directives: Vec<Directive>,
-    waits: Vec<f64>,
-    /// Presumed trajectories of this update, for step 2.
-    presumed: Vec<Option<Trajectory>>,
-}
-
-fn situation(n: usize, seed: u64) -> Situation {
-    let params = PlanningParams::default();
-    let res = resources();
-    let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut starts: Vec<Vec2> = Vec::new();
-    while starts.len() < n {
-        let p = Vec2::new(rng.random_range(2.0..28.0), rng.random_range(2.0..31.0));
-        if starts.iter().all(|q| q.dist(p) > 2.0 * params.d_safe_m) {
-            starts.push(p);
-        }
-    }
-    let specs: Vec<JobSpec> = starts
-        .iter()
-        .enumerate()
-        .map(|(i, &p)| {
-            let mut s = JobSpec {
-                agent: AgentId(i as u16),
-                start: p,
-                t_init_s: 0.0,
-                due_s: rng.random_range(30.0..60.0),
-                candidates: FixedVec::new(),
-                opt_s: [3.0; MAX_CANDIDATES],
-            };
-            let a = rng.random_range(0..5u8);
-            s.candidates.push(ResourceId(a));
-            s.candidates
-                .push(ResourceId((a + rng.random_range(1..5u8)) % 5));
-            s
-        })
-        .collect();
-    let waits = vec![2.0; 5];
-    let mut agents: Vec<AgentCore> = specs
-        .iter()
-        .map(|s| AgentCore::new(*s, params, &res, &[], SolverConfig::default(), seed))
-        .collect();
-    for a in &mut agents {
-        a.activate(&waits);
-    }
-    let mut sup = Supervisor::new(params, &res, n);
-    let mut directives = Vec::new();
-    let plan = |agents: &mut Vec<AgentCore>, directives: &[Directive]| {
-        let mut presumed = vec![None; agents.len()];
-        for (i, a) in agents.iter_mut().enumerate() {
-            if a.active {
-                a.step1(&directives[i], &waits, &mut Unlimited);
-                presumed[i] = a.presumed().copied();
-            }
-        }
-        presumed
-    };
-    for k in 0..20u64 {
-        let states: Vec<_> = agents.iter().map(|a| a.state(k)).collect();
-        sup.update(
-            k,
-            k as f64 * params.t_c_s,
-            &states,
-            &specs,
-            &waits,
-            &mut directives,
-        );
-        let presumed = plan(&mut agents, &directives);
-        for (i, a) in agents.iter_mut().enumerate() {
-            if a.active {
-                let nb = neighbours(&directives[i], &presumed);
-                a.step2(&directives[i], &waits, &nb, &mut Unlimited);
-                a.advance((k + 1) as f64 * params.t_c_s);
-            }
-        }
-    }
-    let k = 20u64;
-    let states: Vec<_> = agents.iter().map(|a| a.state(k)).collect();
-    sup.update(
-        k,
-        k as f64 * params.t_c_s,
-        &states,
-        &specs,
-        &waits,
-        &mut directives,
-    );
-    let mut after = agents.clone();
-    let presumed = plan(&mut after, &directives);
-    Situation {
-        agents,
-        directives,
-        waits,
-        presumed,
-    }
-}
-
-fn neighbours(d: &Directive, presumed: &[Option<Trajectory>]) -> Vec<(AgentId, Trajectory)> {
-    d.hp.iter()
-        .filter_map(|h| presumed[h.agent.index()].map(|t| (h.agent, t)))
-        .collect()
-}
+use agent::SolverConfig;
+use common::{neighbours, situation};
 
 fn bench(c: &mut Criterion) {
     for n in [5usize, 25] {
-        let s = situation(n, 7);
+        let s = situation(n, 7, &[], SolverConfig::default(), 20, None);
         let active: Vec<usize> = (0..n).filter(|&i| s.agents[i].active).collect();
         let mut g = c.benchmark_group(format!("agents_{n}"));
         g.sample_size(20);

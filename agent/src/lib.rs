@@ -10,26 +10,36 @@
 
 pub mod budget;
 pub mod node;
+pub mod panoc;
 pub mod problem;
 pub mod pso;
+pub mod record;
+pub mod smooth;
+pub mod solver;
+pub mod starts;
 
-use rand::{Rng, SeedableRng};
+use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 
-use shared_types::spline::knot;
 use shared_types::{
     AgentId, AgentState, Conflict, Directive, JobSpec, Obstacle, PlanningParams, ResourceId,
     ResourceSite, StraightLine, Trajectory, Vec2, MAX_CANDIDATES,
 };
 
 use budget::Budget;
+use panoc::PanocConfig;
 use problem::{Layout, Opt1, Opt2, Sampling};
-use pso::{Pso, PsoConfig, Score, SolveStats, FEASIBLE_TOL};
+use pso::{PsoConfig, Score, SolveStats, FEASIBLE_TOL};
+use record::Recorded;
+use solver::{SolverKind, Workspace};
 
-/// Solver settings of an agent.
+/// Solver settings of an agent: which solver plans, the settings of each, and
+/// how the problems are sampled.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SolverConfig {
+    pub kind: SolverKind,
     pub pso: PsoConfig,
+    pub panoc: PanocConfig,
     pub sampling: Sampling,
 }
 
@@ -103,12 +113,13 @@ pub struct AgentCore {
     /// Presumed trajectories of the higher-priority neighbours at the last update.
     last_intentions: Vec<(AgentId, Trajectory)>,
     intentions: Vec<Trajectory>,
-    pso: Pso,
+    work: Workspace,
     x: Vec<f64>,
-    best: Vec<f64>,
-    seed_x: Vec<f64>,
+    neighbour_paths: Vec<Trajectory>,
     conflicts: Vec<Conflict>,
     near_obstacles: Vec<Obstacle>,
+    /// Every planning problem solved, when recording (benchmarks).
+    recorded: Option<Vec<Recorded>>,
 }
 
 impl AgentCore {
@@ -144,12 +155,12 @@ impl AgentCore {
             last_final: None,
             last_intentions: Vec::new(),
             intentions: Vec::new(),
-            pso: Pso::default(),
+            work: Workspace::default(),
             x: Vec::new(),
-            best: Vec::new(),
-            seed_x: Vec::new(),
+            neighbour_paths: Vec::new(),
             conflicts: Vec::new(),
             near_obstacles: Vec::new(),
+            recorded: None,
         }
     }
 
@@ -193,6 +204,19 @@ impl AgentCore {
             position: self.position,
             velocity: self.velocity,
         }
+    }
+
+    /// Starts (or stops) keeping a copy of every planning problem this agent
+    /// solves; [`AgentCore::take_recorded`] hands them over.
+    pub fn record_problems(&mut self, on: bool) {
+        self.recorded = on.then(Vec::new);
+    }
+
+    pub fn take_recorded(&mut self) -> Vec<Recorded> {
+        self.recorded
+            .as_mut()
+            .map(std::mem::take)
+            .unwrap_or_default()
     }
 
     pub fn presumed(&self) -> Option<&Trajectory> {
@@ -291,7 +315,12 @@ impl AgentCore {
                 }
             } else {
                 solves += 1;
-                self.solve_opt1(&problem, &mut rng, budget)
+                let warm = self.presumed;
+                if let Some(rec) = self.recorded.as_mut() {
+                    rec.push(Recorded::opt1(&problem, warm, &rng));
+                }
+                self.work
+                    .opt1(&self.solver, &problem, warm.as_ref(), &mut rng, budget)
             };
             self.conflicts = conflicts;
             self.near_obstacles = obstacles;
@@ -335,79 +364,6 @@ impl AgentCore {
         }
     }
 
-    fn solve_opt1(
-        &mut self,
-        problem: &Opt1<'_>,
-        rng: &mut ChaCha8Rng,
-        budget: &mut dyn Budget,
-    ) -> Plan {
-        let p = *problem.params;
-        let layout = problem.layout;
-        let dim = layout.dim();
-        self.seed_x.resize(dim, 0.0);
-        let reference = layout.straight(p.v_max_mps, &mut self.seed_x);
-        let t_ref = reference.duration_s;
-        let radius = problem
-            .conflicts
-            .iter()
-            .map(|c| c.degree as f64 * p.d_safe_m)
-            .chain(problem.obstacles.iter().map(|o| o.radius_m + p.d_safe_m))
-            .fold(p.d_safe_m, f64::max);
-        let (lo, hi) = bounds(&layout, &p, t_ref, problem.arrive_after_s);
-        let dir = (layout.goal - layout.p0).normalized().perp();
-        let greville = greville(layout.n);
-        let seed_x = self.seed_x.clone();
-        let init = |k: usize, rng: &mut ChaCha8Rng, x: &mut [f64]| {
-            x.copy_from_slice(&seed_x);
-            let ti = dim - 1;
-            // 0: straight; 1-4: detours left/right; 5-6: slower; then random.
-            let (side, slow) = match k {
-                0 => (0.0, 1.0),
-                1 => (1.0, 1.0),
-                2 => (-1.0, 1.0),
-                3 => (2.0, 1.1),
-                4 => (-2.0, 1.1),
-                5 => (0.0, 1.3),
-                6 => (0.0, 1.6),
-                _ => (f64::NAN, rng.random_range(1.0..1.6)),
-            };
-            for j in 0..layout.n - 4 {
-                let bump = (std::f64::consts::PI * greville[j + 2]).sin();
-                let off = if side.is_nan() {
-                    let a: f64 = rng.random_range(0.0..std::f64::consts::TAU);
-                    let r: f64 = radius * 1.5 * rng.random::<f64>().sqrt();
-                    Vec2::new(a.cos(), a.sin()) * (r * bump)
-                } else {
-                    dir * (side * radius * bump)
-                };
-                x[2 * j] += off.x;
-                x[2 * j + 1] += off.y;
-            }
-            x[ti] = t_ref * slow;
-        };
-        let v_max = p.v_max_mps;
-        let (score, stats) = self.pso.minimize(
-            &self.solver.pso,
-            &lo,
-            &hi,
-            rng,
-            budget,
-            init,
-            |x| {
-                let tr = layout.project_speed(x, v_max);
-                problem.score(&tr)
-            },
-            &mut self.best,
-        );
-        let trajectory = layout.project_speed(&mut self.best, v_max);
-        Plan {
-            trajectory,
-            score,
-            stats,
-            optimized: true,
-        }
-    }
-
     /// Step 2: final trajectory, given the presumed trajectories of the
     /// higher-priority neighbours (`d.hp` order; missing ones are skipped).
     pub fn step2(
@@ -419,8 +375,21 @@ impl AgentCore {
     ) -> Step2Result {
         self.last_intentions.clear();
         self.last_intentions.extend_from_slice(neighbours);
-        let neighbours: Vec<Trajectory> = neighbours.iter().map(|(_, t)| *t).collect();
-        let neighbours = neighbours.as_slice();
+        let mut paths = std::mem::take(&mut self.neighbour_paths);
+        paths.clear();
+        paths.extend(neighbours.iter().map(|(_, t)| *t));
+        let result = self.step2_with(d, waits_s, &paths, budget);
+        self.neighbour_paths = paths;
+        result
+    }
+
+    fn step2_with(
+        &mut self,
+        d: &Directive,
+        waits_s: &[f64],
+        neighbours: &[Trajectory],
+        budget: &mut dyn Budget,
+    ) -> Step2Result {
         let p = self.params;
         let tau = d.tau_s;
         let Some(presumed) = self.presumed else {
@@ -471,7 +440,12 @@ impl AgentCore {
             }
         } else {
             let mut rng = self.rng(d.cycle, 2, b.0 as u64);
-            self.solve_opt2(&problem, &mut rng, budget)
+            let warm = self.last_final.map(|(t, _)| t);
+            if let Some(rec) = self.recorded.as_mut() {
+                rec.push(Recorded::opt2(&problem, warm, &rng));
+            }
+            self.work
+                .opt2(&self.solver, &problem, warm.as_ref(), &mut rng, budget)
         };
         let dense_dt = 0.01;
         let mut violation = problem.dense_violation(&plan.trajectory, dense_dt);
@@ -497,67 +471,6 @@ impl AgentCore {
         }
     }
 
-    fn solve_opt2(
-        &mut self,
-        problem: &Opt2<'_>,
-        rng: &mut ChaCha8Rng,
-        budget: &mut dyn Budget,
-    ) -> Plan {
-        let p = *problem.params;
-        let layout = problem.layout;
-        let dim = layout.dim();
-        self.seed_x.resize(dim, 0.0);
-        let presumed = *problem.presumed;
-        if presumed.n() == layout.n {
-            layout.encode(&presumed, &mut self.seed_x);
-        } else {
-            layout.straight(p.v_max_mps, &mut self.seed_x);
-        }
-        let t_ref = self.seed_x[dim - 1];
-        let (lo, hi) = bounds(&layout, &p, t_ref, problem.arrive_after_s);
-        let seed_x = self.seed_x.clone();
-        let xi = p.xi_m;
-        let init = |k: usize, rng: &mut ChaCha8Rng, x: &mut [f64]| {
-            x.copy_from_slice(&seed_x);
-            let ti = dim - 1;
-            let scale = match k {
-                0 => 1.0,
-                1 => 0.95,
-                2 => 1.1,
-                3 => 1.25,
-                4 => 1.5,
-                _ => rng.random_range(0.9..1.5),
-            };
-            if k > 4 {
-                for v in x[..ti].iter_mut() {
-                    *v += rng.random_range(-xi..xi);
-                }
-            }
-            x[ti] = t_ref * scale;
-        };
-        let v_max = p.v_max_mps;
-        let (score, stats) = self.pso.minimize(
-            &self.solver.pso,
-            &lo,
-            &hi,
-            rng,
-            budget,
-            init,
-            |x| {
-                let tr = layout.project_speed(x, v_max);
-                problem.score(&tr)
-            },
-            &mut self.best,
-        );
-        let trajectory = layout.project_speed(&mut self.best, v_max);
-        Plan {
-            trajectory,
-            score,
-            stats,
-            optimized: true,
-        }
-    }
-
     /// Moves along the last final trajectory to `t_next` (perfect tracking).
     /// Returns the arrival time when the agent reaches its resource input.
     pub fn advance(&mut self, t_next: f64) -> Option<f64> {
@@ -577,38 +490,6 @@ impl AgentCore {
         self.velocity = tr.velocity(t_next);
         None
     }
-}
-
-/// Search box: control points on the floor; duration from a little under the
-/// reference to three times it.
-fn bounds(
-    layout: &Layout,
-    p: &PlanningParams,
-    t_ref: f64,
-    arrive_after_s: f64,
-) -> (Vec<f64>, Vec<f64>) {
-    let dim = layout.dim();
-    let mut lo = vec![0.0; dim];
-    let mut hi = vec![0.0; dim];
-    for j in 0..layout.n - 4 {
-        lo[2 * j] = p.floor_min.x;
-        hi[2 * j] = p.floor_max.x;
-        lo[2 * j + 1] = p.floor_min.y;
-        hi[2 * j + 1] = p.floor_max.y;
-    }
-    let t_min = arrive_after_s - layout.t0;
-    lo[dim - 1] = (0.7 * t_ref).max(1e-3).max(t_min);
-    hi[dim - 1] = (3.0 * t_ref + 10.0).max(lo[dim - 1] + 10.0);
-    (lo, hi)
-}
-
-/// Greville abscissae (where each control point "sits" in normalized time).
-fn greville(n: usize) -> [f64; shared_types::MAX_CONTROL_POINTS] {
-    let mut g = [0.0; shared_types::MAX_CONTROL_POINTS];
-    for (i, gi) in g.iter_mut().enumerate().take(n) {
-        *gi = (knot(n, i + 1) + knot(n, i + 2) + knot(n, i + 3)) / 3.0;
-    }
-    g
 }
 
 #[cfg(test)]

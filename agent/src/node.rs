@@ -39,8 +39,10 @@ use shared_types::msg::{
 use shared_types::{AgentId, Directive, Obstacle, Trajectory, MAX_AGENTS};
 
 use crate::budget::{Budget, Unlimited};
+use crate::panoc::PanocConfig;
 use crate::problem::Sampling;
 use crate::pso::PsoConfig;
+use crate::solver::SolverKind;
 use crate::{AgentCore, SolverConfig};
 
 use shared_types::ipc::wake::AGENT as AGENT_EVENT_BASE;
@@ -90,8 +92,15 @@ pub enum Leave {
 
 /// `SolverConfig` as it travels in the setup (every field: adding one to the
 /// solver's config fails to compile here until it travels too).
+///
+/// Interim (issue 6): the solver kind travels in the spare `u32` of
+/// `SolverSettings` (0: PSO, 1: PANOC) and PANOC's own settings do not travel
+/// yet (processes use `PanocConfig::default()`), until `SolverSettings` gets
+/// named fields for them.
 pub fn solver_settings(c: &SolverConfig) -> SolverSettings {
     let SolverConfig {
+        kind,
+        panoc: _,
         pso:
             PsoConfig {
                 particles,
@@ -115,7 +124,10 @@ pub fn solver_settings(c: &SolverConfig) -> SolverSettings {
         path_samples: path_samples as u32,
         conflict_samples: conflict_samples as u32,
         window_samples: window_samples as u32,
-        reserved: 0,
+        reserved: match kind {
+            SolverKind::Pso => 0,
+            SolverKind::Panoc => 1,
+        },
         inertia,
         cognitive,
         social,
@@ -127,6 +139,12 @@ pub fn solver_settings(c: &SolverConfig) -> SolverSettings {
 /// The inverse of [`solver_settings`].
 pub fn solver_config(s: &SolverSettings) -> SolverConfig {
     SolverConfig {
+        kind: if s.reserved == 1 {
+            SolverKind::Panoc
+        } else {
+            SolverKind::Pso
+        },
+        panoc: PanocConfig::default(),
         pso: PsoConfig {
             particles: s.particles as usize,
             iterations: s.iterations as usize,

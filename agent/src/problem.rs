@@ -16,7 +16,7 @@ use shared_types::{Conflict, Obstacle, PlanningParams, StraightLine, Trajectory,
 use crate::pso::Score;
 
 /// Where a decision vector's free and fixed control points go.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Layout {
     pub n: usize,
     pub t0: f64,

@@ -67,6 +67,8 @@ pub struct SolveStats {
     pub evaluations: u32,
     /// The budget stopped the search before its iteration count.
     pub cut_short: bool,
+    /// The gradient solver found nothing feasible and the swarm searched too.
+    pub rescued: bool,
 }
 
 #[derive(Debug, Clone, Default)]

@@ -3,6 +3,7 @@
 use super::*;
 use budget::Unlimited;
 use shared_types::FixedVec;
+use solver::SolverKind;
 
 fn resources() -> Vec<ResourceSite> {
     vec![
@@ -170,4 +171,100 @@ fn advance_tracks_and_arrives() {
     let arr = a.advance(1000.0);
     assert_eq!(arr, Some(f.t_end()));
     assert!(a.arrived && !a.active);
+}
+
+fn core_with(kind: SolverKind, cands: &[u8], seed: u64) -> AgentCore {
+    let mut a = AgentCore::new(
+        spec(cands),
+        PlanningParams::default(),
+        &resources(),
+        &[],
+        SolverConfig {
+            kind,
+            ..SolverConfig::default()
+        },
+        seed,
+    );
+    a.activate(&[0.0, 0.0]);
+    a
+}
+
+#[test]
+fn both_solvers_keep_clear_of_a_conflict_at_the_exact_speed_bound() {
+    let c = head_on();
+    for kind in SolverKind::ALL {
+        let mut a = core_with(kind, &[0], 1);
+        let r = a.step1(&directive(&[c], false), &[0.0, 0.0], &mut Unlimited);
+        assert!(r.plan.optimized);
+        assert!(
+            r.plan.score.violation <= FEASIBLE_TOL,
+            "{kind:?}: {:?}",
+            r.plan.score
+        );
+        let tr = r.plan.trajectory;
+        assert!(
+            tr.respects_speed(1.5),
+            "{kind:?}: speed bound {}",
+            tr.speed_bound()
+        );
+        for k in 0..=400 {
+            let t = c.from_s + (c.to_s - c.from_s) * k as f64 / 400.0;
+            assert!(
+                tr.position(t).dist(c.guess.position(t)) > 1.0 - 1e-6,
+                "{kind:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn panoc_plans_no_worse_than_its_straight_start_and_repeats_itself() {
+    let c = head_on();
+    let plan = |seed| {
+        let mut a = core_with(SolverKind::Panoc, &[0], seed);
+        a.step1(&directive(&[c], false), &[0.0, 0.0], &mut Unlimited)
+    };
+    let (a, b) = (plan(5), plan(5));
+    assert_eq!(a.plan.trajectory, b.plan.trajectory);
+    // PANOC draws nothing: the seed does not matter either.
+    assert_eq!(a.plan.trajectory, plan(6).plan.trajectory);
+}
+
+#[test]
+fn panoc_opt2_keeps_clear_of_a_neighbour_and_near_the_presumed() {
+    let mut a = core_with(SolverKind::Panoc, &[0], 2);
+    let d = directive(&[], false);
+    a.step1(&d, &[0.0, 0.0], &mut Unlimited);
+    let nb = Trajectory::from_points(
+        0.0,
+        4.0,
+        &[
+            Vec2::new(4.0, 6.0),
+            Vec2::new(4.0, 7.0),
+            Vec2::new(4.0, 9.0),
+            Vec2::new(4.0, 11.0),
+            Vec2::new(4.0, 13.0),
+            Vec2::new(4.0, 13.0),
+        ],
+    )
+    .unwrap();
+    let r = a.step2(&d, &[0.0, 0.0], &[(AgentId(0), nb)], &mut Unlimited);
+    assert!(r.plan.optimized);
+    assert!(r.plan.trajectory.respects_speed(1.5));
+    assert!(r.violation <= 0.05, "violation {}", r.violation);
+}
+
+#[test]
+fn a_budget_cuts_panoc_short_with_a_valid_plan() {
+    let c = head_on();
+    let mut a = core_with(SolverKind::Panoc, &[0], 1);
+    let mut calls = 0;
+    let mut budget = || {
+        calls += 1;
+        calls > 1
+    };
+    let r = a.step1(&directive(&[c], false), &[0.0, 0.0], &mut budget);
+    assert!(r.plan.stats.cut_short);
+    assert!(r.plan.trajectory.respects_speed(1.5));
+    assert!(r.plan.trajectory.end().dist(Vec2::new(20.0, 10.0)) < 1e-9);
 }

@@ -8,8 +8,10 @@ use std::path::Path;
 
 use serde::Deserialize;
 
+use agent::panoc::PanocConfig;
 use agent::problem::Sampling;
 use agent::pso::PsoConfig;
+use agent::solver::SolverKind;
 use agent::SolverConfig;
 use shared_types::{
     Obstacle, PlanningParams, ResourceId, ResourceSite, Vec2, MAX_AGENTS, MAX_CANDIDATES,
@@ -128,8 +130,11 @@ pub struct RawFloor {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RawSolver {
+    /// `pso` (particle swarm) or `panoc` (gradient-based, algorithm.md §10).
     pub kind: String,
+    /// PSO: swarm size.
     pub particles: u32,
+    /// PSO: iterations.
     pub iterations: u32,
     /// Wall-clock budget per optimization, ms; 0 = off (a seed fixes the result).
     pub wall_budget_ms: f64,
@@ -137,14 +142,23 @@ pub struct RawSolver {
     pub conflict_samples: u32,
     pub window_samples: u32,
     pub due_weight: f64,
+    /// PANOC: starts optimized per solve (the best by smooth cost).
+    pub panoc_starts: u32,
+    /// PANOC: iterations per penalty round.
+    pub panoc_iterations: u32,
+    /// PANOC: penalty rounds per start (weight x10 each).
+    pub panoc_rounds: u32,
+    /// PANOC: tightening of hard distance constraints in the smooth problem, m.
+    pub panoc_margin_m: f64,
 }
 
 impl Default for RawSolver {
     fn default() -> Self {
         let p = PsoConfig::default();
+        let g = PanocConfig::default();
         let s = Sampling::default();
         Self {
-            kind: "pso".into(),
+            kind: SolverKind::default().name().into(),
             particles: p.particles as u32,
             iterations: p.iterations as u32,
             wall_budget_ms: 0.0,
@@ -152,6 +166,10 @@ impl Default for RawSolver {
             conflict_samples: s.conflict_samples as u32,
             window_samples: s.window_samples as u32,
             due_weight: s.due_weight,
+            panoc_starts: g.starts as u32,
+            panoc_iterations: g.iterations as u32,
+            panoc_rounds: g.rounds as u32,
+            panoc_margin_m: g.margin_m,
         }
     }
 }
@@ -798,12 +816,14 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
 
     // Solver.
     let s = &raw.solver;
-    if s.kind != "pso" {
+    let kind = SolverKind::from_name(&s.kind).unwrap_or_else(|| {
+        let known: Vec<&str> = SolverKind::ALL.iter().map(|k| k.name()).collect();
         c.err(
             "solver.kind",
-            format!("unknown solver {:?} (known: pso)", s.kind),
+            format!("unknown solver {:?} (known: {})", s.kind, known.join(", ")),
         );
-    }
+        SolverKind::default()
+    });
     if s.particles < 2 {
         c.err(
             "solver.particles",
@@ -824,6 +844,21 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
         }
     }
     c.non_negative("solver.due_weight", s.due_weight);
+    for (name, v, max) in [
+        ("solver.panoc_starts", s.panoc_starts, 64),
+        ("solver.panoc_iterations", s.panoc_iterations, 10_000),
+        ("solver.panoc_rounds", s.panoc_rounds, 10),
+    ] {
+        if !(1..=max).contains(&v) {
+            c.err(name, format!("must be in 1..={max}, got {v}"));
+        }
+    }
+    if !(s.panoc_margin_m.is_finite() && (0.0..=1.0).contains(&s.panoc_margin_m)) {
+        c.err(
+            "solver.panoc_margin_m",
+            format!("must be in [0, 1] m, got {}", s.panoc_margin_m),
+        );
+    }
 
     let queue = match raw.queue.mode.as_str() {
         "fifo" => QueueMode::Fifo,
@@ -894,10 +929,18 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
         queue,
         agents,
         solver: SolverConfig {
+            kind,
             pso: PsoConfig {
                 particles: s.particles as usize,
                 iterations: s.iterations as usize,
                 ..PsoConfig::default()
+            },
+            panoc: PanocConfig {
+                starts: s.panoc_starts as usize,
+                iterations: s.panoc_iterations as usize,
+                rounds: s.panoc_rounds as usize,
+                margin_m: s.panoc_margin_m,
+                ..PanocConfig::default()
             },
             sampling: Sampling {
                 path_samples: s.path_samples as usize,
@@ -907,7 +950,7 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
                 ..Sampling::default()
             },
         },
-        solver_name: s.kind.clone(),
+        solver_name: kind.name().into(),
         wall_budget_ms: (s.wall_budget_ms > 0.0).then_some(s.wall_budget_ms),
         prefix,
         runtime: RuntimeSettings {

@@ -1,0 +1,247 @@
+//! The gradient-based solver: PANOC (crate `optimization_engine`) on the smooth
+//! penalized problem ([`crate::smooth`]) over the search box (projected exactly
+//! by the crate's `Rectangle`), with a penalty continuation and multiple starts.
+//!
+//! Per solve: every structured start is screened by its smooth cost at the first
+//! penalty weight; PANOC runs from the best `starts` of them, in that (stable,
+//! seed-independent) order, one after the other. Each run is a few rounds of
+//! PANOC with a growing penalty weight, each warm-started from the last; after
+//! every round the iterate is projected onto the speed bound
+//! ([`Layout::project_speed`]) and judged by the exact score with Deb's rules,
+//! and the rounds stop once it is feasible. The start itself is judged too, so
+//! the result is never worse than the best structured start.
+//!
+//! No clock is read for any decision: the budget is asked between rounds (the
+//! crate times its own solve for its status report, which we ignore). Buffers
+//! (the PANOC cache, iterates, the screening order) live in [`Panoc`] and are
+//! reused; the crate allocates one small Lipschitz-estimate workspace per
+//! PANOC call.
+
+use std::cell::Cell;
+
+use optimization_engine::constraints::Rectangle;
+use optimization_engine::panoc::{PANOCCache, PANOCOptimizer};
+use optimization_engine::{Problem, SolverError};
+
+use crate::budget::Budget;
+use crate::pso::{Score, SolveStats, FEASIBLE_TOL};
+use crate::smooth::{Planning, SmoothCache, Smoothing};
+use crate::starts::{SearchBox, Starts};
+
+/// Settings of the gradient-based solver.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PanocConfig {
+    /// Starts PANOC runs from (the best by smooth cost), per solve.
+    pub starts: usize,
+    /// PANOC iterations per penalty round.
+    pub iterations: usize,
+    /// Penalty rounds per start (weight grows by `weight_growth` each round).
+    pub rounds: usize,
+    /// First penalty weight, per m^2.
+    pub weight: f64,
+    pub weight_growth: f64,
+    /// PANOC's tolerance on the fixed-point residual.
+    pub tolerance: f64,
+    /// L-BFGS memory.
+    pub lbfgs_memory: usize,
+    /// Tightening of hard distance constraints in the smooth problem, m.
+    pub margin_m: f64,
+    /// Weight of the proximal term `mu/2 |x - x_round|^2` (per m^2, s^2): gives
+    /// PANOC's Lipschitz estimate a floor where the cost is locally linear.
+    pub proximal: f64,
+    /// When no start leads to a feasible plan, search again with PSO.
+    pub rescue: bool,
+}
+
+impl Default for PanocConfig {
+    fn default() -> Self {
+        Self {
+            starts: 2,
+            iterations: 30,
+            rounds: 6,
+            weight: 100.0,
+            weight_growth: 10.0,
+            tolerance: 1e-8,
+            lbfgs_memory: 8,
+            margin_m: 0.1,
+            proximal: 0.5,
+            rescue: true,
+        }
+    }
+}
+
+/// PANOC's reusable state.
+#[derive(Default)]
+pub struct Panoc {
+    cache: Option<(usize, PANOCCache<f64>)>,
+    x: Vec<f64>,
+    cand: Vec<f64>,
+    centre: Vec<f64>,
+    smooth: SmoothCache,
+    order: Vec<(f64, usize)>,
+}
+
+impl std::fmt::Debug for Panoc {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Panoc")
+            .field("dim", &self.cache.as_ref().map(|(d, _)| *d))
+            .finish_non_exhaustive()
+    }
+}
+
+impl Clone for Panoc {
+    /// Buffers are scratch: a clone starts with fresh ones.
+    fn clone(&self) -> Self {
+        Self::default()
+    }
+}
+
+impl Panoc {
+    /// Minimizes `problem` from `starts` over `bounds`; the best projected
+    /// candidate goes to `best`.
+    pub fn minimize(
+        &mut self,
+        cfg: &PanocConfig,
+        problem: &dyn Planning,
+        bounds: &SearchBox,
+        starts: &Starts,
+        budget: &mut dyn Budget,
+        best: &mut Vec<f64>,
+    ) -> (Score, SolveStats) {
+        let layout = problem.layout();
+        let v_max = problem.v_max_mps();
+        let dim = layout.dim();
+        let mut stats = SolveStats::default();
+        let mut best_score = Score::WORST;
+        best.clear();
+        best.resize(dim, 0.0);
+        self.x.resize(dim, 0.0);
+        self.cand.resize(dim, 0.0);
+        if !matches!(&self.cache, Some((d, _)) if *d == dim) {
+            let memory = cfg.lbfgs_memory.max(1);
+            self.cache = Some((dim, PANOCCache::new(dim, cfg.tolerance, memory)));
+        }
+        let Some((_, cache)) = self.cache.as_mut() else {
+            return (best_score, stats);
+        };
+        let base = Smoothing {
+            weight: cfg.weight,
+            margin_m: cfg.margin_m,
+            ..Smoothing::default()
+        };
+
+        problem.prepare(&base, &mut self.smooth);
+
+        // Screen the starts by smooth cost; judge each start as it is.
+        self.order.clear();
+        for k in 0..starts.len() {
+            self.x.copy_from_slice(starts.get(k));
+            bounds.clamp(&mut self.x);
+            let c = problem.smooth_cost(&self.x, &base, &self.smooth, None);
+            stats.evaluations += 1;
+            self.order
+                .push((if c.is_finite() { c } else { f64::INFINITY }, k));
+            let tr = layout.project_speed(&mut self.x, v_max);
+            let sc = problem.score(&tr);
+            if sc.better_than(&best_score) {
+                best_score = sc;
+                best.copy_from_slice(&self.x);
+            }
+        }
+        self.order
+            .sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+
+        let rect = Rectangle::new(Some(&bounds.lo), Some(&bounds.hi));
+        let evaluations = Cell::new(0u32);
+        'starts: for &(_, k) in self.order.iter().take(cfg.starts.max(1)) {
+            self.x.copy_from_slice(starts.get(k));
+            bounds.clamp(&mut self.x);
+            let mut sm = base;
+            let mut last = Score::WORST;
+            for _ in 0..cfg.rounds.max(1) {
+                if budget.exhausted() {
+                    stats.cut_short = true;
+                    break 'starts;
+                }
+                self.centre.clear();
+                self.centre.extend_from_slice(&self.x);
+                let centre = &self.centre;
+                let smooth = &self.smooth;
+                let mu = cfg.proximal;
+                let cost = |u: &[f64], c: &mut f64| {
+                    evaluations.set(evaluations.get() + 1);
+                    *c = problem.smooth_cost(u, &sm, smooth, None) + proximal(mu, centre, u, None);
+                    if c.is_finite() {
+                        Ok(())
+                    } else {
+                        Err(SolverError::Cost("non-finite smooth cost"))
+                    }
+                };
+                let grad = |u: &[f64], g: &mut [f64]| {
+                    evaluations.set(evaluations.get() + 1);
+                    let c = problem.smooth_cost(u, &sm, smooth, Some(g))
+                        + proximal(mu, centre, u, Some(g));
+                    if c.is_finite() && g.iter().all(|v| v.is_finite()) {
+                        Ok(())
+                    } else {
+                        Err(SolverError::Cost("non-finite smooth gradient"))
+                    }
+                };
+                let pb = Problem::new(&rect, grad, cost);
+                let mut opt = PANOCOptimizer::new(pb, cache)
+                    .with_tolerance(cfg.tolerance)
+                    .with_max_iter(cfg.iterations.max(1));
+                self.cand.copy_from_slice(&self.x);
+                match opt.solve(&mut self.cand) {
+                    Ok(status) => {
+                        stats.iterations += status.iterations() as u32;
+                        self.x.copy_from_slice(&self.cand);
+                    }
+                    // A failed round keeps the last good iterate.
+                    Err(_) => break,
+                }
+                let tr = layout.project_speed(&mut self.cand, v_max);
+                let sc = problem.score(&tr);
+                if sc.better_than(&best_score) {
+                    best_score = sc;
+                    best.copy_from_slice(&self.cand);
+                }
+                // Feasible: go on from here (the proximal centre moves) while it
+                // still improves; infeasible: raise the penalty weight.
+                if sc.violation <= FEASIBLE_TOL {
+                    if last.violation <= FEASIBLE_TOL
+                        && sc.objective > last.objective - 1e-3 * (1.0 + last.objective.abs())
+                    {
+                        break;
+                    }
+                } else {
+                    sm.weight *= cfg.weight_growth;
+                }
+                last = sc;
+            }
+        }
+        stats.evaluations += evaluations.get();
+        (best_score, stats)
+    }
+}
+
+/// `mu/2 |u - centre|^2`, adding its gradient to `grad` when given.
+fn proximal(mu: f64, centre: &[f64], u: &[f64], grad: Option<&mut [f64]>) -> f64 {
+    let mut c = 0.0;
+    match grad {
+        Some(g) => {
+            for ((gi, ui), ci) in g.iter_mut().zip(u).zip(centre) {
+                let d = ui - ci;
+                c += d * d;
+                *gi += mu * d;
+            }
+        }
+        None => {
+            for (ui, ci) in u.iter().zip(centre) {
+                let d = ui - ci;
+                c += d * d;
+            }
+        }
+    }
+    0.5 * mu * c
+}
