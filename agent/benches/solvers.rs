@@ -2,12 +2,14 @@
 //!
 //! Fleets of 5, 25 and 100 agents on the performance floor (and 25 agents with
 //! three obstacles) are planned with PSO for 10 s (20 updates) from random
-//! starts; every OPT1 and OPT2 problem of updates 10-19 is recorded (inputs,
+//! starts; every OPT1 and OPT2 problem of updates 10-19 (5 agents: of all 20
+//! updates, over ten fleets, seeds 7-16; the others: seed 7) is recorded (inputs,
 //! generator state, warm start) and then solved again by each solver, one after
 //! the other, with no wall-clock budget. Per group: per-solve time p50/p99/max,
 //! share of feasible results (Deb's rules' violation 0), and on the problems both
 //! solved feasibly, the mean objective and the share where PANOC's is at most
-//! PSO's. Prints a markdown table (docs/performance.md, "## Solvers").
+//! PSO's, and the share of PANOC solves where PSO ran too (the OPT2 rescue).
+//! Prints a markdown table (docs/performance.md, "## Solvers").
 //!
 //! Run: `cargo bench -p agent --bench solvers` (`SOLVER_BENCH_SETS=5,25` to
 //! pick sets: 5, 25, 100, 25o; `SOLVER_BENCH_DUMP=1` lists every problem's
@@ -28,6 +30,7 @@ struct Outcome {
     score: Score,
     iterations: u32,
     evaluations: u32,
+    rescued: bool,
 }
 
 fn percentile(sorted: &[f64], q: f64) -> f64 {
@@ -70,8 +73,14 @@ fn rows(set: &str, group: &str, idx: &[usize], res: &[Vec<Outcome>; 2]) {
         } else {
             String::new()
         };
+        let rescued = idx.iter().filter(|&&i| res[k][i].rescued).count();
+        let rescued_col = if *kind == SolverKind::Panoc {
+            format!("{:.1}%", 100.0 * rescued as f64 / idx.len() as f64)
+        } else {
+            String::new()
+        };
         println!(
-            "| {set} | {group} | {} | {} | {:.2} | {:.2} | {:.2} | {:.1}% | {:.3} | {better_col} |",
+            "| {set} | {group} | {} | {} | {:.2} | {:.2} | {:.2} | {:.1}% | {:.3} | {better_col} | {rescued_col} |",
             idx.len(),
             kind.name(),
             percentile(&t, 0.5),
@@ -85,27 +94,38 @@ fn rows(set: &str, group: &str, idx: &[usize], res: &[Vec<Outcome>; 2]) {
 
 fn main() {
     let wanted = std::env::var("SOLVER_BENCH_SETS").unwrap_or_else(|_| "5,25,100,25o".into());
-    let sets: Vec<(&str, usize, bool)> = [
-        ("5 agents", 5, false, "5"),
-        ("25 agents", 25, false, "25"),
-        ("100 agents", 100, false, "100"),
-        ("25 agents, obstacles", 25, true, "25o"),
+    // (name, agents, obstacles, seeds, first recorded update, key)
+    let sets: Vec<(&str, usize, bool, std::ops::Range<u64>, u64)> = [
+        ("5 agents", 5, false, 7..17, 0, "5"),
+        ("25 agents", 25, false, 7..8, 10, "25"),
+        ("100 agents", 100, false, 7..8, 10, "100"),
+        ("25 agents, obstacles", 25, true, 7..8, 10, "25o"),
     ]
     .into_iter()
-    .filter(|s| wanted.split(',').any(|w| w.trim() == s.3))
-    .map(|s| (s.0, s.1, s.2))
+    .filter(|s| wanted.split(',').any(|w| w.trim() == s.5))
+    .map(|s| (s.0, s.1, s.2, s.3, s.4))
     .collect();
-    println!("| situations | problems | n | solver | p50 ms | p99 ms | max ms | feasible | mean objective (both feasible) | PANOC <= PSO |");
-    println!("|---|---|---|---|---|---|---|---|---|---|");
-    for (name, n, with_obstacles) in sets {
+    println!("| situations | problems | n | solver | p50 ms | p99 ms | max ms | feasible | mean objective (both feasible) | PANOC <= PSO | PSO rescue |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|");
+    for (name, n, with_obstacles, seeds, record_from) in sets {
         let obstacles = if with_obstacles {
             common::obstacles()
         } else {
             Vec::new()
         };
         let t = Instant::now();
-        let s = common::situation(n, 7, &obstacles, SolverConfig::default(), 20, Some(10));
-        let recorded: Vec<Recorded> = s.recorded;
+        let mut recorded: Vec<Recorded> = Vec::new();
+        for seed in seeds {
+            let s = common::situation(
+                n,
+                seed,
+                &obstacles,
+                SolverConfig::default(),
+                20,
+                Some(record_from),
+            );
+            recorded.extend(s.recorded);
+        }
         eprintln!(
             "{name}: {} problems recorded in {:.1} s",
             recorded.len(),
@@ -127,6 +147,7 @@ fn main() {
                     score: plan.score,
                     iterations: plan.stats.iterations,
                     evaluations: plan.stats.evaluations,
+                    rescued: plan.stats.rescued,
                 });
             }
         }

@@ -603,7 +603,10 @@ mod tests {
     }
 
     /// Central differences of `f` at `x`, compared with `grad`.
-    fn check(f: &dyn Fn(&[f64], Option<&mut [f64]>) -> f64, x: &[f64]) -> Result<(), String> {
+    /// A cost with an optional gradient output.
+    type CostFn<'a> = dyn Fn(&[f64], Option<&mut [f64]>) -> f64 + 'a;
+
+    fn check(f: &CostFn<'_>, x: &[f64]) -> Result<(), String> {
         let mut g = vec![0.0; x.len()];
         let c0 = f(x, Some(&mut g));
         if (c0 - f(x, None)).abs() > 1e-9 * (1.0 + c0.abs()) {
