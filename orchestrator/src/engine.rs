@@ -54,6 +54,8 @@ pub struct CycleOutput {
     pub failed: Vec<AgentId>,
     /// Messages received and dropped as invalid.
     pub invalid_messages: u64,
+    /// The supervisor is gone: no agent can plan any more, the run ends.
+    pub supervisor_lost: bool,
 }
 
 pub trait Engine {

@@ -690,6 +690,7 @@ impl ProcessEngine {
     }
 
     fn lost_all(&mut self, out: &mut CycleOutput) {
+        out.supervisor_lost = true;
         for (i, k) in self.known.iter_mut().enumerate() {
             if !k.lost {
                 k.lost = true;

@@ -213,6 +213,7 @@ pub fn human(s: &Summary) -> String {
             Ending::Done => "all agents done",
             Ending::TimeLimit => "time limit reached",
             Ending::Interrupted => "interrupted",
+            Ending::SupervisorLost => "the supervisor died, every agent stopped where it was",
         }
     );
     let _ = writeln!(

@@ -45,6 +45,8 @@ pub enum Ending {
     TimeLimit,
     /// Stopped by a signal.
     Interrupted,
+    /// The supervisor died: every agent stopped where it was.
+    SupervisorLost,
 }
 
 /// Everything observed in a run.
@@ -178,6 +180,7 @@ pub fn play(
             waits_s: &waits,
             release: &release,
         })?;
+        let supervisor_lost = out.supervisor_lost;
         rec.latencies_us.extend_from_slice(&out.latencies_us);
         rec.invalid_messages += out.invalid_messages;
         for &f in &out.failed {
@@ -279,6 +282,10 @@ pub fn play(
             agents: reports,
         });
         cycle += 1;
+        if supervisor_lost {
+            rec.ending = Ending::SupervisorLost;
+            break;
+        }
     }
     engine.shutdown()?;
     Ok(rec)

@@ -192,6 +192,7 @@ fn a_dead_supervisor_ends_the_run_with_a_partial_summary() {
     assert_eq!(failed.len(), 4, "{failed:?}");
     assert!(failed.iter().all(|f| f["cycle"] == 5));
     assert_eq!(s["cycles"], 6, "updates 0..=5 recorded");
+    assert_eq!(s["ending"], "supervisor_lost");
     assert!(out.join("trajectories.csv").is_file());
     assert_clean(prefix);
 }
