@@ -100,7 +100,7 @@ pub enum Leave {
 pub fn solver_settings(c: &SolverConfig) -> SolverSettings {
     let SolverConfig {
         kind,
-        panoc: _,
+        panoc,
         pso:
             PsoConfig {
                 particles,
@@ -124,7 +124,7 @@ pub fn solver_settings(c: &SolverConfig) -> SolverSettings {
         path_samples: path_samples as u32,
         conflict_samples: conflict_samples as u32,
         window_samples: window_samples as u32,
-        reserved: match kind {
+        kind: match kind {
             SolverKind::Pso => 0,
             SolverKind::Panoc => 1,
         },
@@ -133,18 +133,40 @@ pub fn solver_settings(c: &SolverConfig) -> SolverSettings {
         social,
         due_weight,
         relaxed_weight,
+        panoc_starts: panoc.starts as u32,
+        panoc_iterations: panoc.iterations as u32,
+        panoc_rounds: panoc.rounds as u32,
+        panoc_lbfgs_memory: panoc.lbfgs_memory as u32,
+        panoc_rescue: panoc.rescue as u32,
+        reserved: 0,
+        panoc_weight: panoc.weight,
+        panoc_weight_growth: panoc.weight_growth,
+        panoc_tolerance: panoc.tolerance,
+        panoc_margin_m: panoc.margin_m,
+        panoc_proximal: panoc.proximal,
     }
 }
 
 /// The inverse of [`solver_settings`].
 pub fn solver_config(s: &SolverSettings) -> SolverConfig {
     SolverConfig {
-        kind: if s.reserved == 1 {
+        kind: if s.kind == 1 {
             SolverKind::Panoc
         } else {
             SolverKind::Pso
         },
-        panoc: PanocConfig::default(),
+        panoc: PanocConfig {
+            starts: s.panoc_starts as usize,
+            iterations: s.panoc_iterations as usize,
+            rounds: s.panoc_rounds as usize,
+            weight: s.panoc_weight,
+            weight_growth: s.panoc_weight_growth,
+            tolerance: s.panoc_tolerance,
+            lbfgs_memory: s.panoc_lbfgs_memory as usize,
+            margin_m: s.panoc_margin_m,
+            proximal: s.panoc_proximal,
+            rescue: s.panoc_rescue != 0,
+        },
         pso: PsoConfig {
             particles: s.particles as usize,
             iterations: s.iterations as usize,
@@ -580,13 +602,17 @@ impl Agent<'_> {
         let mut budget = self.budget(
             realtime.then(|| step_budget_deadline(tick.step1_deadline_ns, tick.step2_deadline_ns)),
         );
+        let checkpoint = self.core.final_checkpoint();
         let t = Instant::now();
         let r2 = self.core.step2(&dir, &waits, &neighbours, budget.as_mut());
         report.step2_us = t.elapsed().as_micros() as u64;
-        // A step 2 that overran its deadline is reported as missed, but its plan
-        // is already the core's: the library has no way to take it back
-        // (docs/performance.md, open points).
-        report.missed_step2 = (realtime && monotonic_ns() > tick.step2_deadline_ns) as u8;
+        // A step 2 that overran its deadline is taken back: the agent follows its
+        // previous final trajectory, as when step 2 could not start in time.
+        if realtime && monotonic_ns() > tick.step2_deadline_ns {
+            self.core.restore_final(checkpoint);
+            self.core.resource = resource_before;
+            return self.keep_previous(cycle, t_next, report, false, &[]);
+        }
         let arrival = self.core.advance(t_next);
         report.has_report = 1;
         report.resource = self.core.resource;

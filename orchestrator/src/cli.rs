@@ -87,6 +87,9 @@ pub enum Command {
         /// Switch off the supervisor's global conflict detection (section V.C).
         #[arg(long)]
         no_anticipation: bool,
+        /// Solver of OPT1/OPT2, overriding the config's `solver.kind`.
+        #[arg(long, value_enum)]
+        solver: Option<SolverArg>,
         /// Print only the summary file's path.
         #[arg(long)]
         quiet: bool,
@@ -114,6 +117,9 @@ pub enum Command {
         /// same specs (the comparison of section V.C).
         #[arg(long)]
         compare_anticipation: bool,
+        /// Solver of OPT1/OPT2, overriding the config's `solver.kind`.
+        #[arg(long, value_enum)]
+        solver: Option<SolverArg>,
         /// Output directory; default results/sweep-<scenario>-<engine>.
         #[arg(long)]
         out: Option<PathBuf>,
@@ -126,6 +132,24 @@ pub enum Command {
     /// Internal: the supervisor process, when the `supervisor` binary is not built.
     #[command(hide = true)]
     Supervisor(supervisor::node::Args),
+}
+
+/// `--solver`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SolverArg {
+    /// Particle swarm optimization (the paper's solver).
+    Pso,
+    /// PANOC on smooth penalties with analytic gradients.
+    Panoc,
+}
+
+fn set_solver(sc: &mut Scenario, k: SolverArg) {
+    let kind = match k {
+        SolverArg::Pso => agent::solver::SolverKind::Pso,
+        SolverArg::Panoc => agent::solver::SolverKind::Panoc,
+    };
+    sc.solver.kind = kind;
+    sc.solver_name = kind.name().to_string();
 }
 
 /// Builds the engine that runs one fleet (the process engine spawns and readies
@@ -245,6 +269,7 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             clock,
             out,
             no_anticipation,
+            solver,
             quiet,
             inject,
         } => {
@@ -254,6 +279,9 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             };
             if no_anticipation {
                 sc.params.anticipation = 0;
+            }
+            if let Some(k) = solver {
+                set_solver(&mut sc, k);
             }
             let seed = seed.unwrap_or(sc.seed);
             let n = sc.agent_count();
@@ -330,12 +358,16 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             engine,
             clock,
             compare_anticipation,
+            solver,
             out,
         } => {
-            let sc = match scenario(config.as_deref(), None) {
+            let mut sc = match scenario(config.as_deref(), None) {
                 Ok(sc) => sc,
                 Err(e) => return bad_input(e),
             };
+            if let Some(k) = solver {
+                set_solver(&mut sc, k);
+            }
             if agents.is_empty() || seeds == 0 {
                 return bad_input("--agents and --seeds must not be empty\n");
             }

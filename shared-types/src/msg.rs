@@ -247,20 +247,34 @@ pub struct SolverSettings {
     pub path_samples: u32,
     pub conflict_samples: u32,
     pub window_samples: u32,
-    pub reserved: u32,
+    /// 0: PSO, 1: PANOC.
+    pub kind: u32,
     pub inertia: f64,
     pub cognitive: f64,
     pub social: f64,
     pub due_weight: f64,
     pub relaxed_weight: f64,
+    // PANOC (agent::panoc::PanocConfig).
+    pub panoc_starts: u32,
+    pub panoc_iterations: u32,
+    pub panoc_rounds: u32,
+    pub panoc_lbfgs_memory: u32,
+    /// 1: rescue an infeasible PANOC solve with PSO.
+    pub panoc_rescue: u32,
+    pub reserved: u32,
+    pub panoc_weight: f64,
+    pub panoc_weight_growth: f64,
+    pub panoc_tolerance: f64,
+    pub panoc_margin_m: f64,
+    pub panoc_proximal: f64,
 }
-const _: () = assert!(core::mem::size_of::<SolverSettings>() == 64);
+const _: () = assert!(core::mem::size_of::<SolverSettings>() == 128);
 
 /// Orchestrator -> supervisor and agents, once after every process is ready: the
 /// world, the method's parameters and every job spec.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::Setup.v1")]
+#[type_name("agv::Setup.v2")]
 pub struct Setup {
     pub run_seed: u64,
     pub stamp_ns: u64,
@@ -275,7 +289,7 @@ pub struct Setup {
     pub obstacles: FixedVec<Obstacle, MAX_OBSTACLES>,
     pub specs: FixedVec<JobSpec, MAX_AGENTS>,
 }
-const _: () = assert!(core::mem::size_of::<Setup>() == 16608);
+const _: () = assert!(core::mem::size_of::<Setup>() == 16672);
 
 impl Setup {
     pub fn validate(&self, n_agents: usize) -> Result<(), MsgError> {
@@ -305,9 +319,21 @@ impl Setup {
             (self.solver.social, "solver.social"),
             (self.solver.due_weight, "solver.due_weight"),
             (self.solver.relaxed_weight, "solver.relaxed_weight"),
+            (self.solver.panoc_weight, "solver.panoc_weight"),
+            (
+                self.solver.panoc_weight_growth,
+                "solver.panoc_weight_growth",
+            ),
+            (self.solver.panoc_tolerance, "solver.panoc_tolerance"),
+            (self.solver.panoc_margin_m, "solver.panoc_margin_m"),
+            (self.solver.panoc_proximal, "solver.panoc_proximal"),
         ] {
             finite(x, f)?;
         }
+        if self.solver.kind > 1 {
+            return Err(MsgError::NotFinite("solver.kind"));
+        }
+        flag(self.solver.panoc_rescue as u8, "solver.panoc_rescue")?;
         if !(p.t_c_s > 0.0 && p.v_max_mps > 0.0) {
             return Err(MsgError::NotFinite("params.t_c_s"));
         }
