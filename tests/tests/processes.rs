@@ -16,17 +16,18 @@ use tests::{orchestrator, run_with_watchdog, stderr, summary, Scratch};
 
 /// Runs scenario C with `n` agents on both engines (lockstep) and compares.
 fn same_digest(n: &str, prefix: &str) {
+    same_digest_with(n, prefix, &[]);
+}
+
+fn same_digest_with(n: &str, prefix: &str, extra: &[&str]) {
     let dir = Scratch::new(prefix);
     let cfg = with_prefix(&dir, "performance.toml", prefix);
     let mut digests = Vec::new();
     for engine in ["inprocess", "processes"] {
         let out = dir.path(engine);
-        let args = run_args(
-            &cfg,
-            &out,
-            engine,
-            &["--agents", n, "--seed", "5", "--clock", "lockstep"],
-        );
+        let mut flags = vec!["--agents", n, "--seed", "5", "--clock", "lockstep"];
+        flags.extend_from_slice(extra);
+        let args = run_args(&cfg, &out, engine, &flags);
         let o = run_with_watchdog(orchestrator(&args), LIMIT);
         assert!(
             matches!(o.status.code(), Some(0) | Some(3)),
@@ -55,6 +56,12 @@ fn processes_match_inprocess_with_5_agents() {
 #[test]
 fn processes_match_inprocess_with_25_agents() {
     same_digest("25", "agvt25_");
+}
+
+/// The gradient solver's settings travel in the setup message: same digest too.
+#[test]
+fn processes_match_inprocess_with_the_gradient_solver() {
+    same_digest_with("8", "agvtpn_", &["--solver", "panoc"]);
 }
 
 /// Two fleets started at the same moment, same config and prefix base: each gets
