@@ -36,6 +36,7 @@ use shared_types::msg::{
     monotonic_ns, AgentMsg, AgentMsgKind, BatchKind, CommandKind, CycleGate, DirectiveBatch,
     FinalReport, FleetCommand, LostAgent, Setup, SolverSettings,
 };
+use shared_types::process::{follow_parent, parent_alive, Leave};
 use shared_types::{AgentId, Directive, Obstacle, Trajectory, MAX_AGENTS};
 
 use crate::budget::{Budget, Unlimited};
@@ -77,17 +78,6 @@ pub struct Args {
     /// The orchestrator's pid: the agent leaves when it is gone.
     #[arg(long)]
     pub parent_pid: u32,
-}
-
-/// Why the loop ended without an error.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Leave {
-    /// The orchestrator said stop.
-    Stop,
-    /// SIGINT/SIGTERM.
-    Signal,
-    /// The orchestrator is gone.
-    Orphaned,
 }
 
 /// `SolverConfig` as it travels in the setup (every field: adding one to the
@@ -182,25 +172,6 @@ pub fn solver_config(s: &SolverSettings) -> SolverConfig {
             relaxed_weight: s.relaxed_weight,
         },
     }
-}
-
-/// Asks the kernel to send SIGTERM when the parent dies, then checks the parent
-/// did not die before that (the race of `PR_SET_PDEATHSIG`).
-pub fn follow_parent(parent_pid: u32) -> anyhow::Result<()> {
-    // SAFETY: prctl with PR_SET_PDEATHSIG takes a signal number and no pointers.
-    let r = unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) };
-    if r != 0 {
-        bail!("prctl(PR_SET_PDEATHSIG) failed");
-    }
-    if !parent_alive(parent_pid) {
-        bail!("the orchestrator (pid {parent_pid}) is already gone");
-    }
-    Ok(())
-}
-
-pub fn parent_alive(parent_pid: u32) -> bool {
-    // SAFETY: getppid has no preconditions.
-    (unsafe { libc::getppid() }) as u32 == parent_pid
 }
 
 /// The process's whole life: ports, ready, setup, updates until stop.

@@ -296,7 +296,7 @@ fn echo(
     n: usize,
     parent: u32,
 ) -> anyhow::Result<()> {
-    agent::node::follow_parent(parent)?;
+    shared_types::process::follow_parent(parent)?;
     let cfg = ipc::config(prefix, root)?;
     let node = ipc::node(&cfg, &format!("echo-{}", me.0))?;
     let o = Access::Open;
@@ -317,7 +317,7 @@ fn echo(
             Duration::from_millis(100),
         );
         ipc::drain(&wake_l);
-        if !agent::node::parent_alive(parent) {
+        if !shared_types::process::parent_alive(parent) {
             return Ok(());
         }
         while let Ok(Some(s)) = cmd.receive() {

@@ -14,6 +14,7 @@ pub mod ids;
 pub mod ipc;
 pub mod line;
 pub mod msg;
+pub mod process;
 pub mod spline;
 pub mod state;
 pub mod world;

@@ -30,6 +30,7 @@ use shared_types::msg::{
     monotonic_ns, AgentMsg, AgentMsgKind, BatchKind, CommandKind, CycleGate, DirectiveBatch,
     FleetCommand, LostAgent, Setup,
 };
+use shared_types::process::{follow_parent, parent_alive, Leave};
 use shared_types::{AgentId, AgentState, Directive, JobSpec, MAX_AGENTS};
 
 use crate::Supervisor;
@@ -64,31 +65,6 @@ pub struct Args {
     /// The orchestrator's pid: the supervisor leaves when it is gone.
     #[arg(long)]
     pub parent_pid: u32,
-}
-
-/// Why the loop ended without an error.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Leave {
-    Stop,
-    Signal,
-    Orphaned,
-}
-
-fn follow_parent(parent_pid: u32) -> anyhow::Result<()> {
-    // SAFETY: prctl with PR_SET_PDEATHSIG takes a signal number and no pointers.
-    let r = unsafe { libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM as libc::c_ulong) };
-    if r != 0 {
-        bail!("prctl(PR_SET_PDEATHSIG) failed");
-    }
-    if !parent_alive(parent_pid) {
-        bail!("the orchestrator (pid {parent_pid}) is already gone");
-    }
-    Ok(())
-}
-
-fn parent_alive(parent_pid: u32) -> bool {
-    // SAFETY: getppid has no preconditions.
-    (unsafe { libc::getppid() }) as u32 == parent_pid
 }
 
 struct Ports {
