@@ -341,9 +341,15 @@ impl AgentCore {
             self.near_obstacles = obstacles;
             let ct = tau + plan.trajectory.duration_s + tail;
             completion[k] = ct;
-            // Feasible first, then least completion time.
+            // Feasible first, then least completion time; the current resource
+            // keeps a margin (`switch_margin_s`, 0 by default) against dithering.
+            let keep = if b == self.resource {
+                p.switch_margin_s
+            } else {
+                0.0
+            };
             let key = Score {
-                objective: ct,
+                objective: ct - keep,
                 violation: plan.score.violation,
             };
             if chosen

@@ -132,6 +132,32 @@ fn chooses_the_resource_of_least_completion_time() {
     assert!(r.completion_s[1].is_nan());
 }
 
+/// With a switching margin, a better resource must be better by more than it.
+#[test]
+fn switch_margin_keeps_the_current_resource_for_small_gains() {
+    let params = PlanningParams {
+        switch_margin_s: 5.0,
+        ..PlanningParams::default()
+    };
+    let mut a = AgentCore::new(
+        spec(&[0, 1]),
+        params,
+        &resources(),
+        &[],
+        SolverConfig::default(),
+        1,
+    );
+    a.activate(&[0.0, 0.0]);
+    assert_eq!(a.resource, ResourceId(1));
+    // R1 about 2.5 s better: not enough.
+    let r = a.step1(&directive(&[], true), &[0.0, 2.5], &mut Unlimited);
+    assert!(r.completion_s[0] < r.completion_s[1]);
+    assert_eq!(r.resource, ResourceId(1));
+    // 30 s better: switch.
+    let r = a.step1(&directive(&[], true), &[0.0, 30.0], &mut Unlimited);
+    assert_eq!(r.resource, ResourceId(0));
+}
+
 #[test]
 fn opt2_keeps_clear_of_a_neighbour_and_near_the_presumed() {
     let mut a = core(&[0], 2);

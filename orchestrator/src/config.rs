@@ -114,6 +114,9 @@ pub struct RawPlanning {
     /// IP margin to overtake in the priority order (0: the paper's plain order).
     #[serde(default = "default_hysteresis")]
     pub priority_hysteresis: f64,
+    /// Completion-time margin to change resource, s (0: the paper's argmin).
+    #[serde(default)]
+    pub switch_margin_s: f64,
 }
 
 fn default_hysteresis() -> f64 {
@@ -499,6 +502,7 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
     c.non_negative("planning.xi_m", pl.xi_m);
     c.positive("planning.r_com_m", pl.r_com_m);
     c.non_negative("planning.priority_hysteresis", pl.priority_hysteresis);
+    c.non_negative("planning.switch_margin_s", pl.switch_margin_s);
     if pl.t_p_s.is_finite() && pl.t_c_s.is_finite() && pl.t_p_s <= pl.t_c_s {
         c.err(
             "planning.t_p_s",
@@ -544,6 +548,7 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
         anticipation: pl.anticipation as u32,
         reserved: 0,
         priority_hysteresis: pl.priority_hysteresis,
+        switch_margin_s: pl.switch_margin_s,
     };
     if c.errors.is_empty() && params.r_com_m < params.min_safe_r_com_m() {
         warnings.push(format!(

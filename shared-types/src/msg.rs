@@ -274,7 +274,7 @@ const _: () = assert!(core::mem::size_of::<SolverSettings>() == 128);
 /// world, the method's parameters and every job spec.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::Setup.v2")]
+#[type_name("agv::Setup.v3")]
 pub struct Setup {
     pub run_seed: u64,
     pub stamp_ns: u64,
@@ -289,7 +289,7 @@ pub struct Setup {
     pub obstacles: FixedVec<Obstacle, MAX_OBSTACLES>,
     pub specs: FixedVec<JobSpec, MAX_AGENTS>,
 }
-const _: () = assert!(core::mem::size_of::<Setup>() == 16672);
+const _: () = assert!(core::mem::size_of::<Setup>() == 16680);
 
 impl Setup {
     pub fn validate(&self, n_agents: usize) -> Result<(), MsgError> {
@@ -314,6 +314,7 @@ impl Setup {
             (p.xi_m, "params.xi_m"),
             (p.r_com_m, "params.r_com_m"),
             (p.priority_hysteresis, "params.priority_hysteresis"),
+            (p.switch_margin_s, "params.switch_margin_s"),
             (self.solver.inertia, "solver.inertia"),
             (self.solver.cognitive, "solver.cognitive"),
             (self.solver.social, "solver.social"),

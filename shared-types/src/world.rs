@@ -81,6 +81,9 @@ pub struct PlanningParams {
     /// An agent overtakes another in the priority order only when its `IP`
     /// exceeds the other's by this much (0: the paper's plain order).
     pub priority_hysteresis: f64,
+    /// An agent with a scheduling permission leaves its resource only for one whose
+    /// completion time (11) is lower by more than this, s (0: the paper's argmin).
+    pub switch_margin_s: f64,
 }
 
 impl Default for PlanningParams {
@@ -98,6 +101,7 @@ impl Default for PlanningParams {
             anticipation: 1,
             reserved: 0,
             priority_hysteresis: 0.15,
+            switch_margin_s: 0.0,
         }
     }
 }
