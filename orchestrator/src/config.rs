@@ -20,7 +20,7 @@ use shared_types::{
 
 /// Longest `global.prefix`: the run id and iceoryx2's own names are appended, and
 /// listener socket paths must fit 108 bytes.
-pub const MAX_PREFIX_LEN: usize = 11;
+pub const MAX_PREFIX_LEN: usize = 10;
 
 /// The default scenario, compiled in: what `orchestrator run` plays without a file.
 pub const DEFAULT_CONFIG: &str = include_str!("../../configs/performance.toml");

@@ -420,9 +420,11 @@ pub fn run_id() -> String {
         .duration_since(std::time::UNIX_EPOCH)
         .map(|d| d.as_micros())
         .unwrap_or(0);
+    // The pid in decimal: the separator `t` is a base-36 digit, so only a part
+    // without letters can be split off it unambiguously.
     format!(
         "{}t{}",
-        base36(std::process::id() as u64),
+        std::process::id(),
         base36((micros % 2_176_782_336) as u64)
     )
 }
@@ -538,15 +540,15 @@ fn pid_alive(pid: u32) -> bool {
 /// The orchestrator pid encoded in a run id (`<pid base 36>t<time base 36>`).
 fn run_id_pid(run_id: &str) -> Option<u32> {
     let (pid, time) = run_id.split_once('t')?;
-    let ok = |s: &str| {
-        !s.is_empty()
-            && s.bytes()
-                .all(|b| b.is_ascii_digit() || b.is_ascii_lowercase())
-    };
-    if !(ok(pid) && ok(time)) {
+    let digits = !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit());
+    let base36 = !time.is_empty()
+        && time
+            .bytes()
+            .all(|b| b.is_ascii_digit() || b.is_ascii_lowercase());
+    if !(digits && base36) {
         return None;
     }
-    u32::from_str_radix(pid, 36).ok()
+    pid.parse().ok()
 }
 
 /// Removes the leftovers of dead runs of this prefix base: a run whose
@@ -614,6 +616,10 @@ mod tests {
     fn a_run_id_names_its_orchestrator() {
         let id = run_id();
         assert_eq!(run_id_pid(&id), Some(std::process::id()));
+        // Pids whose base-36 form holds a `t` (12726 = "9ti") parse back too.
+        for pid in [12726u32, 29, 1045, 4_194_303] {
+            assert_eq!(run_id_pid(&format!("{pid}t3kz9")), Some(pid));
+        }
         assert!(pid_alive(std::process::id()));
         assert_eq!(run_id_pid("x"), None);
         assert_eq!(run_id_pid("ab_t1"), None);
