@@ -5,12 +5,10 @@
 //! leave no `/dev/shm` file and no process. Watchdogs guard against hangs; no
 //! test asserts a timing (the measured times are printed, see the docs).
 
-mod common;
-
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use common::{
+use tests::{
     assert_clean, await_children, digest, live_children, run_args, shm_leftovers, signal,
     wait_child, with_prefix, LIMIT,
 };

@@ -4,12 +4,10 @@
 //! `/dev/shm` or the process table afterwards. Every test has its own shared-memory
 //! prefix; no test asserts a timing.
 
-mod common;
-
 use std::process::Stdio;
 use std::time::{Duration, Instant};
 
-use common::{
+use tests::{
     assert_clean, await_children, digest, run_args, signal, wait_child, with_prefix, LIMIT,
 };
 use tests::{orchestrator, run_with_watchdog, stderr, summary, Scratch};
