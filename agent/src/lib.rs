@@ -14,6 +14,7 @@ pub mod panoc;
 pub mod problem;
 pub mod pso;
 pub mod record;
+pub mod safety;
 pub mod smooth;
 pub mod solver;
 pub mod starts;
@@ -31,6 +32,7 @@ use panoc::PanocConfig;
 use problem::{Layout, Opt1, Opt2, Sampling};
 use pso::{PsoConfig, Score, SolveStats, FEASIBLE_TOL};
 use record::Recorded;
+use safety::{Breach, Gate};
 use solver::{SolverKind, Workspace};
 
 /// Solver settings of an agent: which solver plans, the settings of each, and
@@ -68,10 +70,12 @@ pub struct Step1Result {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Step2Result {
     pub plan: Plan,
-    /// Dense violation of (22)-(23) over the guaranteed window of the plan kept.
+    /// Dense violation of (22)-(23) over the guaranteed window of the plan
+    /// planned (before the safety gate).
     pub violation: f64,
-    /// The new plan was worse than the previous one, which was kept.
-    pub kept_previous: bool,
+    /// The safety gate refused the plan: the agent stops where it is for this
+    /// period (`plan.trajectory` is the stop), and why.
+    pub stopped: Option<Breach>,
     pub neighbours: usize,
 }
 
@@ -314,17 +318,24 @@ impl AgentCore {
                 conflicts: &conflicts,
                 obstacles: &obstacles,
                 intentions: &intentions,
+                bodies: d.bodies.as_slice(),
                 tail_s: tail,
                 due_s: self.spec.due_s,
                 arrive_after_s: problem::arrival_bound(goal, &intentions, p.deadlock_gap_s()),
             };
             let mut rng = self.rng(d.cycle, 1, b.0 as u64);
-            let plan = if conflicts.is_empty() && obstacles.is_empty() && intentions.is_empty() {
-                self.x.resize(layout.dim(), 0.0);
-                let tr = layout.straight(p.v_max_mps, &mut self.x);
+            let straight = (conflicts.is_empty() && obstacles.is_empty() && intentions.is_empty())
+                .then(|| {
+                    self.x.resize(layout.dim(), 0.0);
+                    let tr = layout.straight(p.v_max_mps, &mut self.x);
+                    (tr, problem.score(&tr))
+                })
+                // Bodies near the straight line need a search too.
+                .filter(|(_, score)| score.violation <= FEASIBLE_TOL);
+            let plan = if let Some((tr, score)) = straight {
                 Plan {
                     trajectory: tr,
-                    score: problem.score(&tr),
+                    score,
                     stats: SolveStats::default(),
                     optimized: false,
                 }
@@ -414,7 +425,8 @@ impl AgentCore {
         let p = self.params;
         let tau = d.tau_s;
         let Some(presumed) = self.presumed else {
-            let tr = Trajectory::hold(self.position, tau);
+            let tr = self.stop_trajectory(tau);
+            self.last_final = Some((tr, self.resource));
             return Step2Result {
                 plan: Plan {
                     trajectory: tr,
@@ -423,7 +435,7 @@ impl AgentCore {
                     optimized: false,
                 },
                 violation: 0.0,
-                kept_previous: false,
+                stopped: Some(Breach::Tube),
                 neighbours: 0,
             };
         };
@@ -448,17 +460,22 @@ impl AgentCore {
             sampling: &sampling,
             presumed: &presumed,
             neighbours,
+            bodies: d.bodies.as_slice(),
+            obstacles: &self.obstacles,
             tail_s: w + wp + self.spec.opt_s[k],
             due_s: self.spec.due_s,
             arrive_after_s: problem::arrival_bound(layout.goal, neighbours, p.deadlock_gap_s()),
         };
-        let plan = if neighbours.is_empty() {
-            Plan {
-                trajectory: presumed,
-                score: problem.score(&presumed),
-                stats: SolveStats::default(),
-                optimized: false,
-            }
+        let direct = Plan {
+            trajectory: presumed,
+            score: problem.score(&presumed),
+            stats: SolveStats::default(),
+            optimized: false,
+        };
+        // No higher-priority neighbour: q = q~, unless the stop-safe rule or an
+        // obstacle needs a search.
+        let plan = if neighbours.is_empty() && direct.score.violation <= FEASIBLE_TOL {
+            direct
         } else {
             let mut rng = self.rng(d.cycle, 2, b.0 as u64);
             let warm = self.last_final.map(|(t, _)| t);
@@ -468,28 +485,49 @@ impl AgentCore {
             self.work
                 .opt2(&self.solver, &problem, warm.as_ref(), &mut rng, budget)
         };
-        let dense_dt = 0.01;
-        let mut violation = problem.dense_violation(&plan.trajectory, dense_dt);
-        let mut kept_previous = false;
+        let violation = problem.dense_violation(&plan.trajectory, 0.01);
+        // The safety gate: execute only what is proven over the coming period;
+        // otherwise stop here (docs/safety.md).
+        let gate = Gate {
+            params: &p,
+            t0: tau,
+            presumed: &presumed,
+            neighbours,
+            bodies: d.bodies.as_slice(),
+            obstacles: &self.obstacles,
+            unchecked: d.hp_dropped_nearest_m < p.interaction_reach_m()
+                || d.bodies_dropped_nearest_m < p.stop_reach_m(),
+        };
         let mut chosen = plan;
-        if violation > FEASIBLE_TOL {
-            if let Some((prev, prev_resource)) = self.last_final {
-                let v_prev = problem.dense_violation(&prev, dense_dt);
-                if v_prev < violation {
-                    violation = v_prev;
-                    kept_previous = true;
-                    chosen.trajectory = prev;
-                    self.resource = prev_resource;
-                }
-            }
+        let stopped = gate.check(&plan.trajectory).err();
+        if stopped.is_some() {
+            chosen.trajectory = self.stop_trajectory(tau);
+            chosen.optimized = false;
         }
         self.last_final = Some((chosen.trajectory, self.resource));
         Step2Result {
             plan: chosen,
             violation,
-            kept_previous,
+            stopped,
             neighbours: neighbours.len(),
         }
+    }
+
+    /// Staying where the agent is, from `tau_s`: its safe backup (velocity jumps
+    /// are admissible (1)-(2)); long enough never to end within a period.
+    pub fn stop_trajectory(&self, tau_s: f64) -> Trajectory {
+        let mut tr = Trajectory::hold(self.position, tau_s);
+        tr.duration_s = (4.0 * self.params.t_c_s).max(1.0);
+        tr
+    }
+
+    /// A missed step (realtime) or a silent update: the agent stops where it
+    /// is for this period and keeps heading to `resource`. Returns the stop.
+    pub fn stop(&mut self, tau_s: f64, resource: ResourceId) -> Trajectory {
+        let tr = self.stop_trajectory(tau_s);
+        self.resource = resource;
+        self.last_final = Some((tr, resource));
+        tr
     }
 
     /// Moves along the last final trajectory to `t_next` (perfect tracking).
@@ -499,7 +537,7 @@ impl AgentCore {
         if !self.active {
             return None;
         }
-        if tr.t_end() <= t_next {
+        if tr.t_end() <= t_next && tr.end().dist(self.input_of(self.resource)) < 1e-9 {
             self.position = tr.end();
             self.velocity = Vec2::ZERO;
             self.active = false;

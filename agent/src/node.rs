@@ -443,11 +443,9 @@ impl Agent<'_> {
         let waits: Vec<f64> = tick.waits().to_vec();
         let me = self.io.me;
         let t_next = tick.tau_s + self.t_c_s;
-        // Back from a stall that skipped updates: the orchestrator recorded it
-        // following its previous final trajectory meanwhile; so does the core.
-        if self.last_cycle.is_some_and(|l| cycle > l + 1) && self.core.active {
-            self.core.advance(tick.tau_s);
-        }
+        // Back from a stall that skipped updates: it stood still meanwhile (an
+        // agent without a plan for a period stops), which is what the
+        // orchestrator recorded; its position is unchanged.
         self.last_cycle = Some(cycle);
         let released = std::mem::take(&mut self.io.mail.released);
         if (released || tick.release.iter().any(|&a| a == me))
@@ -477,13 +475,13 @@ impl Agent<'_> {
             Ok(true) => self.io.mail.directive.take(),
             Ok(false) => None,
             Err(Interrupt::Superseded) => {
-                self.keep_previous(cycle, t_next, report, true, &[])?;
+                self.stop_here(cycle, t_next, report, true, &[], state.resource)?;
                 return Err(Interrupt::Superseded);
             }
             Err(e) => return Err(e),
         };
         let Some(d) = d else {
-            return self.keep_previous(cycle, t_next, report, true, &[]);
+            return self.stop_here(cycle, t_next, report, true, &[], state.resource);
         };
         report.directive_latency_ns = d.latency_ns;
         for l in &d.lost {
@@ -516,11 +514,15 @@ impl Agent<'_> {
         self.core.step1(&dir, &waits, budget.as_mut());
         report.step1_us = t.elapsed().as_micros() as u64;
         if realtime && monotonic_ns() > tick.step1_deadline_ns {
-            self.core.resource = resource_before;
-            return self.keep_previous(cycle, t_next, report, true, &d.dependents);
+            return self.stop_here(cycle, t_next, report, true, &d.dependents, resource_before);
         }
         let presumed = self.core.presumed().copied();
         self.io.send_presumed(cycle, presumed, &d.dependents)?;
+        // A presumed trajectory published after the step-1 deadline may not have
+        // been seen by the neighbours, who then took this agent to stop: it does.
+        if realtime && monotonic_ns() > tick.step1_deadline_ns {
+            return self.stop_here(cycle, t_next, report, false, &[], resource_before);
+        }
 
         // The presumed trajectories of the higher-priority neighbours.
         let hp: Vec<AgentId> = dir.hp.iter().map(|h| h.agent).collect();
@@ -538,10 +540,14 @@ impl Agent<'_> {
             .io
             .wait_for(have_all, realtime.then_some(tick.step1_deadline_ns))
         {
-            Ok(_) => {}
+            Ok(true) => {}
+            Ok(false) => {
+                // Past the step-1 deadline: whatever was published by then is
+                // in the queues now; a neighbour still missing stops.
+                self.io.drain_plans();
+            }
             Err(Interrupt::Superseded) => {
-                self.core.resource = resource_before;
-                self.keep_previous(cycle, t_next, report, false, &[])?;
+                self.stop_here(cycle, t_next, report, false, &[], resource_before)?;
                 return Err(Interrupt::Superseded);
             }
             Err(e) => return Err(e),
@@ -555,79 +561,70 @@ impl Agent<'_> {
                         neighbours.push((*h, tr));
                     }
                 }
-                // Realtime, late neighbour: it will follow its last final.
-                _ if !self.io.mail.lost.get(h.index()).copied().unwrap_or(true) => {
-                    if let Some(tr) = self.io.mail.finals.get(h.index()).copied().flatten() {
-                        neighbours.push((*h, tr));
-                    }
-                }
+                // Realtime, late neighbour: it stops where it is, one of the
+                // bodies every plan keeps d_safe from.
                 _ => {}
             }
         }
 
         // Step 2.
         if realtime && monotonic_ns() >= tick.step2_deadline_ns {
-            self.core.resource = resource_before;
-            return self.keep_previous(cycle, t_next, report, false, &[]);
+            return self.stop_here(cycle, t_next, report, false, &[], resource_before);
         }
         let mut budget = self.budget(
             realtime.then(|| step_budget_deadline(tick.step1_deadline_ns, tick.step2_deadline_ns)),
         );
-        let checkpoint = self.core.final_checkpoint();
         let t = Instant::now();
         let r2 = self.core.step2(&dir, &waits, &neighbours, budget.as_mut());
         report.step2_us = t.elapsed().as_micros() as u64;
-        // A step 2 that overran its deadline is taken back: the agent follows its
-        // previous final trajectory, as when step 2 could not start in time.
+        // A step 2 that overran its deadline is taken back: the agent stops, as
+        // when step 2 could not start in time.
         if realtime && monotonic_ns() > tick.step2_deadline_ns {
-            self.core.restore_final(checkpoint);
-            self.core.resource = resource_before;
-            return self.keep_previous(cycle, t_next, report, false, &[]);
+            return self.stop_here(cycle, t_next, report, false, &[], resource_before);
         }
         let arrival = self.core.advance(t_next);
         report.has_report = 1;
         report.resource = self.core.resource;
         report.neighbours = r2.neighbours as u32;
         report.violation = r2.violation;
-        report.kept_previous = r2.kept_previous as u8;
+        report.stopped = r2.stopped.is_some() as u8;
         report.has_arrival = arrival.is_some() as u8;
         report.arrival_s = arrival.unwrap_or(0.0);
         self.send_final(cycle, Some(r2.plan.trajectory), report)
     }
 
-    /// A missed step: follow the previous final trajectory (or stay) for this
-    /// update, and say so.
-    fn keep_previous(
+    /// A missed step: the agent stops where it is for this update, keeps
+    /// heading to `resource` (the choice of this update is void), and says so.
+    #[allow(clippy::too_many_arguments)]
+    fn stop_here(
         &mut self,
         cycle: u64,
         t_next: f64,
         mut report: FinalReport,
         step1: bool,
         dependents: &[AgentId],
+        resource: shared_types::ResourceId,
     ) -> Result<(), Interrupt> {
         let tau = t_next - self.t_c_s;
         let navigating = self.core.active;
-        let previous = self
-            .core
-            .last_final()
-            .copied()
-            .unwrap_or_else(|| Trajectory::hold(self.core.position, tau));
-        if step1 && !dependents.is_empty() {
-            // What it will really follow is what its neighbours must avoid.
-            self.io
-                .send_presumed(cycle, navigating.then_some(previous), dependents)?;
-        }
         if !navigating {
+            if step1 && !dependents.is_empty() {
+                self.io.send_presumed(cycle, None, dependents)?;
+            }
             return self.send_final(cycle, None, report);
         }
-        let arrival = self.core.advance(t_next);
+        let stop = self.core.stop(tau, resource);
+        if step1 && !dependents.is_empty() {
+            // What it will really do is what its neighbours must avoid.
+            self.io.send_presumed(cycle, Some(stop), dependents)?;
+        }
+        self.core.advance(t_next);
         report.has_report = 1;
         report.missed_step1 = step1 as u8;
         report.missed_step2 = (!step1) as u8;
+        report.stopped = 1;
         report.resource = self.core.resource;
-        report.has_arrival = arrival.is_some() as u8;
-        report.arrival_s = arrival.unwrap_or(0.0);
-        self.send_final(cycle, Some(previous), report)
+        self.send_final(cycle, Some(stop), report)
     }
 
     /// The final message: the trajectory followed from this update and the
@@ -710,6 +707,13 @@ impl Io<'_> {
             }
         }
         Ok(())
+    }
+
+    /// Takes in whatever every plan service holds now.
+    fn drain_plans(&mut self) {
+        for j in 0..self.n {
+            self.receive_plan(j);
+        }
     }
 
     /// Waits until `done(mailbox)` or, with a deadline, until the deadline

@@ -183,6 +183,9 @@ pub struct Opt1<'a> {
     /// Presumed trajectories of the current higher-priority neighbours as received
     /// at the previous update (their latest known intentions) [extension].
     pub intentions: &'a [Trajectory],
+    /// Where the other agents within stopping reach are at `tau_k`: kept
+    /// `d_safe` off over the coming period (stop-safe rule, docs/safety.md).
+    pub bodies: &'a [Vec2],
     /// Completion offset: `ct = t0 + T + tail_s` (waits plus processing).
     pub tail_s: f64,
     pub due_s: f64,
@@ -239,6 +242,7 @@ impl Opt1<'_> {
                 viol += (need - tr.position(t).dist(c.guess.position(t))).max(0.0);
             }
         }
+        viol += body_violation(tr, self.bodies, p, t0, s.window_samples);
         // Known intentions: keep d_safe + 2 xi (one xi for their own tube, one for
         // their being one update old) over the near future.
         let need = p.d_safe_m + 2.0 * p.xi_m;
@@ -259,6 +263,63 @@ impl Opt1<'_> {
     }
 }
 
+/// Extra clearance the planners keep from bodies beyond `d_safe`, m: the safety
+/// gate proves `d_safe` exactly, so a plan on the bound would be refused.
+pub const BODY_SLACK_M: f64 = 0.02;
+
+/// Samples of the stop-safe rule over `[t0, t0 + T_c]`, at fixed absolute times.
+pub fn body_times(t0: f64, p: &PlanningParams, samples: usize) -> impl Iterator<Item = f64> {
+    let k = samples.max(2);
+    let h = p.t_c_s / (k - 1) as f64;
+    (0..k).map(move |j| t0 + h * j as f64)
+}
+
+/// The margin a sample spacing of [`body_times`] needs against a fixed point.
+pub fn body_margin(p: &PlanningParams, samples: usize) -> f64 {
+    let k = samples.max(2);
+    p.v_max_mps * (p.t_c_s / (k - 1) as f64) / 2.0 + BODY_SLACK_M
+}
+
+/// Violation of the stop-safe rule: `d_safe` from every body over the period.
+fn body_violation(tr: &Trajectory, bodies: &[Vec2], p: &PlanningParams, t0: f64, k: usize) -> f64 {
+    if bodies.is_empty() {
+        return 0.0;
+    }
+    let need = p.d_safe_m + body_margin(p, k);
+    let mut v = 0.0;
+    for t in body_times(t0, p, k) {
+        let q = tr.position(t);
+        for b in bodies {
+            v += (need - q.dist(*b)).max(0.0);
+        }
+    }
+    v
+}
+
+/// Violation of (24) for a final trajectory: `r_o + d_safe / 2` (the promised
+/// margin) on `m` samples over the whole plan.
+fn obstacle_violation(
+    tr: &Trajectory,
+    obstacles: &[Obstacle],
+    p: &PlanningParams,
+    m: usize,
+) -> f64 {
+    if obstacles.is_empty() {
+        return 0.0;
+    }
+    let m = m.max(1);
+    let h = tr.duration_s / m as f64;
+    let clear = p.d_safe_m / 2.0 + p.v_max_mps * h / 2.0 + BODY_SLACK_M;
+    let mut v = 0.0;
+    for k in 0..=m {
+        let q = tr.position(tr.t0_s + h * k as f64);
+        for o in obstacles {
+            v += (o.radius_m + clear - q.dist(o.center)).max(0.0);
+        }
+    }
+    v
+}
+
 /// How far ahead OPT1 keeps clear of known intentions, s.
 pub const INTENTION_HORIZON_S: f64 = 4.0;
 /// Sampling step of that check, s.
@@ -277,6 +338,11 @@ pub struct Opt2<'a> {
     pub presumed: &'a Trajectory,
     /// Presumed trajectories of the higher-priority neighbours (23).
     pub neighbours: &'a [Trajectory],
+    /// Where the other agents within stopping reach are at `tau_k` (stop-safe
+    /// rule, hard over the coming period).
+    pub bodies: &'a [Vec2],
+    /// Obstacles, hard over the whole plan at `r_o + d_safe / 2` (24).
+    pub obstacles: &'a [Obstacle],
     pub tail_s: f64,
     pub due_s: f64,
     /// Earliest allowed arrival, as in [`Opt1::arrive_after_s`].
@@ -294,7 +360,10 @@ impl Opt2<'_> {
         let s = self.sampling;
         let t0 = self.layout.t0;
         let dur = tr.duration_s;
-        let mut viol = floor_violation(tr, p) + early(t0 + dur, self.arrive_after_s);
+        let mut viol = floor_violation(tr, p)
+            + early(t0 + dur, self.arrive_after_s)
+            + body_violation(tr, self.bodies, p, t0, s.window_samples)
+            + obstacle_violation(tr, self.obstacles, p, s.path_samples);
         let mut obj = dur;
         // Guaranteed window: hard.
         let w_end = (t0 + p.t_p_s).min(t0 + dur);

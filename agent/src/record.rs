@@ -4,7 +4,7 @@
 
 use rand_chacha::ChaCha8Rng;
 
-use shared_types::{Conflict, Obstacle, PlanningParams, StraightLine, Trajectory};
+use shared_types::{Conflict, Obstacle, PlanningParams, StraightLine, Trajectory, Vec2};
 
 use crate::budget::Budget;
 use crate::problem::{Layout, Opt1, Opt2, Sampling};
@@ -19,10 +19,13 @@ pub enum Inputs {
         conflicts: Vec<Conflict>,
         obstacles: Vec<Obstacle>,
         intentions: Vec<Trajectory>,
+        bodies: Vec<Vec2>,
     },
     Opt2 {
         presumed: Trajectory,
         neighbours: Vec<Trajectory>,
+        bodies: Vec<Vec2>,
+        obstacles: Vec<Obstacle>,
     },
 }
 
@@ -52,6 +55,7 @@ impl Recorded {
                 conflicts: p.conflicts.to_vec(),
                 obstacles: p.obstacles.to_vec(),
                 intentions: p.intentions.to_vec(),
+                bodies: p.bodies.to_vec(),
             },
             tail_s: p.tail_s,
             due_s: p.due_s,
@@ -69,6 +73,8 @@ impl Recorded {
             inputs: Inputs::Opt2 {
                 presumed: *p.presumed,
                 neighbours: p.neighbours.to_vec(),
+                bodies: p.bodies.to_vec(),
+                obstacles: p.obstacles.to_vec(),
             },
             tail_s: p.tail_s,
             due_s: p.due_s,
@@ -96,6 +102,7 @@ impl Recorded {
                 conflicts,
                 obstacles,
                 intentions,
+                bodies,
             } => {
                 let pb = Opt1 {
                     layout: self.layout,
@@ -105,6 +112,7 @@ impl Recorded {
                     conflicts,
                     obstacles,
                     intentions,
+                    bodies,
                     tail_s: self.tail_s,
                     due_s: self.due_s,
                     arrive_after_s: self.arrive_after_s,
@@ -114,6 +122,8 @@ impl Recorded {
             Inputs::Opt2 {
                 presumed,
                 neighbours,
+                bodies,
+                obstacles,
             } => {
                 let pb = Opt2 {
                     layout: self.layout,
@@ -121,6 +131,8 @@ impl Recorded {
                     sampling: &self.sampling,
                     presumed,
                     neighbours,
+                    bodies,
+                    obstacles,
                     tail_s: self.tail_s,
                     due_s: self.due_s,
                     arrive_after_s: self.arrive_after_s,

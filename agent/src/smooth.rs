@@ -20,9 +20,11 @@
 //! applied once at the end. Checked against finite differences in the tests.
 
 use shared_types::spline::{delta, eval_derivative, knot, DEGREE};
-use shared_types::{StraightLine, Trajectory, Vec2, MAX_CONTROL_POINTS};
+use shared_types::{Obstacle, PlanningParams, StraightLine, Trajectory, Vec2, MAX_CONTROL_POINTS};
 
-use crate::problem::{Layout, Opt1, Opt2, INTENTION_HORIZON_S, INTENTION_STEP_S, YIELD_WEIGHT};
+use crate::problem::{
+    Layout, Opt1, Opt2, Sampling, INTENTION_HORIZON_S, INTENTION_STEP_S, YIELD_WEIGHT,
+};
 use crate::pso::Score;
 
 /// How a problem is smoothed.
@@ -248,6 +250,67 @@ fn common_penalties(c: &mut Candidate, v_max: f64, floor: (Vec2, Vec2), w: f64, 
 }
 
 /// Velocity of a straight guess at `t` (zero outside its motion).
+/// Stop-safe rule (docs/safety.md): `d_safe` (plus sampling and smoothing
+/// margins) from every body at fixed absolute times over the coming period.
+fn body_penalty(
+    c: &mut Candidate,
+    bodies: &[Vec2],
+    p: &PlanningParams,
+    s: &Sampling,
+    sm: &Smoothing,
+    t_end: f64,
+    want: bool,
+) -> f64 {
+    if bodies.is_empty() {
+        return 0.0;
+    }
+    let w = sm.weight;
+    let need = p.d_safe_m + crate::problem::body_margin(p, s.window_samples) + sm.margin_m;
+    let mut cost = 0.0;
+    for t in crate::problem::body_times(c.t0, p, s.window_samples) {
+        if t > t_end {
+            break;
+        }
+        let smp = c.at_t(t);
+        for b in bodies {
+            let (d, u) = norm_and_unit(smp.q - *b);
+            let (pv, dv) = sq_hinge(need - d);
+            if pv > 0.0 {
+                cost += w * pv;
+                if want {
+                    c.add(&smp, u * (-w * dv));
+                }
+            }
+        }
+    }
+    cost
+}
+
+/// Obstacles (24) at one path sample: `r_o + clear` off each centre, where
+/// `clear` grows with the duration by `dclear_dt` (the sampling margin).
+fn obstacle_penalty(
+    c: &mut Candidate,
+    smp: &Sample,
+    obstacles: &[Obstacle],
+    (clear, dclear_dt): (f64, f64),
+    w: f64,
+    want: bool,
+) -> f64 {
+    let mut cost = 0.0;
+    for o in obstacles {
+        let (d, u) = norm_and_unit(smp.q - o.center);
+        let (pv, dv) = sq_hinge(o.radius_m + clear - d);
+        if pv > 0.0 {
+            cost += w * pv;
+            if want {
+                c.add(smp, u * (-w * dv));
+                c.grad_t += w * dv * dclear_dt;
+            }
+        }
+    }
+    cost
+}
+
 fn guess_velocity(g: &StraightLine, t: f64) -> Vec2 {
     if t > g.t0_s && t < g.t_end() {
         g.velocity()
@@ -363,17 +426,7 @@ impl Planning for Opt1<'_> {
                 let gv = guess_velocity(&self.guess, tk);
                 c.grad_t += (r - eps) / mf - h * u.dot(gv) * sk;
             }
-            for o in self.obstacles {
-                let (d, u) = norm_and_unit(smp.q - o.center);
-                let (pv, dv) = sq_hinge(o.radius_m + clear - d);
-                if pv > 0.0 {
-                    cost += w * pv;
-                    if want {
-                        c.add(&smp, u * (-w * dv));
-                        c.grad_t += w * dv * dclear_dt;
-                    }
-                }
-            }
+            cost += obstacle_penalty(&mut c, &smp, self.obstacles, (clear, dclear_dt), w, want);
         }
 
         // Conflicts (20) at fixed absolute times over each interval.
@@ -423,6 +476,8 @@ impl Planning for Opt1<'_> {
                 t += INTENTION_STEP_S;
             }
         }
+
+        cost += body_penalty(&mut c, self.bodies, p, s, sm, t0 + dur, want);
 
         cost += common_penalties(&mut c, p.v_max_mps, (p.floor_min, p.floor_max), w, want);
 
@@ -524,10 +579,16 @@ impl Planning for Opt2<'_> {
         let rw = s.relaxed_weight;
         let hwid = sm.hinge_width;
         let w_end = t0 + p.t_p_s;
+        // Obstacles (24), hard over the whole plan at the promised margin.
+        let obstacle_clear = (
+            p.d_safe_m / 2.0 + p.v_max_mps * h / 2.0 + crate::problem::BODY_SLACK_M + sm.margin_m,
+            p.v_max_mps / (2.0 * mf),
+        );
         for k in 0..m {
             let sk = (k as f64 + 0.5) / mf;
             let tk = t0 + sk * dur;
             let smp = c.with_basis(cache.path[k]);
+            cost += obstacle_penalty(&mut c, &smp, self.obstacles, obstacle_clear, w, want);
             let (relax, drelax_dt) = if tk > w_end {
                 (p.v_max_mps * (tk - w_end), p.v_max_mps * sk)
             } else {
@@ -559,6 +620,8 @@ impl Planning for Opt2<'_> {
                 }
             }
         }
+
+        cost += body_penalty(&mut c, self.bodies, p, s, sm, t0 + dur, want);
 
         cost += common_penalties(&mut c, p.v_max_mps, (p.floor_min, p.floor_max), w, want);
 
@@ -705,6 +768,7 @@ mod tests {
                 conflicts: &conflicts,
                 obstacles: &obstacles,
                 intentions: &intentions,
+                bodies: &[l.p0 + Vec2::new(0.7, 0.5)],
                 tail_s: 4.0,
                 due_s: l.t0 + 12.0,
                 arrive_after_s: f64::NEG_INFINITY,
@@ -741,6 +805,8 @@ mod tests {
                 sampling: &s,
                 presumed: &presumed,
                 neighbours: &neighbours,
+                bodies: &[l.p0 + Vec2::new(0.7, 0.5)],
+                obstacles: &[Obstacle { center: Vec2::new(13.0, 11.5), radius_m: 1.2 }],
                 tail_s: 4.0,
                 due_s: l.t0 + 12.0,
                 arrive_after_s: f64::NEG_INFINITY,

@@ -29,9 +29,11 @@ pub struct AgentReport {
     pub neighbours: u32,
     pub step1_us: u64,
     pub step2_us: u64,
-    /// Dense violation of (22)-(23) of the trajectory kept.
+    /// Dense violation of (22)-(23) of the plan made (before the safety gate).
     pub violation: f64,
-    pub kept_previous: bool,
+    /// The agent stopped for this period: the safety gate refused its plan, or
+    /// (realtime) it missed a step.
+    pub stopped: bool,
     pub missed_step1: bool,
     pub missed_step2: bool,
     /// Arrival time at the resource input, if reached before the next update.

@@ -89,6 +89,7 @@ impl Engine for InProcess {
             &states,
             &self.specs,
             input.waits_s,
+            &[],
             &mut self.directives,
         );
         let supervisor_us = t.elapsed().as_micros() as u64;
@@ -157,7 +158,7 @@ impl Engine for InProcess {
                     step1_us,
                     step2_us,
                     violation: r.violation,
-                    kept_previous: r.kept_previous,
+                    stopped: r.stopped.is_some(),
                     missed_step1: false,
                     missed_step2: false,
                     arrival_s,

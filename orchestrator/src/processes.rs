@@ -566,6 +566,7 @@ impl ProcessEngine {
         for (i, k) in self.known.iter().enumerate() {
             if k.lost {
                 c.lost.push(AgentId(i as u16));
+                c.lost_at[i] = k.state.position;
             }
         }
         fill(&mut c);
@@ -926,7 +927,6 @@ impl Engine for ProcessEngine {
         if period_end.is_some_and(|e| monotonic_ns() >= e) {
             out.cycle_us = out.cycle_us.max(t_c_ns / 1000 + 1);
         }
-        let t_next = input.tau_s + self.t_c_s;
         self.count_reported_invalid(sup_invalid, None);
         for (i, f) in finals.iter().enumerate() {
             if let Some(m) = f {
@@ -968,7 +968,7 @@ impl Engine for ProcessEngine {
                         step1_us: r.step1_us,
                         step2_us: r.step2_us,
                         violation: r.violation,
-                        kept_previous: r.kept_previous != 0,
+                        stopped: r.stopped != 0,
                         missed_step1: r.missed_step1 != 0,
                         missed_step2: r.missed_step2 != 0,
                         arrival_s: (r.has_arrival != 0).then_some(r.arrival_s),
@@ -976,24 +976,13 @@ impl Engine for ProcessEngine {
                     });
                 }
                 None if k.navigating && !self.stop.load(Ordering::Relaxed) => {
-                    // Realtime, silent for the whole period: it follows its
-                    // previous final trajectory (AgentCore::advance's rule).
-                    let tr = k
-                        .last_final
-                        .unwrap_or_else(|| Trajectory::hold(k.state.position, input.tau_s));
-                    let arrival = (tr.t_end() <= t_next).then(|| tr.t_end());
+                    // Realtime, silent for the whole period: an agent without a
+                    // plan for the period stops where it is (docs/safety.md).
+                    let tr = Trajectory::hold(k.state.position, input.tau_s);
+                    let arrival = None;
                     let mut after = k.state;
                     after.cycle = cycle + 1;
-                    if arrival.is_some() {
-                        after.position = tr.end();
-                        after.velocity = Vec2::ZERO;
-                        after.active = 0;
-                        after.arrived = 1;
-                        k.navigating = false;
-                    } else {
-                        after.position = tr.position(t_next);
-                        after.velocity = tr.velocity(t_next);
-                    }
+                    after.velocity = Vec2::ZERO;
                     k.state = after;
                     out.agents.push(AgentReport {
                         agent: AgentId(i as u16),
@@ -1006,7 +995,7 @@ impl Engine for ProcessEngine {
                         step1_us: 0,
                         step2_us: 0,
                         violation: 0.0,
-                        kept_previous: false,
+                        stopped: true,
                         missed_step1: false,
                         missed_step2: true,
                         arrival_s: arrival,

@@ -66,7 +66,7 @@ pub struct Summary {
     /// Agent steps (step 1 or 2) that missed their deadline (realtime clock).
     pub step_deadline_misses: u64,
     pub fits_t_c: bool,
-    pub fallbacks: u64,
+    pub safety_stops: u64,
     pub max_violation_m: f64,
     pub invalid_messages: u64,
     pub failed_agents: Vec<FailedAgent>,
@@ -122,7 +122,7 @@ pub fn summarize(
     let mut s2 = Vec::new();
     let mut sup = Vec::new();
     let mut cyc = Vec::new();
-    let (mut maxc, mut maxn, mut fallbacks, mut misses) = (0, 0, 0u64, 0u64);
+    let (mut maxc, mut maxn, mut safety_stops, mut misses) = (0, 0, 0u64, 0u64);
     let mut step_misses = 0u64;
     let mut max_violation = 0.0f64;
     let t_c_us = (sc.params.t_c_s * 1e6) as u64;
@@ -137,7 +137,7 @@ pub fn summarize(
             s2.push(a.step2_us);
             maxc = maxc.max(a.conflicts);
             maxn = maxn.max(a.neighbours);
-            fallbacks += a.kept_previous as u64;
+            safety_stops += a.stopped as u64;
             step_misses += (a.missed_step1 || a.missed_step2) as u64;
             max_violation = max_violation.max(a.violation);
         }
@@ -176,7 +176,7 @@ pub fn summarize(
         deadline_misses,
         step_deadline_misses: step_misses,
         fits_t_c: deadline_misses == 0,
-        fallbacks,
+        safety_stops,
         max_violation_m: max_violation,
         invalid_messages: rec.invalid_messages,
         failed_agents: rec
@@ -288,11 +288,11 @@ pub fn human(s: &Summary) -> String {
             );
         }
     }
-    if s.fallbacks > 0 {
+    if s.safety_stops > 0 {
         let _ = writeln!(
             o,
-            "plans kept from the previous update (safety fallback): {}",
-            s.fallbacks
+            "safety stops (a plan the safety gate could not prove; the agent stopped for the period): {}",
+            s.safety_stops
         );
     }
     for f in &s.failed_agents {
@@ -324,7 +324,7 @@ pub fn write_all(dir: &Path, s: &Summary, rec: &RunRecord) -> anyhow::Result<()>
     let mut f = std::io::BufWriter::new(
         std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
     );
-    writeln!(f, "cycle,tau_s,agent,step1_ms,step2_ms,supervisor_ms,cycle_ms,sch,conflicts,neighbours,resource,violation_m,kept_previous,missed_step1,missed_step2")?;
+    writeln!(f, "cycle,tau_s,agent,step1_ms,step2_ms,supervisor_ms,cycle_ms,sch,conflicts,neighbours,resource,violation_m,stopped,missed_step1,missed_step2")?;
     for c in &rec.cycles {
         for a in &c.agents {
             writeln!(
@@ -342,7 +342,7 @@ pub fn write_all(dir: &Path, s: &Summary, rec: &RunRecord) -> anyhow::Result<()>
                 a.neighbours,
                 a.resource.0 + 1,
                 a.violation,
-                a.kept_previous as u8,
+                a.stopped as u8,
                 a.missed_step1 as u8,
                 a.missed_step2 as u8
             )?;

@@ -4,9 +4,10 @@
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::fixed::FixedVec;
+use crate::geometry::Vec2;
 use crate::ids::{AgentId, ResourceId};
 use crate::line::StraightLine;
-use crate::{MAX_CANDIDATES, MAX_CONFLICTS, MAX_NEIGHBOURS};
+use crate::{MAX_BODIES, MAX_CANDIDATES, MAX_CONFLICTS, MAX_NEIGHBOURS};
 
 /// A collision conflict `C_ijb = (j, b, I_ij, cd_ij)`: when going to `resource`, the
 /// agent's initial guess comes within `d_safe` of `other`'s guess during
@@ -34,7 +35,7 @@ pub struct HpEntry {
     pub opt_s: f64,
 }
 
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 pub struct Directive {
     pub agent: AgentId,
@@ -46,8 +47,11 @@ pub struct Directive {
     pub rank: u16,
     /// Conflicts that did not fit in `conflicts` (reported, not sent).
     pub conflicts_dropped: u16,
-    /// Neighbours that did not fit in `hp`.
+    /// Neighbours that did not fit in `hp` (the nearest are kept).
     pub hp_dropped: u16,
+    /// Bodies that did not fit in `bodies` (the nearest are kept).
+    pub bodies_dropped: u16,
+    pub reserved: [u8; 6],
     pub cycle: u64,
     /// Update time `tau_k`, s.
     pub tau_s: f64,
@@ -60,8 +64,45 @@ pub struct Directive {
     /// Duration of the initial guess to each candidate (same order as the spec's
     /// candidates), after the resource-deadlock rule (10); 0 when not considered.
     pub guess_duration_s: [f64; MAX_CANDIDATES],
+    /// Distance to the nearest higher-priority neighbour that did not fit in
+    /// `hp`, m (infinite when none was dropped): the safety gate stops the agent
+    /// when it is close enough to matter (docs/safety.md).
+    pub hp_dropped_nearest_m: f64,
+    /// Same for `bodies`.
+    pub bodies_dropped_nearest_m: f64,
     pub hp: FixedVec<HpEntry, MAX_NEIGHBOURS>,
     pub conflicts: FixedVec<Conflict, MAX_CONFLICTS>,
+    /// Where every other agent on the floor (navigating or dead) within the
+    /// stopping reach is at `tau_k`, nearest first: the safe backup of each of
+    /// them is to stop there, so every plan keeps `d_safe` from these points over
+    /// the executed period (docs/safety.md, the stop-safe rule).
+    pub bodies: FixedVec<Vec2, MAX_BODIES>,
+}
+
+impl Default for Directive {
+    fn default() -> Self {
+        Self {
+            agent: AgentId::default(),
+            sch: 0,
+            active: 0,
+            rank: 0,
+            conflicts_dropped: 0,
+            hp_dropped: 0,
+            bodies_dropped: 0,
+            reserved: [0; 6],
+            cycle: 0,
+            tau_s: 0.0,
+            ip: 0.0,
+            current_resource: ResourceId::default(),
+            presumed_resource: ResourceId::default(),
+            guess_duration_s: [0.0; MAX_CANDIDATES],
+            hp_dropped_nearest_m: f64::INFINITY,
+            bodies_dropped_nearest_m: f64::INFINITY,
+            hp: FixedVec::default(),
+            conflicts: FixedVec::default(),
+            bodies: FixedVec::default(),
+        }
+    }
 }
 
 impl Directive {

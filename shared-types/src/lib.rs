@@ -40,5 +40,9 @@ pub const MAX_CONTROL_POINTS: usize = 16;
 pub const MAX_CONFLICTS: usize = 32;
 /// Largest number of higher-priority neighbours of one agent.
 pub const MAX_NEIGHBOURS: usize = 32;
+/// Largest number of bodies (other agents within stopping reach) in one
+/// directive (docs/safety.md: why 32 is enough for any fleet whose agents are
+/// `d_safe` apart).
+pub const MAX_BODIES: usize = 32;
 /// Largest number of obstacles on a floor.
 pub const MAX_OBSTACLES: usize = 16;

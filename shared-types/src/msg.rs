@@ -182,9 +182,9 @@ impl CommandKind {
 
 /// Orchestrator -> supervisor and agents: the update tick (with M.O.R.M.'s
 /// published waiting times and the agents released now), lost agents, stop.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::FleetCommand.v1")]
+#[type_name("agv::FleetCommand.v2")]
 pub struct FleetCommand {
     /// A [`CommandKind`] as an integer.
     pub kind: u32,
@@ -204,8 +204,29 @@ pub struct FleetCommand {
     pub release: FixedVec<AgentId, MAX_AGENTS>,
     /// Every agent the orchestrator knows to be dead.
     pub lost: FixedVec<AgentId, MAX_AGENTS>,
+    /// Where each agent of `lost` rests (indexed by agent id): where the
+    /// orchestrator recorded it at the start of the update it died in.
+    pub lost_at: [Vec2; MAX_AGENTS],
 }
-const _: () = assert!(core::mem::size_of::<FleetCommand>() == 696);
+const _: () = assert!(core::mem::size_of::<FleetCommand>() == 2744);
+
+impl Default for FleetCommand {
+    fn default() -> Self {
+        Self {
+            kind: 0,
+            n_resources: 0,
+            cycle: 0,
+            tau_s: 0.0,
+            stamp_ns: 0,
+            step1_deadline_ns: 0,
+            step2_deadline_ns: 0,
+            waits_s: [0.0; MAX_RESOURCES],
+            release: FixedVec::default(),
+            lost: FixedVec::default(),
+            lost_at: [Vec2::ZERO; MAX_AGENTS],
+        }
+    }
+}
 
 impl FleetCommand {
     pub fn command(&self) -> Result<CommandKind, MsgError> {
@@ -233,6 +254,11 @@ impl FleetCommand {
         count_ok(&self.lost, "lost", n_agents)?;
         for &a in self.release.iter().chain(self.lost.iter()) {
             agent_ok(a, n_agents)?;
+        }
+        for &a in self.lost.iter() {
+            if !self.lost_at[a.index()].is_finite() {
+                return Err(MsgError::NotFinite("lost_at"));
+            }
         }
         Ok(())
     }
@@ -413,7 +439,7 @@ const _: () = assert!(core::mem::size_of::<LostAgent>() == 24);
 /// zero-copy sample (one publication per update).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::DirectiveBatch.v2")]
+#[type_name("agv::DirectiveBatch.v3")]
 pub struct DirectiveBatch {
     /// A [`BatchKind`] as an integer.
     pub kind: u32,
@@ -432,8 +458,8 @@ pub struct DirectiveBatch {
     /// `active = 0`), with its last known position.
     pub lost: FixedVec<LostAgent, MAX_AGENTS>,
 }
-const _: () = assert!(core::mem::size_of::<Directive>() == 2944);
-const _: () = assert!(core::mem::size_of::<DirectiveBatch>() == 380984);
+const _: () = assert!(core::mem::size_of::<Directive>() == 3488);
+const _: () = assert!(core::mem::size_of::<DirectiveBatch>() == 450616);
 
 impl DirectiveBatch {
     pub fn batch(&self) -> Result<BatchKind, MsgError> {
@@ -492,6 +518,17 @@ pub fn validate_directive(d: &Directive, n: usize, n_resources: usize) -> Result
     }
     count_ok(&d.hp, "directive.hp", crate::MAX_NEIGHBOURS)?;
     count_ok(&d.conflicts, "directive.conflicts", crate::MAX_CONFLICTS)?;
+    count_ok(&d.bodies, "directive.bodies", crate::MAX_BODIES)?;
+    for b in &d.bodies {
+        if !b.is_finite() {
+            return Err(MsgError::NotFinite("directive.bodies"));
+        }
+    }
+    for v in [d.hp_dropped_nearest_m, d.bodies_dropped_nearest_m] {
+        if v.is_nan() || v < 0.0 {
+            return Err(MsgError::NotFinite("directive.dropped_nearest_m"));
+        }
+    }
     for h in &d.hp {
         agent_ok(h.agent, n)?;
         resource_ok(h.resource, n_resources)?;
@@ -551,7 +588,8 @@ pub struct FinalReport {
     /// 1 when the agent was navigating and planned (the rest is meaningful).
     pub has_report: u8,
     pub sch: u8,
-    pub kept_previous: u8,
+    /// 1 when the safety gate refused the plan and the agent stopped.
+    pub stopped: u8,
     pub missed_step1: u8,
     pub missed_step2: u8,
     pub has_arrival: u8,
@@ -657,7 +695,7 @@ impl AgentMsg {
                 for (f, name) in [
                     (r.has_report, "report.has_report"),
                     (r.sch, "report.sch"),
-                    (r.kept_previous, "report.kept_previous"),
+                    (r.stopped, "report.stopped"),
                     (r.missed_step1, "report.missed_step1"),
                     (r.missed_step2, "report.missed_step2"),
                     (r.has_arrival, "report.has_arrival"),

@@ -117,4 +117,19 @@ impl PlanningParams {
     pub fn min_safe_r_com_m(&self) -> f64 {
         2.0 * self.v_max_mps * self.t_p_s + self.d_safe_m + 2.0 * self.xi_m
     }
+
+    /// How far a moving agent can be from one at rest and still come within
+    /// `d_safe` of it during one executed period: `d_safe + v_max T_c`
+    /// (docs/safety.md).
+    pub fn stop_reach_m(&self) -> f64 {
+        self.d_safe_m + self.v_max_mps * self.t_c_s
+    }
+
+    /// How far two moving agents can be and still come within `d_safe` of each
+    /// other during one executed period: `d_safe + 2 v_max T_c`. Every
+    /// higher-priority agent this close must be in `HP_i`, so `R_com` may not be
+    /// smaller (checked at config validation).
+    pub fn interaction_reach_m(&self) -> f64 {
+        self.d_safe_m + 2.0 * self.v_max_mps * self.t_c_s
+    }
 }

@@ -12,8 +12,8 @@ pub mod priority;
 
 use shared_types::distance::{close_intervals, Interval};
 use shared_types::{
-    AgentId, AgentState, Conflict, Directive, HpEntry, JobSpec, PlanningParams, ResourceId,
-    ResourceSite, StraightLine,
+    AgentId, AgentState, Conflict, Directive, FixedVec, HpEntry, JobSpec, PlanningParams,
+    ResourceId, ResourceSite, StraightLine, Vec2,
 };
 
 use priority::{are_neighbours, individual_performance, input_of, priority_order_locked};
@@ -26,6 +26,11 @@ pub struct UpdateStats {
     pub max_conflicts: usize,
     pub max_hp: usize,
     pub conflicts_dropped: usize,
+    /// Higher-priority neighbours that did not fit in a directive (the nearest
+    /// are kept).
+    pub neighbours_dropped: usize,
+    /// Bodies that did not fit in a directive (the nearest are kept).
+    pub bodies_dropped: usize,
 }
 
 /// An agent resolved earlier in the current update: its guess to its presumed
@@ -71,8 +76,10 @@ impl Supervisor {
     }
 
     /// One update at `tau_s`. `states`, `specs` are indexed by agent id; `waits_s` by
-    /// resource id (`w_b` published by M.O.R.M.). Writes one directive per agent
-    /// into `out` (inactive agents get `active = 0`).
+    /// resource id (`w_b` published by M.O.R.M.); `resting` holds where agents that
+    /// no longer plan (dead) stopped. Writes one directive per agent into `out`
+    /// (inactive agents get `active = 0`).
+    #[allow(clippy::too_many_arguments)]
     pub fn update(
         &mut self,
         cycle: u64,
@@ -80,6 +87,7 @@ impl Supervisor {
         states: &[AgentState],
         specs: &[JobSpec],
         waits_s: &[f64],
+        resting: &[Vec2],
         out: &mut Vec<Directive>,
     ) -> UpdateStats {
         let n = states.len();
@@ -128,24 +136,64 @@ impl Supervisor {
             active: order.len(),
             ..Default::default()
         };
+        let stop_reach = p.stop_reach_m();
+        let mut near: Vec<(f64, usize)> = Vec::new();
+        let mut bodies: Vec<(f64, Vec2)> = Vec::new();
         for &i in &order {
+            let pi = states[i].position;
+            // HP_i, nearest first when they do not all fit; sent in priority order.
+            near.clear();
+            for &j in &order[..rank[i] as usize] {
+                if are_neighbours(&states[i], &states[j], &p) {
+                    near.push((pi.dist(states[j].position), j));
+                }
+            }
             let d = &mut out[i];
+            if near.len() > d.hp.capacity() {
+                near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+                d.hp_dropped = (near.len() - d.hp.capacity()) as u16;
+                d.hp_dropped_nearest_m = near[d.hp.capacity()].0;
+                stats.neighbours_dropped += near.len() - d.hp.capacity();
+                near.truncate(d.hp.capacity());
+                near.sort_by_key(|&(_, j)| rank[j]);
+            }
             d.active = 1;
             d.rank = rank[i];
             d.ip = ips[i];
-            for &j in &order[..rank[i] as usize] {
-                if are_neighbours(&states[i], &states[j], &p) {
-                    let entry = HpEntry {
-                        agent: AgentId(j as u16),
-                        resource: states[j].resource,
-                        opt_s: specs[j].opt_at(states[j].resource).unwrap_or(0.0),
-                    };
-                    if !d.hp.push(entry) {
-                        d.hp_dropped += 1;
-                    }
-                }
+            for &(_, j) in &near {
+                d.hp.push(HpEntry {
+                    agent: AgentId(j as u16),
+                    resource: states[j].resource,
+                    opt_s: specs[j].opt_at(states[j].resource).unwrap_or(0.0),
+                });
             }
             stats.max_hp = stats.max_hp.max(d.hp.len());
+            // Bodies: every other agent on the floor within stopping reach.
+            bodies.clear();
+            let others = order
+                .iter()
+                .filter(|&&j| j != i)
+                .map(|&j| states[j].position)
+                .chain(resting.iter().copied());
+            for q in others {
+                let dist = pi.dist(q);
+                if dist <= stop_reach {
+                    bodies.push((dist, q));
+                }
+            }
+            bodies.sort_by(|a, b| {
+                a.0.total_cmp(&b.0)
+                    .then(a.1.x.total_cmp(&b.1.x))
+                    .then(a.1.y.total_cmp(&b.1.y))
+            });
+            let cap = d.bodies.capacity();
+            if bodies.len() > cap {
+                d.bodies_dropped = (bodies.len() - cap) as u16;
+                d.bodies_dropped_nearest_m = bodies[cap].0;
+                stats.bodies_dropped += bodies.len() - cap;
+            }
+            let kept: Vec<Vec2> = bodies.iter().take(cap).map(|b| b.1).collect();
+            d.bodies = FixedVec::from_slice_truncated(&kept).0;
         }
 
         // Scheduling conflicts: longest waiting first, then by priority; a

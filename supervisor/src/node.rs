@@ -120,6 +120,8 @@ struct Io<'w> {
     tick: Option<FleetCommand>,
     stop: bool,
     lost: Vec<bool>,
+    /// Where the orchestrator says each lost agent rests (what it records).
+    lost_at: Vec<Option<shared_types::Vec2>>,
     setup: Option<Box<Setup>>,
     states: Vec<Option<Received>>,
     /// The state each agent announced in its last final message (where it is at
@@ -171,6 +173,7 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
         tick: None,
         stop: false,
         lost: vec![false; n],
+        lost_at: vec![None; n],
         setup: None,
         states: vec![None; n],
         final_states: vec![None; n],
@@ -281,6 +284,9 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
                                 known[i] = f;
                             }
                         }
+                        if let Some(q) = io.lost_at[i] {
+                            known[i].position = q;
+                        }
                         known[i].active = 0;
                         known[i].velocity = shared_types::Vec2::ZERO;
                         if known[i].arrived == 0 {
@@ -290,12 +296,20 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
                                 position: known[i].position,
                             });
                         }
+                    } else if let Some(f) = io.final_states[i] {
+                        // Silent (realtime): it stands where its last final
+                        // trajectory took it (an agent without a plan stops).
+                        if f.cycle > known[i].cycle {
+                            known[i] = f;
+                            known[i].velocity = shared_types::Vec2::ZERO;
+                        }
                     }
                     known[i].cycle = cycle;
                 }
             }
             states.push(known[i]);
         }
+        let resting: Vec<shared_types::Vec2> = lost.iter().map(|l| l.position).collect();
         let t = Instant::now();
         sup.update(
             cycle,
@@ -303,6 +317,7 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
             &states,
             &specs,
             tick.waits(),
+            &resting,
             &mut directives,
         );
         let supervisor_us = t.elapsed().as_micros() as u64;
@@ -430,6 +445,7 @@ impl Io<'_> {
             }
             for a in &c.lost {
                 self.lost[a.index()] = true;
+                self.lost_at[a.index()] = Some(c.lost_at[a.index()]);
             }
             match c.command() {
                 Ok(CommandKind::Tick) => self.tick = Some(c),
