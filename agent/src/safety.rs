@@ -28,6 +28,9 @@ use shared_types::{Obstacle, PlanningParams, Trajectory, Vec2};
 pub const MIN_SPAN_S: f64 = 5e-5;
 /// Initial grid of the proof, s.
 const GRID_S: f64 = 0.02;
+/// Rounding allowance of the proof, m (a nanometre: floating-point evaluation
+/// of a spline at rest is not exactly its control point).
+const ROUNDING_M: f64 = 1e-9;
 
 /// What a trajectory failed first.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -67,7 +70,7 @@ pub struct Gate<'a> {
 /// `g >= 0` on `[a, b]`, given `|g'| <= l`: proven by bisection.
 fn holds(a: f64, b: f64, l: f64, g: &impl Fn(f64) -> f64) -> bool {
     let m = 0.5 * (a + b);
-    let v = g(m);
+    let v = g(m) + ROUNDING_M;
     if v < 0.0 {
         return false;
     }

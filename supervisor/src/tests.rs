@@ -71,8 +71,8 @@ fn run(states: &[AgentState], specs: &[JobSpec]) -> Vec<Directive> {
     let mut sup = Supervisor::new(params, &resources(), states.len());
     let mut out = Vec::new();
     // Two updates: agents may schedule from their second update on.
-    sup.update(0, 0.0, states, specs, &[1.0; 5], &mut out);
-    sup.update(1, 0.0, states, specs, &[1.0; 5], &mut out);
+    sup.update(0, 0.0, states, specs, &[1.0; 5], &[], &mut out);
+    sup.update(1, 0.0, states, specs, &[1.0; 5], &[], &mut out);
     out
 }
 
@@ -185,9 +185,9 @@ fn no_scheduling_at_the_first_update() {
     let specs = vec![spec(0, p0, 60.0, &[0, 1])];
     let mut sup = Supervisor::new(PlanningParams::default(), &resources(), 1);
     let mut out = Vec::new();
-    sup.update(0, 0.0, &states, &specs, &[1.0; 5], &mut out);
+    sup.update(0, 0.0, &states, &specs, &[1.0; 5], &[], &mut out);
     assert_eq!(out[0].sch, 0);
-    sup.update(1, 0.5, &states, &specs, &[1.0; 5], &mut out);
+    sup.update(1, 0.5, &states, &specs, &[1.0; 5], &[], &mut out);
     assert_eq!(out[0].sch, 1);
 }
 
@@ -205,4 +205,77 @@ fn deadlock_rule_orders_arrivals() {
     let t0 = out[0].guess_duration_s[0];
     let t1 = out[1].guess_duration_s[0];
     assert!(t1 >= t0 + p.deadlock_gap_s() - 1e-12);
+}
+
+proptest! {
+    /// Every other agent on the floor within stopping reach, and every resting
+    /// (dead) one, is a body of each directive, nearest first.
+    #[test]
+    fn bodies_are_every_agent_within_stopping_reach(
+        (states, specs) in fleet_strategy(),
+        resting in proptest::collection::vec((1.0f64..29.0, 1.0f64..32.0), 0..3),
+    ) {
+        let params = PlanningParams::default();
+        let resting: Vec<Vec2> = resting.into_iter().map(|(x, y)| Vec2::new(x, y)).collect();
+        let mut sup = Supervisor::new(params, &resources(), states.len());
+        let mut out = Vec::new();
+        sup.update(0, 0.0, &states, &specs, &[1.0; 5], &resting, &mut out);
+        let reach = params.stop_reach_m();
+        for (i, d) in out.iter().enumerate() {
+            let me = states[i].position;
+            let mut want: Vec<Vec2> = states
+                .iter()
+                .enumerate()
+                .filter(|(j, _)| *j != i)
+                .map(|(_, s)| s.position)
+                .chain(resting.iter().copied())
+                .filter(|q| me.dist(*q) <= reach)
+                .collect();
+            want.sort_by(|a, b| me.dist(*a).total_cmp(&me.dist(*b)));
+            prop_assert_eq!(d.bodies.len(), want.len());
+            for (got, w) in d.bodies.iter().zip(&want) {
+                prop_assert!((me.dist(*got) - me.dist(*w)).abs() < 1e-12);
+            }
+            prop_assert_eq!(d.bodies_dropped, 0);
+        }
+    }
+}
+
+/// More higher-priority neighbours than fit: the nearest are kept, in priority
+/// order, and the nearest dropped one is reported.
+#[test]
+fn hp_overflow_keeps_the_nearest() {
+    let params = PlanningParams {
+        r_com_m: 100.0,
+        ..PlanningParams::default()
+    };
+    let n = shared_types::MAX_NEIGHBOURS + 7;
+    // Agent 0 last in priority (latest due date), the others on a line.
+    let mut states = Vec::new();
+    let mut specs = Vec::new();
+    for i in 0..n {
+        let p = Vec2::new(2.0 + 1.5 * i as f64 / 2.0, 10.0 + (i % 2) as f64 * 3.0);
+        states.push(state(i, p, 0));
+        let due = if i == 0 { 500.0 } else { 30.0 };
+        specs.push(spec(i, p, due, &[0]));
+    }
+    let mut sup = Supervisor::new(params, &resources(), n);
+    let mut out = Vec::new();
+    let stats = sup.update(0, 0.0, &states, &specs, &[1.0; 5], &[], &mut out);
+    let d = &out[0];
+    assert_eq!(d.rank as usize, n - 1);
+    assert_eq!(d.hp.len(), shared_types::MAX_NEIGHBOURS);
+    assert_eq!(d.hp_dropped, 6);
+    assert!(stats.neighbours_dropped >= 6);
+    let me = states[0].position;
+    let farthest_kept =
+        d.hp.iter()
+            .map(|h| me.dist(states[h.agent.index()].position))
+            .fold(0.0, f64::max);
+    assert!(farthest_kept <= d.hp_dropped_nearest_m);
+    assert!(d
+        .hp
+        .as_slice()
+        .windows(2)
+        .all(|w| out[w[0].agent.index()].rank < out[w[1].agent.index()].rank));
 }

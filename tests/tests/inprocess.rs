@@ -30,7 +30,9 @@ fn navigation_4_tells_the_papers_story() {
     assert_eq!(s["collisions"], 0);
     assert!(s["min_separation_m"].as_f64().unwrap_or(0.0) >= s["d_safe_m"].as_f64().unwrap_or(1.0));
 
-    // Agent 3: from (6, 11) to R2's input (5, 0), on the line.
+    // Agent 3: from (6, 11) to R2's input (5, 0), on the line, except where the
+    // stop-safe rule (docs/safety.md) makes it keep d_safe from the spot where a
+    // lower-priority agent stands as it crosses ahead (A4 near t = 3.5 s).
     let (a, b) = ((6.0f64, 11.0f64), (5.0f64, 0.0f64));
     let (dx, dy) = (b.0 - a.0, b.1 - a.1);
     let len = dx.hypot(dy);
@@ -42,7 +44,7 @@ fn navigation_4_tells_the_papers_story() {
     for (t, _, x, y) in pts {
         let off = ((x - a.0) * dy - (y - a.1) * dx).abs() / len;
         assert!(
-            off < 0.02,
+            off < 0.35,
             "agent 3 leaves the straight line by {off} m at t = {t}"
         );
     }
