@@ -344,7 +344,11 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
                 exit::INTERRUPTED
             } else if !summary.failed_agents.is_empty() {
                 exit::FAILED
-            } else if summary.collisions > 0 || summary.completed < n {
+            } else if summary.collisions > 0
+                || summary.obstacle_violations > 0
+                || summary.floor_violations > 0
+                || summary.completed < n
+            {
                 exit::FLEET
             } else {
                 exit::OK

@@ -550,7 +550,18 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
         priority_hysteresis: pl.priority_hysteresis,
         switch_margin_s: pl.switch_margin_s,
     };
-    if c.errors.is_empty() && params.r_com_m < params.min_safe_r_com_m() {
+    if c.errors.is_empty() && params.r_com_m < params.interaction_reach_m() {
+        // Safety (docs/safety.md): two agents this close can meet within one
+        // period, so each must be in the other's neighbourhood.
+        c.err(
+            "planning.r_com_m",
+            format!(
+                "{} is below d_safe + 2 v_max T_c = {:.3}: agents out of range could collide within one period",
+                params.r_com_m,
+                params.interaction_reach_m()
+            ),
+        );
+    } else if c.errors.is_empty() && params.r_com_m < params.min_safe_r_com_m() {
         warnings.push(format!(
             "planning.r_com_m = {} is below 2 v_max T_p + d_safe + 2 xi = {:.3}: agents out of range may meet within T_p",
             params.r_com_m,

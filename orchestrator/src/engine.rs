@@ -58,6 +58,35 @@ pub struct CycleOutput {
     pub invalid_messages: u64,
     /// The supervisor is gone: no agent can plan any more, the run ends.
     pub supervisor_lost: bool,
+    /// What did not fit in this update's directives (docs/safety.md).
+    pub dropped: Dropped,
+}
+
+/// Entries the supervisor could not fit in directives, summed over an update.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Dropped {
+    pub conflicts: u64,
+    pub neighbours: u64,
+    pub bodies: u64,
+}
+
+impl Dropped {
+    /// The sums over a set of directives.
+    pub fn of(directives: &[shared_types::Directive]) -> Self {
+        let mut d = Self::default();
+        for x in directives {
+            d.conflicts += x.conflicts_dropped as u64;
+            d.neighbours += x.hp_dropped as u64;
+            d.bodies += x.bodies_dropped as u64;
+        }
+        d
+    }
+
+    pub fn add(&mut self, o: Dropped) {
+        self.conflicts += o.conflicts;
+        self.neighbours += o.neighbours;
+        self.bodies += o.bodies;
+    }
 }
 
 pub trait Engine {

@@ -169,6 +169,7 @@ impl Engine for InProcess {
         Ok(CycleOutput {
             agents: reports.into_iter().flatten().collect(),
             supervisor_us,
+            dropped: crate::engine::Dropped::of(&self.directives),
             cycle_us: start.elapsed().as_micros() as u64,
             ..Default::default()
         })

@@ -200,3 +200,94 @@ mod tests {
         assert_ne!(a.hex(), b.hex());
     }
 }
+
+/// The least value of a margin function of time over `[from, to]`: dense
+/// samples every [`COLLISION_DT_S`], then the smallest refined by golden-section
+/// search on the neighbouring steps.
+fn least(from: f64, to: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
+    if to <= from {
+        return (from, f(from));
+    }
+    let steps = ((to - from) / COLLISION_DT_S).ceil().max(1.0) as usize;
+    let h = (to - from) / steps as f64;
+    let (mut kb, mut vb) = (0, f64::INFINITY);
+    for k in 0..=steps {
+        let v = f(from + h * k as f64);
+        if v < vb {
+            (kb, vb) = (k, v);
+        }
+    }
+    let mut a = from + h * kb.saturating_sub(1) as f64;
+    let mut b = (from + h * (kb + 1) as f64).min(to);
+    let g = 0.618_033_988_749_895;
+    for _ in 0..40 {
+        let (x1, x2) = (b - g * (b - a), a + g * (b - a));
+        if f(x1) < f(x2) {
+            b = x2;
+        } else {
+            a = x1;
+        }
+    }
+    let t = 0.5 * (a + b);
+    let v = f(t);
+    if v < vb {
+        (t, v)
+    } else {
+        (from + h * kb as f64, vb)
+    }
+}
+
+/// How close one agent came to something fixed: an obstacle's edge or the
+/// floor's boundary (negative: inside the obstacle, off the floor).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Margin {
+    pub agent: u16,
+    /// The obstacle (0-based, in config order), or `None` for the floor.
+    pub obstacle: Option<u16>,
+    pub t_s: f64,
+    pub margin_m: f64,
+}
+
+/// The least distance of a segment to the edge of each obstacle, calling `f`
+/// for each obstacle it comes within `reach_m` of.
+pub fn obstacle_margins(
+    seg: &Segment,
+    obstacles: &[shared_types::Obstacle],
+    reach_m: f64,
+    mut f: impl FnMut(Margin),
+) {
+    let tr = &seg.trajectory;
+    for (k, o) in obstacles.iter().enumerate() {
+        let edge = |t: f64| tr.position(t).dist(o.center) - o.radius_m;
+        let span = tr.speed_bound() * (seg.to_s - seg.from_s);
+        if edge(seg.from_s) - span > reach_m {
+            continue;
+        }
+        let (t, m) = least(seg.from_s, seg.to_s, edge);
+        f(Margin {
+            agent: seg.agent,
+            obstacle: Some(k as u16),
+            t_s: t,
+            margin_m: m,
+        });
+    }
+}
+
+/// The least distance of a segment to the floor's boundary (negative: outside).
+pub fn floor_margin(seg: &Segment, min: shared_types::Vec2, max: shared_types::Vec2) -> Margin {
+    let tr = &seg.trajectory;
+    let inside = |t: f64| {
+        let q = tr.position(t);
+        (q.x - min.x)
+            .min(max.x - q.x)
+            .min(q.y - min.y)
+            .min(max.y - q.y)
+    };
+    let (t, m) = least(seg.from_s, seg.to_s, inside);
+    Margin {
+        agent: seg.agent,
+        obstacle: None,
+        t_s: t,
+        margin_m: m,
+    }
+}

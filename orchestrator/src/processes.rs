@@ -815,6 +815,7 @@ impl Engine for ProcessEngine {
                         batch_seen = true;
                         last_progress = Instant::now();
                         out.supervisor_us = b.supervisor_us;
+                        out.dropped = crate::engine::Dropped::of(b.directives.as_slice());
                         out.latencies_us
                             .push(rx.saturating_sub(b.stamp_ns.max(ready_ns)) / 1000);
                         out.latencies_us.extend(

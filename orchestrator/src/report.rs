@@ -55,6 +55,22 @@ pub struct Summary {
     pub collision_pairs: Vec<Encounter>,
     pub min_separation_m: Option<f64>,
     pub d_safe_m: f64,
+    /// Pairs that came within `d_safe + near_miss_margin_m` (collisions included).
+    pub near_misses: usize,
+    pub near_miss_margin_m: f64,
+    /// The least distance of a navigating agent to an obstacle's edge, m.
+    pub min_obstacle_margin_m: Option<f64>,
+    /// (agent, obstacle) pairs closer than the promised `d_safe / 2`.
+    pub obstacle_violations: usize,
+    /// The least distance of a navigating agent to the floor's boundary, m
+    /// (negative: off the floor).
+    pub min_floor_margin_m: Option<f64>,
+    /// Agents that left the floor.
+    pub floor_violations: usize,
+    /// Entries that did not fit in directives over the run (docs/safety.md).
+    pub conflicts_dropped: u64,
+    pub neighbours_dropped: u64,
+    pub bodies_dropped: u64,
     pub max_conflicts_step1: u32,
     pub max_neighbours_step2: u32,
     pub step1_ms: Percentiles,
@@ -166,6 +182,15 @@ pub fn summarize(
         collision_pairs: rec.collisions.clone(),
         min_separation_m: rec.min_separation.map(|e| e.distance_m),
         d_safe_m: sc.params.d_safe_m,
+        near_misses: rec.near_misses.len(),
+        near_miss_margin_m: crate::run::NEAR_MISS_M,
+        min_obstacle_margin_m: rec.min_obstacle_margin.map(|m| m.margin_m),
+        obstacle_violations: rec.obstacle_violations.len(),
+        min_floor_margin_m: rec.min_floor_margin.map(|m| m.margin_m),
+        floor_violations: rec.floor_violations.len(),
+        conflicts_dropped: rec.dropped.conflicts,
+        neighbours_dropped: rec.dropped.neighbours,
+        bodies_dropped: rec.dropped.bodies,
         max_conflicts_step1: maxc,
         max_neighbours_step2: maxn,
         step1_ms: percentiles(&s1, 1e3),
@@ -228,12 +253,31 @@ pub fn human(s: &Summary) -> String {
     );
     let _ = writeln!(
         o,
-        "collisions {}, min separation {} (d_safe {:.2} m)",
+        "collisions {}, min separation {} (d_safe {:.2} m), near misses {} (within {:.2} m)",
         s.collisions,
         s.min_separation_m
             .map_or("-".to_string(), |d| format!("{d:.3} m")),
-        s.d_safe_m
+        s.d_safe_m,
+        s.near_misses,
+        s.d_safe_m + s.near_miss_margin_m,
     );
+    let m = |v: Option<f64>| v.map_or("-".to_string(), |d| format!("{d:.3} m"));
+    let _ = writeln!(
+        o,
+        "obstacle margin min {} (promised {:.2} m), violations {}; floor margin min {}, exits {}",
+        m(s.min_obstacle_margin_m),
+        s.d_safe_m / 2.0,
+        s.obstacle_violations,
+        m(s.min_floor_margin_m),
+        s.floor_violations,
+    );
+    if s.conflicts_dropped + s.neighbours_dropped + s.bodies_dropped > 0 {
+        let _ = writeln!(
+            o,
+            "dropped from directives: {} conflicts, {} neighbours, {} bodies (docs/safety.md)",
+            s.conflicts_dropped, s.neighbours_dropped, s.bodies_dropped
+        );
+    }
     let _ = writeln!(
         o,
         "per agent per update: step 1 p50 {:.2} / p99 {:.2} / max {:.2} ms (max {} conflicts); step 2 p50 {:.2} / p99 {:.2} / max {:.2} ms (max {} neighbours)",

@@ -13,7 +13,13 @@ pub const RELEASE_LOOKAHEAD_S: f64 = 3.0;
 
 use crate::config::Scenario;
 use crate::engine::{AgentReport, CycleInput, Engine};
-use crate::metrics::{closest_approaches, Digest, Encounter, Segment};
+use crate::engine::Dropped;
+use crate::metrics::{
+    closest_approaches, floor_margin, obstacle_margins, Digest, Encounter, Margin, Segment,
+};
+
+/// Pairs that come within `d_safe` plus this are near misses, m.
+pub const NEAR_MISS_M: f64 = 0.1;
 use crate::morm::Morm;
 use crate::specs::Fleet;
 
@@ -66,6 +72,18 @@ pub struct RunRecord {
     /// Closest approach per colliding pair (distance below `d_safe`).
     pub collisions: Vec<Encounter>,
     pub min_separation: Option<Encounter>,
+    /// Closest approach per pair that came within `d_safe + NEAR_MISS_M`.
+    pub near_misses: Vec<Encounter>,
+    /// The least distance of any navigating agent to an obstacle's edge.
+    pub min_obstacle_margin: Option<Margin>,
+    /// Per (agent, obstacle) pair closer than the promised `d_safe / 2`: the least.
+    pub obstacle_violations: Vec<Margin>,
+    /// The least distance of any navigating agent to the floor's boundary.
+    pub min_floor_margin: Option<Margin>,
+    /// Per agent that left the floor: the least (negative) margin.
+    pub floor_violations: Vec<Margin>,
+    /// What did not fit in directives, over the run.
+    pub dropped: Dropped,
     pub failed: Vec<(AgentId, u64)>,
     pub latencies_us: Vec<u64>,
     pub invalid_messages: u64,
@@ -103,6 +121,12 @@ pub fn play(
         resource_changes: vec![Vec::new(); n],
         collisions: Vec::new(),
         min_separation: None,
+        near_misses: Vec::new(),
+        min_obstacle_margin: None,
+        obstacle_violations: Vec::new(),
+        min_floor_margin: None,
+        floor_violations: Vec::new(),
+        dropped: Dropped::default(),
         failed: Vec::new(),
         latencies_us: Vec::new(),
         invalid_messages: 0,
@@ -183,6 +207,7 @@ pub fn play(
         let supervisor_lost = out.supervisor_lost;
         rec.latencies_us.extend_from_slice(&out.latencies_us);
         rec.invalid_messages += out.invalid_messages;
+        rec.dropped.add(out.dropped);
         for &f in &out.failed {
             if !finished[f.index()] {
                 finished[f.index()] = true;
@@ -238,6 +263,35 @@ pub fn play(
                 following[i] = Some(r.trajectory);
             }
         }
+        for seg in &segments {
+            let keep = |m: Margin, bad: bool, list: &mut Vec<Margin>| {
+                if bad {
+                    match list
+                        .iter_mut()
+                        .find(|x| x.agent == m.agent && x.obstacle == m.obstacle)
+                    {
+                        Some(x) if x.margin_m <= m.margin_m => {}
+                        Some(x) => *x = m,
+                        None => list.push(m),
+                    }
+                }
+            };
+            let promised = p.d_safe_m / 2.0;
+            obstacle_margins(seg, &sc.obstacles, p.d_safe_m, |m| {
+                if rec
+                    .min_obstacle_margin
+                    .is_none_or(|x| m.margin_m < x.margin_m)
+                {
+                    rec.min_obstacle_margin = Some(m);
+                }
+                keep(m, m.margin_m < promised, &mut rec.obstacle_violations);
+            });
+            let m = floor_margin(seg, p.floor_min, p.floor_max);
+            if rec.min_floor_margin.is_none_or(|x| m.margin_m < x.margin_m) {
+                rec.min_floor_margin = Some(m);
+            }
+            keep(m, m.margin_m < 0.0, &mut rec.floor_violations);
+        }
         for (i, q) in dead_at.iter().enumerate() {
             if let Some(q) = *q {
                 segments.push(Segment {
@@ -259,11 +313,16 @@ pub fn play(
                 {
                     rec.min_separation = Some(e);
                 }
-                if e.distance_m < p.d_safe_m {
-                    match rec.collisions.iter_mut().find(|c| c.a == e.a && c.b == e.b) {
-                        Some(c) if c.distance_m <= e.distance_m => {}
-                        Some(c) => *c = e,
-                        None => rec.collisions.push(e),
+                for (limit, list) in [
+                    (p.d_safe_m, &mut rec.collisions),
+                    (p.d_safe_m + NEAR_MISS_M, &mut rec.near_misses),
+                ] {
+                    if e.distance_m < limit {
+                        match list.iter_mut().find(|c| c.a == e.a && c.b == e.b) {
+                            Some(c) if c.distance_m <= e.distance_m => {}
+                            Some(c) => *c = e,
+                            None => list.push(e),
+                        }
                     }
                 }
             },
