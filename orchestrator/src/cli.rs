@@ -124,6 +124,46 @@ pub enum Command {
         #[arg(long)]
         out: Option<PathBuf>,
     },
+    /// The safety stress suite: random layouts and specs, both engines and
+    /// clocks, both solvers, injected faults; every run checked densely
+    /// (docs/safety.md).
+    Stress {
+        /// Number of cases.
+        #[arg(long, default_value_t = 50)]
+        runs: u64,
+        /// Master seed: case i depends on (seed, i) only.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// First case index (with --runs 1, replays one case).
+        #[arg(long, default_value_t = 0)]
+        first: u64,
+        /// Layout kinds, comma separated.
+        #[arg(
+            long,
+            value_enum,
+            value_delimiter = ',',
+            default_value = "rows,cells,pillars,circle,corridor"
+        )]
+        kinds: Vec<crate::stress::Kind>,
+        /// Fleet sizes drawn from, comma separated.
+        #[arg(long, value_delimiter = ',', default_value = "5,10,16,25,40,64,128")]
+        sizes: Vec<usize>,
+        /// Share of cases on the process engine (the others in-process).
+        #[arg(long, default_value_t = 0.3)]
+        processes_share: f64,
+        /// Share of process cases on the realtime clock.
+        #[arg(long, default_value_t = 0.4)]
+        realtime_share: f64,
+        /// Share of process cases with an injected kill or stall.
+        #[arg(long, default_value_t = 0.6)]
+        fault_share: f64,
+        /// Largest fleet of a realtime case (its wall time is its simulated time).
+        #[arg(long, default_value_t = 25)]
+        realtime_max_agents: usize,
+        /// Output directory; default results/stress-s<seed>.
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Validate a scenario file and print what it describes.
     Check { config: PathBuf },
     /// Internal: an agent process, when the `agent` binary is not built.
@@ -243,6 +283,114 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
                 ExitCode::FAILURE
             }
         }),
+        Command::Stress {
+            runs,
+            seed,
+            first,
+            kinds,
+            sizes,
+            processes_share,
+            realtime_share,
+            fault_share,
+            realtime_max_agents,
+            out,
+        } => {
+            if runs == 0 || kinds.is_empty() || sizes.is_empty() {
+                return bad_input("--runs, --kinds and --sizes must not be empty\n");
+            }
+            if let Some(&n) = sizes
+                .iter()
+                .find(|&&n| n == 0 || n > shared_types::MAX_AGENTS)
+            {
+                return bad_input(format!(
+                    "--sizes: {n} is out of range 1..={}\n",
+                    shared_types::MAX_AGENTS
+                ));
+            }
+            for (name, v) in [
+                ("--processes-share", processes_share),
+                ("--realtime-share", realtime_share),
+                ("--fault-share", fault_share),
+            ] {
+                if !(0.0..=1.0).contains(&v) {
+                    return bad_input(format!("{name}: {v} is not in [0, 1]\n"));
+                }
+            }
+            let out =
+                out.unwrap_or_else(|| PathBuf::from("results").join(format!("stress-s{seed}")));
+            let plan = crate::stress::Plan {
+                seed,
+                first,
+                runs,
+                kinds,
+                sizes,
+                processes_share,
+                realtime_share,
+                fault_share,
+                realtime_max_agents,
+                out: out.clone(),
+            };
+            let stop = stop_flag()?;
+            let bar = (std::io::stderr().is_terminal()).then(|| {
+                let b = indicatif::ProgressBar::new(runs);
+                b.set_style(
+                    indicatif::ProgressStyle::with_template(
+                        "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} cases {msg}",
+                    )
+                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+                );
+                b
+            });
+            let failures = std::sync::atomic::AtomicUsize::new(0);
+            let outcomes =
+                crate::stress::run(&plan, &stop, &|done, _, o| {
+                    if o.unsafe_() {
+                        failures.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let line =
+                            format!(
+                        "UNSAFE case {}: {} collisions, {} obstacle, {} floor{}\n  rerun: {}",
+                        o.case.index,
+                        o.collisions,
+                        o.obstacle_violations,
+                        o.floor_violations,
+                        o.error.as_ref().map(|e| format!(", error: {e}")).unwrap_or_default(),
+                        o.case.command
+                    );
+                        match &bar {
+                            Some(b) => b.println(line),
+                            None => eprintln!("{line}"),
+                        }
+                    }
+                    if let Some(b) = &bar {
+                        b.set_position(done as u64);
+                        b.set_message(format!(
+                            "({} unsafe)",
+                            failures.load(std::sync::atomic::Ordering::Relaxed)
+                        ));
+                    }
+                })?;
+            if let Some(b) = &bar {
+                b.finish_and_clear();
+            }
+            crate::stress::write(&out, &outcomes)?;
+            let mut stdout = std::io::stdout().lock();
+            let _ = writeln!(
+                stdout,
+                "{}results: {}",
+                crate::stress::table(&outcomes),
+                out.display()
+            );
+            let bad = outcomes.iter().any(|o| o.unsafe_());
+            Ok(ExitCode::from(
+                if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    exit::INTERRUPTED
+                } else if bad {
+                    exit::FLEET
+                } else {
+                    exit::OK
+                },
+            ))
+        }
         Command::Check { config } => match scenario(Some(&config), None) {
             Ok(sc) => {
                 println!(

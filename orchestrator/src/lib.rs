@@ -15,6 +15,7 @@ pub mod processes;
 pub mod report;
 pub mod run;
 pub mod specs;
+pub mod stress;
 pub mod sweep;
 
 /// Exit codes of the `orchestrator` binary.

@@ -12,8 +12,8 @@ use shared_types::{AgentId, ResourceId, StraightLine, Trajectory, Vec2};
 pub const RELEASE_LOOKAHEAD_S: f64 = 3.0;
 
 use crate::config::Scenario;
-use crate::engine::{AgentReport, CycleInput, Engine};
 use crate::engine::Dropped;
+use crate::engine::{AgentReport, CycleInput, Engine};
 use crate::metrics::{
     closest_approaches, floor_margin, obstacle_margins, Digest, Encounter, Margin, Segment,
 };

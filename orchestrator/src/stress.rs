@@ -1,0 +1,646 @@
+//! `orchestrator stress`: the safety stress suite (docs/safety.md). Generates
+//! random factory layouts of several kinds, random job specs on them, and plays
+//! each case to the end on an engine, a clock and a solver drawn for it, with and
+//! without injected faults; every executed segment is checked densely for
+//! separation, obstacle margins and the floor (`run::play`). Every case is
+//! written as a config file with the command that reruns it.
+//!
+//! Case `i` of seed `S` depends on `(S, i)` only, so `--first i --runs 1`
+//! replays it.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::Arc;
+
+use anyhow::Context;
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use rayon::prelude::*;
+use serde::Serialize;
+
+use crate::cli::{self, ClockKind, EngineKind};
+use crate::config::{self, Scenario};
+use crate::inject;
+use crate::report::{self, Summary};
+use crate::run::{self, Ending, Silent};
+use crate::specs;
+
+/// Layout kinds of the generator.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum Kind {
+    /// Two rows of machines facing each other across an aisle, pillars behind.
+    Rows,
+    /// Machine cells: groups of three machines around a walled centre.
+    Cells,
+    /// An open floor with a grid of pillars, machines on the walls.
+    Pillars,
+    /// Machines on a circle, every agent bound for the far side (RVO2/ORCA's
+    /// antipodal test).
+    Circle,
+    /// Two halls joined by a narrow corridor between walls of discs.
+    Corridor,
+}
+
+impl Kind {
+    pub const ALL: [Kind; 5] = [
+        Kind::Rows,
+        Kind::Cells,
+        Kind::Pillars,
+        Kind::Circle,
+        Kind::Corridor,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Kind::Rows => "rows",
+            Kind::Cells => "cells",
+            Kind::Pillars => "pillars",
+            Kind::Circle => "circle",
+            Kind::Corridor => "corridor",
+        }
+    }
+}
+
+/// What a case injects (processes engine only).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FaultKind {
+    None,
+    Kill,
+    Stall,
+}
+
+/// Everything drawn for one case.
+#[derive(Debug, Clone, Serialize)]
+pub struct Case {
+    pub index: u64,
+    pub kind: Kind,
+    pub agents: usize,
+    pub d_safe_m: f64,
+    pub solver: String,
+    pub engine: String,
+    pub clock: String,
+    pub fault: FaultKind,
+    /// `--inject` values.
+    pub inject: Vec<String>,
+    pub seed: u64,
+    /// The config file of the case.
+    pub config: PathBuf,
+    /// The command that reruns it.
+    pub command: String,
+}
+
+/// The outcome of one case.
+#[derive(Debug, Clone, Serialize)]
+pub struct Outcome {
+    pub case: Case,
+    pub ending: Option<Ending>,
+    pub completed: usize,
+    pub collisions: usize,
+    pub min_separation_m: Option<f64>,
+    pub near_misses: usize,
+    pub obstacle_violations: usize,
+    pub min_obstacle_margin_m: Option<f64>,
+    pub floor_violations: usize,
+    pub min_floor_margin_m: Option<f64>,
+    pub safety_stops: u64,
+    pub deadline_misses: u64,
+    pub failed_agents: usize,
+    pub p_percent_mean: Option<f64>,
+    pub wall_s: f64,
+    /// A runtime error (the case could not be played), if any.
+    pub error: Option<String>,
+}
+
+impl Outcome {
+    /// A safety failure: a collision, an obstacle margin or the floor broken,
+    /// or a case that could not be played.
+    pub fn unsafe_(&self) -> bool {
+        self.collisions > 0
+            || self.obstacle_violations > 0
+            || self.floor_violations > 0
+            || self.error.is_some()
+    }
+}
+
+/// What to sweep.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub seed: u64,
+    pub first: u64,
+    pub runs: u64,
+    pub kinds: Vec<Kind>,
+    pub sizes: Vec<usize>,
+    /// Share of cases on the process engine (the rest in-process).
+    pub processes_share: f64,
+    /// Share of process cases on the realtime clock.
+    pub realtime_share: f64,
+    /// Share of process cases with an injected fault.
+    pub fault_share: f64,
+    /// Largest fleet of a realtime case (wall time is simulated time).
+    pub realtime_max_agents: usize,
+    pub out: PathBuf,
+}
+
+fn pick<T: Copy>(rng: &mut ChaCha8Rng, v: &[T]) -> T {
+    v[rng.random_range(0..v.len())]
+}
+
+/// A point with a small random offset.
+fn jit(rng: &mut ChaCha8Rng, x: f64, y: f64, j: f64) -> (f64, f64) {
+    (x + rng.random_range(-j..=j), y + rng.random_range(-j..=j))
+}
+
+/// A generated floor: size, resources (input, output), disc obstacles.
+struct Layout {
+    floor: (f64, f64),
+    resources: Vec<((f64, f64), (f64, f64))>,
+    obstacles: Vec<((f64, f64), f64)>,
+    /// Circle: every agent goes to the resource opposite its start.
+    antipodal: bool,
+}
+
+fn layout(kind: Kind, rng: &mut ChaCha8Rng) -> Layout {
+    let mut l = Layout {
+        floor: (30.0, 30.0),
+        resources: Vec::new(),
+        obstacles: Vec::new(),
+        antipodal: false,
+    };
+    match kind {
+        Kind::Rows => {
+            // Aisle of 6 m at y = 10 between two rows of 5 machines (discs of
+            // 1.2 m); inputs and outputs on the aisle side; pillars behind.
+            let aisle = rng.random_range(5.0..7.0);
+            l.floor = (32.0, 20.0 + aisle - 6.0);
+            let yc = l.floor.1 / 2.0;
+            for k in 0..5 {
+                let x = 4.0 + 6.0 * k as f64;
+                for side in [-1.0, 1.0] {
+                    let my = yc + side * (aisle / 2.0 + 1.2);
+                    let (mx, my) = jit(rng, x, my, 0.2);
+                    l.obstacles.push(((mx, my), 1.2));
+                    let ry = my - side * 2.3;
+                    l.resources.push(((mx - 1.3, ry), (mx + 1.3, ry)));
+                }
+            }
+            for k in 0..3 {
+                let x = 7.0 + 9.0 * k as f64;
+                l.obstacles.push((jit(rng, x, 1.5, 0.3), 0.5));
+                l.obstacles.push((jit(rng, x, l.floor.1 - 1.5, 0.3), 0.5));
+            }
+        }
+        Kind::Cells => {
+            // Four cells; each a walled centre (disc 1.5 m) with three machines
+            // around it, inputs and outputs facing out.
+            l.floor = (34.0, 34.0);
+            for (cx, cy) in [(9.0, 9.0), (25.0, 9.0), (9.0, 25.0), (25.0, 25.0)] {
+                let (cx, cy) = jit(rng, cx, cy, 0.5);
+                l.obstacles.push(((cx, cy), 1.5));
+                let a0 = rng.random_range(0.0..std::f64::consts::TAU);
+                for m in 0..3 {
+                    let a = a0 + m as f64 * std::f64::consts::TAU / 3.0;
+                    let (ux, uy) = (a.cos(), a.sin());
+                    let (mx, my) = (cx + 3.6 * ux, cy + 3.6 * uy);
+                    l.obstacles.push(((mx, my), 0.9));
+                    let (px, py) = (cx + 5.8 * ux, cy + 5.8 * uy);
+                    let (tx, ty) = (-uy, ux);
+                    l.resources.push((
+                        (px - 1.2 * tx, py - 1.2 * ty),
+                        (px + 1.2 * tx, py + 1.2 * ty),
+                    ));
+                }
+            }
+            l.resources.truncate(shared_types::MAX_RESOURCES);
+        }
+        Kind::Pillars => {
+            // A 3 x 3 grid of pillars every 7 m; 10 machines on the walls.
+            l.floor = (30.0, 30.0);
+            for i in 0..3 {
+                for j in 0..3 {
+                    let r = rng.random_range(0.3..0.7);
+                    let c = jit(rng, 8.0 + 7.0 * i as f64, 8.0 + 7.0 * j as f64, 0.8);
+                    l.obstacles.push((c, r));
+                }
+            }
+            for k in 0..5 {
+                let x = 3.0 + 6.0 * k as f64;
+                l.resources.push(((x, 1.5), (x + 2.0, 1.5)));
+                l.resources.push(((x + 2.0, 28.5), (x, 28.5)));
+            }
+        }
+        Kind::Circle => {
+            // 12 machines on a circle of 11 m; agents cross the centre.
+            l.floor = (30.0, 30.0);
+            l.antipodal = true;
+            let m = 12;
+            let a0 = rng.random_range(0.0..1.0);
+            for k in 0..m {
+                let a = a0 + k as f64 * std::f64::consts::TAU / m as f64;
+                let (ux, uy) = (a.cos(), a.sin());
+                let (tx, ty) = (-uy, ux);
+                let (px, py) = (15.0 + 11.0 * ux, 15.0 + 11.0 * uy);
+                l.resources.push((
+                    (px - 0.8 * tx, py - 0.8 * ty),
+                    (px + 0.8 * tx, py + 0.8 * ty),
+                ));
+            }
+        }
+        Kind::Corridor => {
+            // Two halls 14 m wide joined by a corridor 4-6 m wide and 10 m long,
+            // walled by discs; machines on the far walls of the halls.
+            let w = rng.random_range(4.0..6.0);
+            l.floor = (38.0, 20.0);
+            let yc = 10.0;
+            for k in 0..4 {
+                let x = 15.0 + 2.7 * k as f64;
+                l.obstacles.push(((x, yc + w / 2.0 + 1.4), 1.4));
+                l.obstacles.push(((x, yc - w / 2.0 - 1.4), 1.4));
+            }
+            for k in 0..4 {
+                let y = 3.0 + 4.6 * k as f64;
+                let (x, y) = jit(rng, 1.5, y, 0.2);
+                l.resources.push(((x, y), (x + 2.5, y + 1.0)));
+                let (x2, y2) = jit(rng, 36.5, 3.0 + 4.6 * k as f64, 0.2);
+                l.resources.push(((x2, y2), (x2 - 2.5, y2 + 1.0)));
+            }
+        }
+    }
+    l
+}
+
+/// The config file of a case (a valid scenario: it goes through `config::parse`).
+fn config_text(kind: Kind, rng: &mut ChaCha8Rng, agents: usize, d_safe: f64) -> String {
+    let l = layout(kind, rng);
+    let xi = 0.25 * d_safe;
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "# Generated by `orchestrator stress` (layout kind {}).\n\n[scenario]\nname = \"stress-{}\"\nseed = 1\ntime_limit_s = 240.0\n",
+        kind.name(),
+        kind.name()
+    );
+    let _ = writeln!(
+        t,
+        "[planning]\nt_c_s = 0.5\nt_p_s = 1.0\nv_max_mps = 1.5\nd_safe_m = {d_safe}\nxi_m = {xi}\nr_com_m = 5.0\ncontrol_points = 10\nanticipation = true\n"
+    );
+    let _ = writeln!(
+        t,
+        "[floor]\nmin = [0.0, 0.0]\nmax = [{:.3}, {:.3}]\n",
+        l.floor.0, l.floor.1
+    );
+    for (k, (i, o)) in l.resources.iter().enumerate() {
+        let _ = writeln!(
+            t,
+            "[[resources]]\nname = \"R{}\"\ninput = [{:.3}, {:.3}]\noutput = [{:.3}, {:.3}]\nwait_s = {:.2}\nopt_s = {:.2}\n",
+            k + 1,
+            i.0,
+            i.1,
+            o.0,
+            o.1,
+            rng.random_range(0.0..5.0),
+            rng.random_range(2.0..5.0)
+        );
+    }
+    for (c, r) in &l.obstacles {
+        let _ = writeln!(
+            t,
+            "[[obstacles]]\ncenter = [{:.3}, {:.3}]\nradius_m = {r:.3}\n",
+            c.0, c.1
+        );
+    }
+    if l.antipodal {
+        // Explicit specs: start at an output, go to the opposite machine (or a
+        // neighbour of it); agents sharing an output leave 3 s apart.
+        let m = l.resources.len();
+        let mut count = vec![0usize; m];
+        for _ in 0..agents {
+            let s = rng.random_range(0..m);
+            let t_init = 3.0 * count[s] as f64;
+            count[s] += 1;
+            let opp = (s + m / 2) % m;
+            let alt = (opp + 1) % m;
+            let (o, i) = (l.resources[s].1, l.resources[opp].0);
+            let due = t_init + ((o.0 - i.0).hypot(o.1 - i.1)) / 1.5 + 20.0 + 3.0 * count[s] as f64;
+            let _ = writeln!(
+                t,
+                "[[agents]]\nstart = [{:.3}, {:.3}]\nt_init_s = {t_init:.1}\ndue_s = {due:.1}\ncandidates = [\"R{}\", \"R{}\"]\n",
+                o.0,
+                o.1,
+                opp + 1,
+                alt + 1
+            );
+        }
+    } else {
+        let _ = writeln!(
+            t,
+            "[random]\nagents = {agents}\nrelease_gap_s = 3.0\ncandidates_min = 2\ncandidates_max = 3\nopt_s = [2.0, 5.0]\ninitial_wait_s = [0.0, 5.0]\ndue_slack_s = [10.0, 30.0]"
+        );
+    }
+    t
+}
+
+/// Draws case `index` of the plan and writes its config file.
+pub fn case(plan: &Plan, index: u64) -> anyhow::Result<(Case, Scenario)> {
+    let mut rng = ChaCha8Rng::seed_from_u64(agent::mix_seed(&[plan.seed, index, 0x5757]));
+    let kind = pick(&mut rng, &plan.kinds);
+    let processes = rng.random_bool(plan.processes_share.clamp(0.0, 1.0));
+    let realtime = processes && rng.random_bool(plan.realtime_share.clamp(0.0, 1.0));
+    let sizes: Vec<usize> = if realtime {
+        let small: Vec<usize> = plan
+            .sizes
+            .iter()
+            .copied()
+            .filter(|&n| n <= plan.realtime_max_agents)
+            .collect();
+        if small.is_empty() {
+            vec![plan.realtime_max_agents.max(1)]
+        } else {
+            small
+        }
+    } else {
+        plan.sizes.clone()
+    };
+    let agents = pick(&mut rng, &sizes);
+    let d_safe = pick(&mut rng, &[0.6, 0.8, 1.0, 1.0]);
+    let solver = if rng.random_bool(0.5) { "pso" } else { "panoc" };
+    let fault = if processes && rng.random_bool(plan.fault_share.clamp(0.0, 1.0)) {
+        if rng.random_bool(0.5) {
+            FaultKind::Kill
+        } else {
+            FaultKind::Stall
+        }
+    } else {
+        FaultKind::None
+    };
+    let seed = rng.random_range(1..1_000_000u64);
+    let text = config_text(kind, &mut rng, agents, d_safe);
+    let victim = rng.random_range(1..=agents);
+    let at = rng.random_range(2..25u64);
+    let inject = match fault {
+        FaultKind::None => Vec::new(),
+        FaultKind::Kill => vec![format!("kill:agent={victim},cycle={at}")],
+        FaultKind::Stall => vec![format!(
+            "stall:agent={victim},cycle={at},ms={}",
+            rng.random_range(300..2000u64)
+        )],
+    };
+    let dir = plan.out.join("cases");
+    std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+    let path = dir.join(format!("{index:04}-{}-n{agents}.toml", kind.name()));
+    std::fs::write(&path, &text).with_context(|| format!("writing {}", path.display()))?;
+    let mut sc = config::parse(&text, &path.display().to_string())
+        .map_err(|e| anyhow::anyhow!("generated case {index} is not a valid config: {e}"))?;
+    let kindsolver = if solver == "panoc" {
+        agent::solver::SolverKind::Panoc
+    } else {
+        agent::solver::SolverKind::Pso
+    };
+    sc.solver.kind = kindsolver;
+    sc.solver_name = solver.to_string();
+    let engine = if processes { "processes" } else { "inprocess" };
+    let clock = if realtime { "realtime" } else { "lockstep" };
+    let mut command = format!(
+        "orchestrator run {} --seed {seed} --engine {engine} --clock {clock} --solver {solver}",
+        path.display()
+    );
+    for f in &inject {
+        let _ = write!(command, " --inject {f}");
+    }
+    Ok((
+        Case {
+            index,
+            kind,
+            agents,
+            d_safe_m: d_safe,
+            solver: solver.to_string(),
+            engine: engine.to_string(),
+            clock: clock.to_string(),
+            fault,
+            inject,
+            seed,
+            config: path,
+            command,
+        },
+        sc,
+    ))
+}
+
+/// Plays one case.
+pub fn play(case: Case, sc: &Scenario, stop: &Arc<AtomicBool>) -> Outcome {
+    let started = std::time::Instant::now();
+    let result = (|| -> anyhow::Result<Summary> {
+        let n = sc.agent_count();
+        let faults = case
+            .inject
+            .iter()
+            .map(|v| inject::parse(v, n).map_err(|e| anyhow::anyhow!("{e}")))
+            .collect::<anyhow::Result<Vec<_>>>()?;
+        let (engine, clock) = match (case.engine.as_str(), case.clock.as_str()) {
+            ("processes", "realtime") => (EngineKind::Processes, ClockKind::Realtime),
+            ("processes", _) => (EngineKind::Processes, ClockKind::Lockstep),
+            _ => (EngineKind::Inprocess, ClockKind::Lockstep),
+        };
+        let fleet = specs::fleet(sc, case.seed);
+        let mut eng = cli::make_engine(engine, clock, sc, &fleet, case.seed, stop, &faults)?;
+        let rec = run::play(sc, &fleet, eng.as_mut(), stop, &mut Silent)?;
+        Ok(report::summarize(
+            sc,
+            &rec,
+            engine.name(),
+            clock.name(),
+            case.seed,
+            0,
+        ))
+    })();
+    let wall_s = started.elapsed().as_secs_f64();
+    match result {
+        Ok(s) => Outcome {
+            case,
+            ending: Some(s.ending),
+            completed: s.completed,
+            collisions: s.collisions,
+            min_separation_m: s.min_separation_m,
+            near_misses: s.near_misses,
+            obstacle_violations: s.obstacle_violations,
+            min_obstacle_margin_m: s.min_obstacle_margin_m,
+            floor_violations: s.floor_violations,
+            min_floor_margin_m: s.min_floor_margin_m,
+            safety_stops: s.safety_stops,
+            deadline_misses: s.deadline_misses,
+            failed_agents: s.failed_agents.len(),
+            p_percent_mean: s.p_percent_mean,
+            wall_s,
+            error: None,
+        },
+        Err(e) => Outcome {
+            case,
+            ending: None,
+            completed: 0,
+            collisions: 0,
+            min_separation_m: None,
+            near_misses: 0,
+            obstacle_violations: 0,
+            min_obstacle_margin_m: None,
+            floor_violations: 0,
+            min_floor_margin_m: None,
+            safety_stops: 0,
+            deadline_misses: 0,
+            failed_agents: 0,
+            p_percent_mean: None,
+            wall_s,
+            error: Some(format!("{e:#}")),
+        },
+    }
+}
+
+/// Draws and plays every case of the plan: in-process cases in parallel, then
+/// process cases one at a time (each is a whole fleet of processes, and a
+/// realtime one must not share the machine with another fleet).
+pub fn run(
+    plan: &Plan,
+    stop: &Arc<AtomicBool>,
+    on_done: &(dyn Fn(usize, usize, &Outcome) + Sync),
+) -> anyhow::Result<Vec<Outcome>> {
+    let mut cases = Vec::new();
+    for i in plan.first..plan.first + plan.runs {
+        cases.push(case(plan, i)?);
+    }
+    let total = cases.len();
+    let done = AtomicUsize::new(0);
+    let (procs, local): (Vec<_>, Vec<_>) = cases
+        .into_iter()
+        .partition(|(c, _)| c.engine == "processes");
+    let finish = |o: Outcome| {
+        on_done(done.fetch_add(1, Ordering::Relaxed) + 1, total, &o);
+        o
+    };
+    let mut out: Vec<Outcome> = local
+        .into_par_iter()
+        .map(|(c, sc)| {
+            if stop.load(Ordering::Relaxed) {
+                return None;
+            }
+            Some(finish(play(c, &sc, stop)))
+        })
+        .collect::<Vec<_>>()
+        .into_iter()
+        .flatten()
+        .collect();
+    for (c, sc) in procs {
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        out.push(finish(play(c, &sc, stop)));
+    }
+    out.sort_by_key(|o| o.case.index);
+    Ok(out)
+}
+
+/// The table of a stress run (markdown): per layout kind and size band, then the
+/// failing cases with their commands.
+pub fn table(outcomes: &[Outcome]) -> String {
+    let mut t = String::new();
+    let _ = writeln!(
+        t,
+        "| layout | agents | runs | processes | realtime | faults | PANOC | collisions | obstacle violations | floor exits | errors | min separation / d_safe | min obstacle margin, m | near misses | incomplete |"
+    );
+    let _ = writeln!(
+        t,
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+    );
+    let bands: [(usize, usize); 4] = [(1, 10), (11, 30), (31, 64), (65, usize::MAX)];
+    let mut kinds: Vec<Kind> = outcomes.iter().map(|o| o.case.kind).collect();
+    kinds.sort_by_key(|k| k.name());
+    kinds.dedup();
+    let mut all = Vec::new();
+    for k in &kinds {
+        for &(lo, hi) in &bands {
+            let rows: Vec<&Outcome> = outcomes
+                .iter()
+                .filter(|o| o.case.kind == *k && o.case.agents >= lo && o.case.agents <= hi)
+                .collect();
+            if rows.is_empty() {
+                continue;
+            }
+            let band = if hi == usize::MAX {
+                format!("{lo}+")
+            } else {
+                format!("{lo}-{hi}")
+            };
+            row(&mut t, k.name(), &band, &rows);
+            all.extend(rows);
+        }
+    }
+    row(&mut t, "all", "", &all);
+    let bad: Vec<&Outcome> = outcomes.iter().filter(|o| o.unsafe_()).collect();
+    if !bad.is_empty() {
+        let _ = writeln!(t, "\nFailing cases:\n");
+        for o in bad {
+            let _ = writeln!(
+                t,
+                "- case {}: {} collisions, {} obstacle, {} floor{}: `{}`",
+                o.case.index,
+                o.collisions,
+                o.obstacle_violations,
+                o.floor_violations,
+                o.error
+                    .as_ref()
+                    .map(|e| format!(", error: {e}"))
+                    .unwrap_or_default(),
+                o.case.command
+            );
+        }
+    }
+    t
+}
+
+fn row(t: &mut String, kind: &str, band: &str, rows: &[&Outcome]) {
+    let count = |f: &dyn Fn(&Outcome) -> bool| rows.iter().filter(|o| f(o)).count();
+    let sum = |f: &dyn Fn(&Outcome) -> usize| rows.iter().map(|o| f(o)).sum::<usize>();
+    let min_ratio = rows
+        .iter()
+        .filter_map(|o| o.min_separation_m.map(|m| m / o.case.d_safe_m))
+        .fold(f64::INFINITY, f64::min);
+    let min_obs = rows
+        .iter()
+        .filter_map(|o| o.min_obstacle_margin_m)
+        .fold(f64::INFINITY, f64::min);
+    let fmt = |v: f64| {
+        if v.is_finite() {
+            format!("{v:.3}")
+        } else {
+            "-".into()
+        }
+    };
+    let _ = writeln!(
+        t,
+        "| {kind} | {band} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+        rows.len(),
+        count(&|o| o.case.engine == "processes"),
+        count(&|o| o.case.clock == "realtime"),
+        count(&|o| o.case.fault != FaultKind::None),
+        count(&|o| o.case.solver == "panoc"),
+        sum(&|o| o.collisions),
+        sum(&|o| o.obstacle_violations),
+        sum(&|o| o.floor_violations),
+        count(&|o| o.error.is_some()),
+        fmt(min_ratio),
+        fmt(min_obs),
+        sum(&|o| o.near_misses),
+        count(&|o| o.completed + o.failed_agents < o.case.agents),
+    );
+}
+
+/// Writes `stress.json` (every outcome) and `stress.md` (the table).
+pub fn write(dir: &Path, outcomes: &[Outcome]) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let json = serde_json::to_string_pretty(outcomes)?;
+    std::fs::write(dir.join("stress.json"), json)
+        .with_context(|| format!("writing {}", dir.join("stress.json").display()))?;
+    std::fs::write(dir.join("stress.md"), table(outcomes))
+        .with_context(|| format!("writing {}", dir.join("stress.md").display()))?;
+    Ok(())
+}
