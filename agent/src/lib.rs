@@ -227,21 +227,6 @@ impl AgentCore {
         self.presumed.as_ref()
     }
 
-    /// The last final trajectory with its resource: taken before a step 2 that may
-    /// overrun its deadline, so that [`AgentCore::restore_final`] can take it back.
-    pub fn final_checkpoint(&self) -> Option<(Trajectory, ResourceId)> {
-        self.last_final
-    }
-
-    /// Takes a step 2 back: the agent follows the checkpointed final trajectory
-    /// (and heads to its resource) again.
-    pub fn restore_final(&mut self, checkpoint: Option<(Trajectory, ResourceId)>) {
-        self.last_final = checkpoint;
-        if let Some((_, r)) = checkpoint {
-            self.resource = r;
-        }
-    }
-
     pub fn last_final(&self) -> Option<&Trajectory> {
         self.last_final.as_ref().map(|(t, _)| t)
     }

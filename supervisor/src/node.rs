@@ -261,6 +261,11 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
         if io.tick.is_some_and(|t| t.cycle > cycle) {
             continue;
         }
+        // Whatever the agents published by now (a silent agent's last final
+        // says where it stands).
+        for j in 0..n {
+            io.receive_plan(j);
+        }
         states.clear();
         latency.fill(0);
         lost.clear();

@@ -94,7 +94,7 @@ fn a_killed_agent_is_failed_stopped_and_avoided() {
 /// the realtime clock: it misses, follows its previous final trajectory, and
 /// rejoins at the right update and position.
 #[test]
-fn a_stalled_agent_falls_back_and_rejoins() {
+fn a_stalled_agent_stops_and_rejoins() {
     let prefix = "agvfs_";
     let dir = Scratch::new(prefix);
     let cfg = with_prefix(&dir, "navigation-4.toml", prefix);
