@@ -484,9 +484,24 @@ impl AgentCore {
                 || d.bodies_dropped_nearest_m < p.stop_reach_m(),
         };
         let mut chosen = plan;
-        let stopped = gate.check(&plan.trajectory).err();
-        if stopped.is_some() {
-            chosen.trajectory = self.stop_trajectory(tau);
+        // The plan first; if it cannot be proven, the presumed trajectory and the
+        // previous final one (the agent is on it at tau_k), which the gate judges
+        // by the same rules; then the stop.
+        let mut stopped = None;
+        if let Err(breach) = gate.check(&plan.trajectory) {
+            let previous = self
+                .last_final
+                .filter(|(_, r)| *r == self.resource)
+                .map(|(t, _)| t)
+                .filter(|t| t.position(tau).dist(self.position) < 1e-9);
+            let backup = [Some(presumed), previous]
+                .into_iter()
+                .flatten()
+                .find(|t| gate.check(t).is_ok());
+            chosen.trajectory = backup.unwrap_or_else(|| {
+                stopped = Some(breach);
+                self.stop_trajectory(tau)
+            });
             chosen.optimized = false;
         }
         self.last_final = Some((chosen.trajectory, self.resource));

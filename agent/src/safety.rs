@@ -6,7 +6,8 @@
 //!   what its lower-priority neighbours avoided, and arrives no later than that
 //!   presumed trajectory when the latter arrives within the period;
 //! - it keeps `d_safe + xi` from the presumed trajectory of every higher-priority
-//!   neighbour (23), held at its end once it ends;
+//!   neighbour (23) until that one ends (its owner has arrived by then, by the
+//!   first rule, or has stopped where it stood, by the third);
 //! - it keeps `d_safe` from where every other agent on the floor is at `tau_k`
 //!   (the stop-safe rule: any of them may stop there);
 //! - it keeps `r_o + d_safe / 2` from every obstacle (24) and stays on the floor.
@@ -118,10 +119,13 @@ impl Gate<'_> {
         if !holds_on(a, b, l, |t| p.xi_m - tr.position(t).dist(pres.position(t))) {
             return Err(Breach::Tube);
         }
+        // Until each neighbour's presumed trajectory ends: by its own G1 it has
+        // arrived by then, or it stopped where it stood (a body, below).
         for nb in self.neighbours {
             let l = v + nb.speed_bound();
             let need = p.d_safe_m + p.xi_m;
-            if !holds_on(a, b, l, |t| tr.position(t).dist(nb.position(t)) - need) {
+            let until = b.min(nb.t_end());
+            if !holds_on(a, until, l, |t| tr.position(t).dist(nb.position(t)) - need) {
                 return Err(Breach::Neighbour);
             }
         }
