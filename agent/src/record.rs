@@ -22,7 +22,7 @@ pub enum Inputs {
         bodies: Vec<Vec2>,
     },
     Opt2 {
-        presumed: Trajectory,
+        presumed: Box<Trajectory>,
         neighbours: Vec<Trajectory>,
         bodies: Vec<Vec2>,
         obstacles: Vec<Obstacle>,
@@ -71,7 +71,7 @@ impl Recorded {
             params: *p.params,
             sampling: *p.sampling,
             inputs: Inputs::Opt2 {
-                presumed: *p.presumed,
+                presumed: Box::new(*p.presumed),
                 neighbours: p.neighbours.to_vec(),
                 bodies: p.bodies.to_vec(),
                 obstacles: p.obstacles.to_vec(),

@@ -130,6 +130,7 @@ pub fn situation(
             &states,
             &specs,
             &waits,
+            &[],
             &mut directives,
         );
         let presumed = plan(&mut agents, &directives);
@@ -153,6 +154,7 @@ pub fn situation(
         &states,
         &specs,
         &waits,
+        &[],
         &mut directives,
     );
     let mut after = agents.clone();
