@@ -158,18 +158,9 @@ impl Gate<'_> {
 mod tests {
     use super::*;
 
+    /// Scenario C's parameters.
     fn params() -> PlanningParams {
-        PlanningParams {
-            t_c_s: 0.5,
-            t_p_s: 1.0,
-            v_max_mps: 1.5,
-            d_safe_m: 1.0,
-            xi_m: 0.25,
-            r_com_m: 5.0,
-            floor_min: Vec2::new(0.0, 0.0),
-            floor_max: Vec2::new(30.0, 30.0),
-            ..PlanningParams::default()
-        }
+        PlanningParams::default()
     }
 
     /// A straight drive from `a` to `b` at constant speed, starting at `t0`.

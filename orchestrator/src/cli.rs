@@ -145,14 +145,18 @@ pub enum Command {
             default_value = "rows,cells,pillars,circle,corridor"
         )]
         kinds: Vec<crate::stress::Kind>,
-        /// Fleet sizes drawn from, comma separated.
-        #[arg(long, value_delimiter = ',', default_value = "5,10,16,25,40,64,128")]
+        /// Fleet sizes drawn from (uniformly, repeats weigh), comma separated.
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "5,6,8,10,10,12,12,16,16,20,25,25,32,40,50,64,80,128"
+        )]
         sizes: Vec<usize>,
         /// Share of cases on the process engine (the others in-process).
-        #[arg(long, default_value_t = 0.3)]
+        #[arg(long, default_value_t = 0.25)]
         processes_share: f64,
         /// Share of process cases on the realtime clock.
-        #[arg(long, default_value_t = 0.4)]
+        #[arg(long, default_value_t = 0.25)]
         realtime_share: f64,
         /// Share of process cases with an injected kill or stall.
         #[arg(long, default_value_t = 0.6)]
@@ -218,6 +222,29 @@ pub fn make_engine(
                     .context("starting the fleet")?,
             )
         }
+    })
+}
+
+/// A progress bar on a terminal's stderr, nothing elsewhere.
+fn progress_bar(len: u64, template: &str) -> Option<indicatif::ProgressBar> {
+    std::io::stderr().is_terminal().then(|| {
+        let b = indicatif::ProgressBar::new(len);
+        b.set_style(
+            indicatif::ProgressStyle::with_template(template)
+                .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+        );
+        b
+    })
+}
+
+/// The exit code of a batch of runs (sweep, stress).
+fn batch_exit(stop: &AtomicBool, bad: bool) -> ExitCode {
+    ExitCode::from(if stop.load(std::sync::atomic::Ordering::Relaxed) {
+        exit::INTERRUPTED
+    } else if bad {
+        exit::FLEET
+    } else {
+        exit::OK
     })
 }
 
@@ -331,16 +358,10 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
                 out: out.clone(),
             };
             let stop = stop_flag()?;
-            let bar = (std::io::stderr().is_terminal()).then(|| {
-                let b = indicatif::ProgressBar::new(runs);
-                b.set_style(
-                    indicatif::ProgressStyle::with_template(
-                        "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} cases {msg}",
-                    )
-                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-                );
-                b
-            });
+            let bar = progress_bar(
+                runs,
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} cases {msg}",
+            );
             let failures = std::sync::atomic::AtomicUsize::new(0);
             let outcomes =
                 crate::stress::run(&plan, &stop, &|done, _, o| {
@@ -381,15 +402,7 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
                 out.display()
             );
             let bad = outcomes.iter().any(|o| o.unsafe_());
-            Ok(ExitCode::from(
-                if stop.load(std::sync::atomic::Ordering::Relaxed) {
-                    exit::INTERRUPTED
-                } else if bad {
-                    exit::FLEET
-                } else {
-                    exit::OK
-                },
-            ))
+            Ok(batch_exit(&stop, bad))
         }
         Command::Check { config } => match scenario(Some(&config), None) {
             Ok(sc) => {
@@ -459,16 +472,14 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
                 }
                 Err(e) => return Err(e),
             };
-            let mut bar = Bar((!quiet && std::io::stderr().is_terminal()).then(|| {
-                let b = indicatif::ProgressBar::new(n as u64);
-                b.set_style(
-                    indicatif::ProgressStyle::with_template(
-                        "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} agents done, {msg}",
-                    )
-                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-                );
-                b
-            }));
+            let mut bar = Bar(if quiet {
+                None
+            } else {
+                progress_bar(
+                    n as u64,
+                    "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} agents done, {msg}",
+                )
+            });
             let rec = run::play(&sc, &fleet, eng.as_mut(), &stop, &mut bar)?;
             drop(bar);
             let mut summary = report::summarize(&sc, &rec, eng.name(), clock.name(), seed, 0);
@@ -534,16 +545,10 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             });
             let stop = stop_flag()?;
             let total = agents.len() * seeds.len() * if compare_anticipation { 2 } else { 1 };
-            let bar = (std::io::stderr().is_terminal()).then(|| {
-                let b = indicatif::ProgressBar::new(total as u64);
-                b.set_style(
-                    indicatif::ProgressStyle::with_template(
-                        "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} runs",
-                    )
-                    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
-                );
-                b
-            });
+            let bar = progress_bar(
+                total as u64,
+                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} runs",
+            );
             let factory = |sc: &Scenario, fleet: &specs::Fleet, seed: u64| {
                 make_engine(engine, clock, sc, fleet, seed, &stop, &[])
             };
@@ -576,15 +581,7 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             );
             let rows = sweep::rows(&result);
             let bad = rows.iter().any(|r| r.collisions > 0 || r.incomplete > 0);
-            Ok(ExitCode::from(
-                if stop.load(std::sync::atomic::Ordering::Relaxed) {
-                    exit::INTERRUPTED
-                } else if bad {
-                    exit::FLEET
-                } else {
-                    exit::OK
-                },
-            ))
+            Ok(batch_exit(&stop, bad))
         }
     }
 }

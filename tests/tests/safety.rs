@@ -233,3 +233,55 @@ fn engines_agree_on_a_generated_layout() {
     assert_eq!(digests[0], digests[1]);
     assert_clean(prefix);
 }
+
+/// A 12 x 12 m cell with every input and output 0.5 m from a wall: agents skim
+/// the walls but never leave the floor (checked densely, exactly).
+#[test]
+fn agents_stay_on_a_small_floor() {
+    let dir = Scratch::new("floor");
+    let mut text = String::from(
+        "[scenario]\nname = \"cell12\"\nseed = 1\ntime_limit_s = 200.0\n\n\
+         [planning]\nt_c_s = 0.5\nt_p_s = 1.0\nv_max_mps = 1.5\nd_safe_m = 1.0\nxi_m = 0.25\n\
+         r_com_m = 5.0\ncontrol_points = 10\nanticipation = true\n\n\
+         [floor]\nmin = [0.0, 0.0]\nmax = [12.0, 12.0]\n\n\
+         [[obstacles]]\ncenter = [6.0, 6.0]\nradius_m = 1.0\n\n\
+         [random]\nagents = 12\nrelease_gap_s = 3.0\ncandidates_min = 2\ncandidates_max = 3\n\
+         opt_s = [2.0, 5.0]\ninitial_wait_s = [0.0, 5.0]\ndue_slack_s = [10.0, 30.0]\n",
+    );
+    for (k, (i, o)) in [
+        ((0.5, 3.0), (0.5, 5.0)),
+        ((11.5, 9.0), (11.5, 7.0)),
+        ((3.0, 11.5), (5.0, 11.5)),
+        ((9.0, 0.5), (7.0, 0.5)),
+    ]
+    .iter()
+    .enumerate()
+    {
+        text.push_str(&format!(
+            "\n[[resources]]\nname = \"R{}\"\ninput = [{:.1}, {:.1}]\noutput = [{:.1}, {:.1}]\n",
+            k + 1,
+            i.0,
+            i.1,
+            o.0,
+            o.1
+        ));
+    }
+    let cfg = dir.path("cell12.toml");
+    std::fs::write(&cfg, text).unwrap_or_else(|e| panic!("write {}: {e}", cfg.display()));
+    for seed in ["2", "5", "6"] {
+        let out = dir.path(seed);
+        let o = run_with_watchdog(
+            orchestrator(&run_args(&cfg, &out, "inprocess", &["--seed", seed])),
+            LIMIT,
+        );
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "seed {seed}: stderr: {}",
+            stderr(&o)
+        );
+        assert_safe(&out, seed);
+        let m = summary(&out)["min_floor_margin_m"].as_f64().unwrap_or(-1.0);
+        assert!(m >= 0.0, "seed {seed}: floor margin {m}");
+    }
+}
