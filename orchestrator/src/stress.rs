@@ -513,7 +513,17 @@ pub fn run(
     let (procs, local): (Vec<_>, Vec<_>) = cases
         .into_iter()
         .partition(|(c, _)| c.engine == "processes");
+    // Every outcome is appended as it comes, so an interrupted sweep keeps
+    // what it had.
+    let lines = plan.out.join("stress.jsonl");
+    let log = std::sync::Mutex::new(
+        std::fs::File::create(&lines).with_context(|| format!("creating {}", lines.display()))?,
+    );
     let finish = |o: Outcome| {
+        if let (Ok(mut f), Ok(line)) = (log.lock(), serde_json::to_string(&o)) {
+            use std::io::Write as _;
+            let _ = writeln!(f, "{line}");
+        }
         on_done(done.fetch_add(1, Ordering::Relaxed) + 1, total, &o);
         o
     };
@@ -634,7 +644,8 @@ fn row(t: &mut String, kind: &str, band: &str, rows: &[&Outcome]) {
     );
 }
 
-/// Writes `stress.json` (every outcome) and `stress.md` (the table).
+/// Writes `stress.json` (every outcome) and `stress.md` (the table);
+/// `stress.jsonl` (one outcome a line) is written as the cases end.
 pub fn write(dir: &Path, outcomes: &[Outcome]) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let json = serde_json::to_string_pretty(outcomes)?;
