@@ -328,8 +328,6 @@ struct Mailbox {
     setup: Option<Box<Setup>>,
     directive: Option<MyDirective>,
     presumed: Vec<Option<Presumed>>,
-    /// Each other agent's last final trajectory (what it follows while silent).
-    finals: Vec<Option<Trajectory>>,
     /// This agent was in the release list of a tick it never ran (a stall).
     released: bool,
     invalid: u64,
@@ -351,7 +349,6 @@ impl Mailbox {
             setup: None,
             directive: None,
             presumed: vec![None; n],
-            finals: vec![None; n],
             released: false,
             invalid: 0,
             notified: Vec::new(),
@@ -780,9 +777,7 @@ impl Io<'_> {
             }
         } else {
             // A timeout: drain every plan service, in case a wake-up was lost.
-            for j in 0..self.n {
-                self.receive_plan(j);
-            }
+            self.drain_plans();
         }
         self.mail.notified = ids;
         if self.mail.stop {
@@ -888,9 +883,6 @@ impl Io<'_> {
             {
                 self.mail.invalid += 1;
                 continue;
-            }
-            if m.msg() == Ok(AgentMsgKind::Final) && m.report.has_report != 0 {
-                self.mail.finals[j] = Some(m.trajectory);
             }
             if m.msg() == Ok(AgentMsgKind::Presumed) {
                 self.mail.presumed[j] = Some(Presumed {

@@ -127,47 +127,7 @@ pub enum Command {
     /// The safety stress suite: random layouts and specs, both engines and
     /// clocks, both solvers, injected faults; every run checked densely
     /// (docs/safety.md).
-    Stress {
-        /// Number of cases.
-        #[arg(long, default_value_t = 50)]
-        runs: u64,
-        /// Master seed: case i depends on (seed, i) only.
-        #[arg(long, default_value_t = 1)]
-        seed: u64,
-        /// First case index (with --runs 1, replays one case).
-        #[arg(long, default_value_t = 0)]
-        first: u64,
-        /// Layout kinds, comma separated.
-        #[arg(
-            long,
-            value_enum,
-            value_delimiter = ',',
-            default_value = "rows,cells,pillars,circle,corridor"
-        )]
-        kinds: Vec<crate::stress::Kind>,
-        /// Fleet sizes drawn from (uniformly, repeats weigh), comma separated.
-        #[arg(
-            long,
-            value_delimiter = ',',
-            default_value = "5,6,8,10,10,12,12,16,16,20,25,25,32,40,50,64,80,128"
-        )]
-        sizes: Vec<usize>,
-        /// Share of cases on the process engine (the others in-process).
-        #[arg(long, default_value_t = 0.25)]
-        processes_share: f64,
-        /// Share of process cases on the realtime clock.
-        #[arg(long, default_value_t = 0.25)]
-        realtime_share: f64,
-        /// Share of process cases with an injected kill or stall.
-        #[arg(long, default_value_t = 0.6)]
-        fault_share: f64,
-        /// Largest fleet of a realtime case (its wall time is its simulated time).
-        #[arg(long, default_value_t = 25)]
-        realtime_max_agents: usize,
-        /// Output directory; default results/stress-s<seed>.
-        #[arg(long)]
-        out: Option<PathBuf>,
-    },
+    Stress(crate::stress::Plan),
     /// Validate a scenario file and print what it describes.
     Check { config: PathBuf },
     /// Internal: an agent process, when the `agent` binary is not built.
@@ -310,53 +270,12 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
                 ExitCode::FAILURE
             }
         }),
-        Command::Stress {
-            runs,
-            seed,
-            first,
-            kinds,
-            sizes,
-            processes_share,
-            realtime_share,
-            fault_share,
-            realtime_max_agents,
-            out,
-        } => {
-            if runs == 0 || kinds.is_empty() || sizes.is_empty() {
-                return bad_input("--runs, --kinds and --sizes must not be empty\n");
+        Command::Stress(plan) => {
+            if let Err(e) = plan.validate() {
+                return bad_input(format!("{e}\n"));
             }
-            if let Some(&n) = sizes
-                .iter()
-                .find(|&&n| n == 0 || n > shared_types::MAX_AGENTS)
-            {
-                return bad_input(format!(
-                    "--sizes: {n} is out of range 1..={}\n",
-                    shared_types::MAX_AGENTS
-                ));
-            }
-            for (name, v) in [
-                ("--processes-share", processes_share),
-                ("--realtime-share", realtime_share),
-                ("--fault-share", fault_share),
-            ] {
-                if !(0.0..=1.0).contains(&v) {
-                    return bad_input(format!("{name}: {v} is not in [0, 1]\n"));
-                }
-            }
-            let out =
-                out.unwrap_or_else(|| PathBuf::from("results").join(format!("stress-s{seed}")));
-            let plan = crate::stress::Plan {
-                seed,
-                first,
-                runs,
-                kinds,
-                sizes,
-                processes_share,
-                realtime_share,
-                fault_share,
-                realtime_max_agents,
-                out: out.clone(),
-            };
+            let out = plan.out_dir();
+            let runs = plan.runs;
             let stop = stop_flag()?;
             let bar = progress_bar(
                 runs,

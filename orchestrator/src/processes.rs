@@ -980,7 +980,6 @@ impl Engine for ProcessEngine {
                     // Realtime, silent for the whole period: an agent without a
                     // plan for the period stops where it is (docs/safety.md).
                     let tr = Trajectory::hold(k.state.position, input.tau_s);
-                    let arrival = None;
                     let mut after = k.state;
                     after.cycle = cycle + 1;
                     after.velocity = Vec2::ZERO;
@@ -999,7 +998,7 @@ impl Engine for ProcessEngine {
                         stopped: true,
                         missed_step1: false,
                         missed_step2: true,
-                        arrival_s: arrival,
+                        arrival_s: None,
                         state_after: after,
                     });
                 }

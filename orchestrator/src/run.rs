@@ -17,11 +17,26 @@ use crate::engine::{AgentReport, CycleInput, Engine};
 use crate::metrics::{
     closest_approaches, floor_margin, obstacle_margins, Digest, Encounter, Margin, Segment,
 };
+use crate::morm::Morm;
+use crate::specs::Fleet;
 
 /// Pairs that come within `d_safe` plus this are near misses, m.
 pub const NEAR_MISS_M: f64 = 0.1;
-use crate::morm::Morm;
-use crate::specs::Fleet;
+
+/// Keeps, per key, the item of least value: replaces a same-keyed one only when
+/// lower, adds it otherwise.
+fn keep_least<T: Copy>(
+    list: &mut Vec<T>,
+    x: T,
+    same: impl Fn(&T, &T) -> bool,
+    value: impl Fn(&T) -> f64,
+) {
+    match list.iter_mut().find(|y| same(y, &x)) {
+        Some(y) if value(y) <= value(&x) => {}
+        Some(y) => *y = x,
+        None => list.push(x),
+    }
+}
 
 /// One update as recorded.
 #[derive(Debug, Clone)]
@@ -263,20 +278,10 @@ pub fn play(
                 following[i] = Some(r.trajectory);
             }
         }
+        let same_place = |a: &Margin, b: &Margin| a.agent == b.agent && a.obstacle == b.obstacle;
+        let margin = |m: &Margin| m.margin_m;
+        let promised = p.d_safe_m / 2.0;
         for seg in &segments {
-            let keep = |m: Margin, bad: bool, list: &mut Vec<Margin>| {
-                if bad {
-                    match list
-                        .iter_mut()
-                        .find(|x| x.agent == m.agent && x.obstacle == m.obstacle)
-                    {
-                        Some(x) if x.margin_m <= m.margin_m => {}
-                        Some(x) => *x = m,
-                        None => list.push(m),
-                    }
-                }
-            };
-            let promised = p.d_safe_m / 2.0;
             obstacle_margins(seg, &sc.obstacles, p.d_safe_m, |m| {
                 if rec
                     .min_obstacle_margin
@@ -284,13 +289,17 @@ pub fn play(
                 {
                     rec.min_obstacle_margin = Some(m);
                 }
-                keep(m, m.margin_m < promised, &mut rec.obstacle_violations);
+                if m.margin_m < promised {
+                    keep_least(&mut rec.obstacle_violations, m, same_place, margin);
+                }
             });
             let m = floor_margin(seg, p.floor_min, p.floor_max);
             if rec.min_floor_margin.is_none_or(|x| m.margin_m < x.margin_m) {
                 rec.min_floor_margin = Some(m);
             }
-            keep(m, m.margin_m < 0.0, &mut rec.floor_violations);
+            if m.margin_m < 0.0 {
+                keep_least(&mut rec.floor_violations, m, same_place, margin);
+            }
         }
         for (i, q) in dead_at.iter().enumerate() {
             if let Some(q) = *q {
@@ -318,11 +327,7 @@ pub fn play(
                     (p.d_safe_m + NEAR_MISS_M, &mut rec.near_misses),
                 ] {
                     if e.distance_m < limit {
-                        match list.iter_mut().find(|c| c.a == e.a && c.b == e.b) {
-                            Some(c) if c.distance_m <= e.distance_m => {}
-                            Some(c) => *c = e,
-                            None => list.push(e),
-                        }
+                        keep_least(list, e, |x, y| x.a == y.a && x.b == y.b, |x| x.distance_m);
                     }
                 }
             },

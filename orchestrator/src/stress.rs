@@ -125,23 +125,84 @@ impl Outcome {
     }
 }
 
-/// What to sweep.
-#[derive(Debug, Clone)]
+/// What to sweep (the `stress` command line).
+#[derive(Debug, Clone, clap::Args)]
 pub struct Plan {
-    pub seed: u64,
-    pub first: u64,
+    /// Number of cases.
+    #[arg(long, default_value_t = 50)]
     pub runs: u64,
+    /// Master seed: case i depends on (seed, i) only.
+    #[arg(long, default_value_t = 1)]
+    pub seed: u64,
+    /// First case index (with --runs 1, replays one case).
+    #[arg(long, default_value_t = 0)]
+    pub first: u64,
+    /// Layout kinds, comma separated.
+    #[arg(
+        long,
+        value_enum,
+        value_delimiter = ',',
+        default_value = "rows,cells,pillars,circle,corridor"
+    )]
     pub kinds: Vec<Kind>,
+    /// Fleet sizes drawn from (uniformly, repeats weigh), comma separated.
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "5,6,8,10,10,12,12,16,16,20,25,25,32,40,50,64,80,128"
+    )]
     pub sizes: Vec<usize>,
-    /// Share of cases on the process engine (the rest in-process).
+    /// Share of cases on the process engine (the others in-process).
+    #[arg(long, default_value_t = 0.25)]
     pub processes_share: f64,
     /// Share of process cases on the realtime clock.
+    #[arg(long, default_value_t = 0.25)]
     pub realtime_share: f64,
-    /// Share of process cases with an injected fault.
+    /// Share of process cases with an injected kill or stall.
+    #[arg(long, default_value_t = 0.6)]
     pub fault_share: f64,
-    /// Largest fleet of a realtime case (wall time is simulated time).
+    /// Largest fleet of a realtime case (its wall time is its simulated time).
+    #[arg(long, default_value_t = 25)]
     pub realtime_max_agents: usize,
-    pub out: PathBuf,
+    /// Output directory; default results/stress-s<seed>.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+impl Plan {
+    /// The command line's values in range, or what is not.
+    pub fn validate(&self) -> Result<(), String> {
+        if self.runs == 0 || self.kinds.is_empty() || self.sizes.is_empty() {
+            return Err("--runs, --kinds and --sizes must not be empty".into());
+        }
+        if let Some(n) = self
+            .sizes
+            .iter()
+            .find(|&&n| n == 0 || n > shared_types::MAX_AGENTS)
+        {
+            return Err(format!(
+                "--sizes: {n} is out of range 1..={}",
+                shared_types::MAX_AGENTS
+            ));
+        }
+        for (name, v) in [
+            ("--processes-share", self.processes_share),
+            ("--realtime-share", self.realtime_share),
+            ("--fault-share", self.fault_share),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return Err(format!("{name}: {v} is not in [0, 1]"));
+            }
+        }
+        Ok(())
+    }
+
+    /// Where the sweep writes.
+    pub fn out_dir(&self) -> PathBuf {
+        self.out
+            .clone()
+            .unwrap_or_else(|| PathBuf::from("results").join(format!("stress-s{}", self.seed)))
+    }
 }
 
 fn pick<T: Copy>(rng: &mut ChaCha8Rng, v: &[T]) -> T {
@@ -387,7 +448,7 @@ pub fn case(plan: &Plan, index: u64) -> anyhow::Result<(Case, Scenario)> {
             rng.random_range(300..2000u64)
         )],
     };
-    let dir = plan.out.join("cases");
+    let dir = plan.out_dir().join("cases");
     std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
     let path = dir.join(format!("{index:04}-{}-n{agents}.toml", kind.name()));
     std::fs::write(&path, &text).with_context(|| format!("writing {}", path.display()))?;
@@ -515,7 +576,7 @@ pub fn run(
         .partition(|(c, _)| c.engine == "processes");
     // Every outcome is appended as it comes, so an interrupted sweep keeps
     // what it had.
-    let lines = plan.out.join("stress.jsonl");
+    let lines = plan.out_dir().join("stress.jsonl");
     let log = std::sync::Mutex::new(
         std::fs::File::create(&lines).with_context(|| format!("creating {}", lines.display()))?,
     );

@@ -30,10 +30,6 @@ impl<T: Copy + Default, const N: usize> FixedVec<T, N> {
         Self::default()
     }
 
-    pub fn capacity(&self) -> usize {
-        N
-    }
-
     /// Appends `item`; returns `false` (and drops it) when full.
     pub fn push(&mut self, item: T) -> bool {
         let n = self.len as usize;

@@ -12,8 +12,8 @@ pub mod priority;
 
 use shared_types::distance::{close_intervals, Interval};
 use shared_types::{
-    AgentId, AgentState, Conflict, Directive, FixedVec, HpEntry, JobSpec, PlanningParams,
-    ResourceId, ResourceSite, StraightLine, Vec2,
+    AgentId, AgentState, Conflict, Directive, HpEntry, JobSpec, PlanningParams, ResourceId,
+    ResourceSite, StraightLine, Vec2, MAX_BODIES, MAX_NEIGHBOURS,
 };
 
 use priority::{are_neighbours, individual_performance, input_of, priority_order_locked};
@@ -149,12 +149,12 @@ impl Supervisor {
                 }
             }
             let d = &mut out[i];
-            if near.len() > d.hp.capacity() {
+            if near.len() > MAX_NEIGHBOURS {
                 near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-                d.hp_dropped = (near.len() - d.hp.capacity()) as u16;
-                d.hp_dropped_nearest_m = near[d.hp.capacity()].0;
-                stats.neighbours_dropped += near.len() - d.hp.capacity();
-                near.truncate(d.hp.capacity());
+                d.hp_dropped = (near.len() - MAX_NEIGHBOURS) as u16;
+                d.hp_dropped_nearest_m = near[MAX_NEIGHBOURS].0;
+                stats.neighbours_dropped += near.len() - MAX_NEIGHBOURS;
+                near.truncate(MAX_NEIGHBOURS);
                 near.sort_by_key(|&(_, j)| rank[j]);
             }
             d.active = 1;
@@ -186,14 +186,14 @@ impl Supervisor {
                     .then(a.1.x.total_cmp(&b.1.x))
                     .then(a.1.y.total_cmp(&b.1.y))
             });
-            let cap = d.bodies.capacity();
-            if bodies.len() > cap {
-                d.bodies_dropped = (bodies.len() - cap) as u16;
-                d.bodies_dropped_nearest_m = bodies[cap].0;
-                stats.bodies_dropped += bodies.len() - cap;
+            if bodies.len() > MAX_BODIES {
+                d.bodies_dropped = (bodies.len() - MAX_BODIES) as u16;
+                d.bodies_dropped_nearest_m = bodies[MAX_BODIES].0;
+                stats.bodies_dropped += bodies.len() - MAX_BODIES;
             }
-            let kept: Vec<Vec2> = bodies.iter().take(cap).map(|b| b.1).collect();
-            d.bodies = FixedVec::from_slice_truncated(&kept).0;
+            for &(_, q) in bodies.iter().take(MAX_BODIES) {
+                d.bodies.push(q);
+            }
         }
 
         // Scheduling conflicts: longest waiting first, then by priority; a
