@@ -9,7 +9,6 @@
 //! resource), so a seed fixes the result whatever the thread or process layout.
 
 pub mod budget;
-pub mod node;
 pub mod panoc;
 pub mod problem;
 pub mod pso;

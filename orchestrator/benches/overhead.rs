@@ -29,9 +29,10 @@ use orchestrator::inprocess::InProcess;
 use orchestrator::processes::{Clock, ProcessEngine};
 use orchestrator::run::{self, Silent};
 use orchestrator::specs;
-use shared_types::ipc::{self, wake, Access, Endpoint};
-use shared_types::msg::{monotonic_ns, AgentMsg, AgentMsgKind, CommandKind, FleetCommand};
 use shared_types::AgentId;
+use wire::ipc::{self, wake, Access, Endpoint};
+use wire::monotonic_ns;
+use wire::msg::{AgentMsg, AgentMsgKind, CommandKind, FleetCommand};
 
 #[derive(Debug, Parser)]
 #[command(name = "overhead")]
@@ -296,7 +297,7 @@ fn echo(
     n: usize,
     parent: u32,
 ) -> anyhow::Result<()> {
-    shared_types::process::follow_parent(parent)?;
+    wire::process::follow_parent(parent)?;
     let cfg = ipc::config(prefix, root)?;
     let node = ipc::node(&cfg, &format!("echo-{}", me.0))?;
     let o = Access::Open;
@@ -317,7 +318,7 @@ fn echo(
             Duration::from_millis(100),
         );
         ipc::drain(&wake_l);
-        if !shared_types::process::parent_alive(parent) {
+        if !wire::process::parent_alive(parent) {
             return Ok(());
         }
         while let Ok(Some(s)) = cmd.receive() {

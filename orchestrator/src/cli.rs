@@ -132,10 +132,10 @@ pub enum Command {
     Check { config: PathBuf },
     /// Internal: an agent process, when the `agent` binary is not built.
     #[command(hide = true)]
-    Agent(agent::node::Args),
+    Agent(nodes::agent::Args),
     /// Internal: the supervisor process, when the `supervisor` binary is not built.
     #[command(hide = true)]
-    Supervisor(supervisor::node::Args),
+    Supervisor(nodes::supervisor::Args),
 }
 
 /// `--solver`.
@@ -256,14 +256,14 @@ impl Drop for Bar {
 
 pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::Agent(args) => Ok(match agent::node::run(&args) {
+        Command::Agent(args) => Ok(match nodes::agent::run(&args) {
             Ok(_) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("agent {}: error: {e:#}", args.agent);
                 ExitCode::FAILURE
             }
         }),
-        Command::Supervisor(args) => Ok(match supervisor::node::run(&args) {
+        Command::Supervisor(args) => Ok(match nodes::supervisor::run(&args) {
             Ok(_) => ExitCode::SUCCESS,
             Err(e) => {
                 eprintln!("supervisor: error: {e:#}");

@@ -16,10 +16,8 @@
 
 use std::fmt;
 
-use shared_types::msg::{
-    AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand,
-};
 use shared_types::{AgentId, Directive, FixedVec, Trajectory, Vec2, MAX_AGENTS};
+use wire::msg::{AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand};
 
 /// Updates over which `garbage` spreads its bad messages (one per service and
 /// update, so no queue overflows and every one is seen).

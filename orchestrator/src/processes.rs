@@ -2,7 +2,7 @@
 //! processes exchanging fixed-layout messages over iceoryx2 shared memory. The
 //! only module of the orchestrator that touches iceoryx2 or spawns processes.
 //!
-//! Life of a run: create every service of the run (`shared_types::ipc`, per-run
+//! Life of a run: create every service of the run (`wire::ipc`, per-run
 //! prefix and root) -> spawn `supervisor` and N `agent` processes -> wait until each
 //! reports ready, against `runtime.startup_timeout_s`, polling `try_wait()` -> inject
 //! the setup (world, parameters, job specs) and wait until each is configured ->
@@ -35,18 +35,18 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use iceoryx2::prelude::{ipc::Service as Ipc, Node};
 
-use shared_types::ipc::{self, wake, Access, Endpoint, Listener, Notifier, Publisher, Subscriber};
-use shared_types::msg::{
-    monotonic_ns, AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand,
-    Setup,
-};
 use shared_types::{AgentId, AgentState, FixedVec, Trajectory, Vec2, MAX_AGENTS, MAX_RESOURCES};
+use wire::ipc::{self, wake, Access, Endpoint, Listener, Notifier, Publisher, Subscriber};
+use wire::monotonic_ns;
+use wire::msg::{
+    AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand, Setup,
+};
 
 use crate::config::Scenario;
 use crate::engine::{AgentReport, CycleInput, CycleOutput, Engine};
 use crate::inject::{self, Fault, Target};
 use crate::specs::Fleet;
-use shared_types::msg::CycleGate;
+use wire::msg::CycleGate;
 
 /// How the updates are paced.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -436,7 +436,7 @@ impl ProcessEngine {
             n_agents: n as u32,
             realtime: (self.clock == Clock::Realtime) as u32,
             params: sc.params,
-            solver: agent::node::solver_settings(&sc.solver),
+            solver: nodes::agent::solver_settings(&sc.solver),
             ..Default::default()
         };
         let (r, dropped) = FixedVec::from_slice_truncated(&sc.resources);

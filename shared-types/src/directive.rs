@@ -1,6 +1,7 @@
 //! What the supervisor tells one agent at an update: scheduling permission,
 //! priority, higher-priority neighbours and collision conflicts.
 
+#[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::fixed::FixedVec;
@@ -13,7 +14,8 @@ use crate::{MAX_BODIES, MAX_CANDIDATES, MAX_CONFLICTS, MAX_NEIGHBOURS};
 /// agent's initial guess comes within `d_safe` of `other`'s guess during
 /// `[from_s, to_s]`; `guess` is `other`'s guess (to its presumed resource), whose
 /// part over the interval is what constraint (20) keeps clear of.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct Conflict {
     pub other: AgentId,
@@ -27,7 +29,8 @@ pub struct Conflict {
 
 /// A higher-priority neighbour `j in HP_i`, with the resource it currently heads to
 /// (`cr_jk`) and its processing time there, for the fictive wait (12).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct HpEntry {
     pub agent: AgentId,
@@ -35,7 +38,8 @@ pub struct HpEntry {
     pub opt_s: f64,
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct Directive {
     pub agent: AgentId,

@@ -1,6 +1,7 @@
 //! A vector with a fixed capacity and a count: the only collection allowed in a
 //! message. Pushing past capacity is refused and reported, never a panic.
 
+#[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
 
 #[derive(Debug, Clone, Copy)]
@@ -12,6 +13,7 @@ pub struct FixedVec<T: Copy + Default, const N: usize> {
 
 // SAFETY: a `FixedVec` is `#[repr(C)]`, holds no pointers and consists only of a
 // `u32` and an array of `T`, which is itself `ZeroCopySend`.
+#[cfg(feature = "zero-copy")]
 unsafe impl<T: Copy + Default + ZeroCopySend, const N: usize> ZeroCopySend for FixedVec<T, N> {}
 
 impl<T: Copy + Default, const N: usize> Default for FixedVec<T, N> {

@@ -3,15 +3,18 @@
 
 use std::fmt;
 
+#[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
 
 /// An AGV, 0-based.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct AgentId(pub u16);
 
 /// A resource (machine), 0-based.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct ResourceId(pub u8);
 

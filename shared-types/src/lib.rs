@@ -4,17 +4,17 @@
 //!
 //! Everything here is plain data with a fixed layout (`#[repr(C)]`, fixed arrays plus
 //! a count, no heap), so the very values the planning core computes can travel as
-//! zero-copy messages between processes unchanged.
+//! zero-copy messages between processes unchanged. This crate is the model only:
+//! it does no I/O and, without its `zero-copy` feature (which only the `wire`
+//! crate turns on, to derive iceoryx2's `ZeroCopySend`), depends on no
+//! inter-process library.
 
 pub mod directive;
 pub mod distance;
 pub mod fixed;
 pub mod geometry;
 pub mod ids;
-pub mod ipc;
 pub mod line;
-pub mod msg;
-pub mod process;
 pub mod spline;
 pub mod state;
 pub mod world;

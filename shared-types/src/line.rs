@@ -5,11 +5,13 @@
 //! rule (10) may stretch it (same segment, driven more slowly). The velocity jumps at
 //! both ends, which single-integrator dynamics without an acceleration bound allow.
 
+#[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::geometry::Vec2;
 
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct StraightLine {
     pub from: Vec2,

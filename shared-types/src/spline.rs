@@ -16,6 +16,7 @@
 //! Before `t0` the position is `P_0`, after the end it stays at `P_{n-1}`
 //! (algorithm.md §4: "beyond a trajectory's own end its position stays at the end").
 
+#[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::geometry::Vec2;
@@ -25,7 +26,8 @@ use crate::MAX_CONTROL_POINTS;
 pub const DEGREE: usize = 3;
 
 /// A timed clamped cubic B-spline with at most `MAX_CONTROL_POINTS` control points.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct Trajectory {
     /// Start time, s (the update time `tau_k` it was planned at).

@@ -1,11 +1,13 @@
 //! An agent's state at an update time, as the supervisor sees it.
 
+#[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::geometry::Vec2;
 use crate::ids::{AgentId, ResourceId};
 
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct AgentState {
     pub agent: AgentId,

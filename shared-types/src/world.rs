@@ -1,6 +1,7 @@
 //! The floor, the job specs M.O.R.M. hands out, and the planning parameters every
 //! agent and the supervisor share.
 
+#[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
 
 use crate::fixed::FixedVec;
@@ -10,7 +11,8 @@ use crate::MAX_CANDIDATES;
 
 /// A resource (machine): arriving agents end at its input (queue), leaving agents
 /// start at its output.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct ResourceSite {
     pub id: ResourceId,
@@ -19,7 +21,8 @@ pub struct ResourceSite {
 }
 
 /// A disc obstacle; `radius_m` already includes the robot's size.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct Obstacle {
     pub center: Vec2,
@@ -27,7 +30,8 @@ pub struct Obstacle {
 }
 
 /// One agent's production spec for its single operation (given by M.O.R.M.).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct JobSpec {
     pub agent: AgentId,
@@ -54,7 +58,8 @@ impl JobSpec {
 }
 
 /// Parameters of the method shared by supervisor and agents.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
 #[repr(C)]
 pub struct PlanningParams {
     /// Update period `T_c`, s.

@@ -7,7 +7,6 @@
 //! Pure: no I/O, no clock, no iceoryx2. Time is an argument; the only state kept
 //! between updates is how many updates each agent has waited to schedule.
 
-pub mod node;
 pub mod priority;
 
 use shared_types::distance::{close_intervals, Interval};

@@ -19,9 +19,9 @@
 
 use iceoryx2::prelude::ZeroCopySend;
 
-use crate::fixed::FixedVec;
-use crate::ids::{AgentId, ResourceId};
-use crate::{
+use shared_types::FixedVec;
+use shared_types::{AgentId, ResourceId};
+use shared_types::{
     AgentState, Directive, JobSpec, Obstacle, PlanningParams, ResourceSite, Trajectory, Vec2,
     MAX_AGENTS, MAX_CANDIDATES, MAX_OBSTACLES, MAX_RESOURCES,
 };
@@ -516,9 +516,13 @@ pub fn validate_directive(d: &Directive, n: usize, n_resources: usize) -> Result
     for &g in &d.guess_duration_s {
         finite(g, "directive.guess_duration_s")?;
     }
-    count_ok(&d.hp, "directive.hp", crate::MAX_NEIGHBOURS)?;
-    count_ok(&d.conflicts, "directive.conflicts", crate::MAX_CONFLICTS)?;
-    count_ok(&d.bodies, "directive.bodies", crate::MAX_BODIES)?;
+    count_ok(&d.hp, "directive.hp", shared_types::MAX_NEIGHBOURS)?;
+    count_ok(
+        &d.conflicts,
+        "directive.conflicts",
+        shared_types::MAX_CONFLICTS,
+    )?;
+    count_ok(&d.bodies, "directive.bodies", shared_types::MAX_BODIES)?;
     for b in &d.bodies {
         if !b.is_finite() {
             return Err(MsgError::NotFinite("directive.bodies"));
@@ -720,22 +724,6 @@ impl AgentMsg {
     }
 }
 
-/// `CLOCK_MONOTONIC`, ns: the one clock every process of a machine shares, for
-/// publish-to-receive latencies and realtime deadlines (`std::time::Instant` is
-/// not comparable across processes).
-pub fn monotonic_ns() -> u64 {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec; CLOCK_MONOTONIC always exists on
-    // Linux, so the call cannot fail.
-    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
-    (ts.tv_sec as u64)
-        .saturating_mul(1_000_000_000)
-        .saturating_add(ts.tv_nsec as u64)
-}
-
 /// Types whose all-zero bit pattern is a valid value (integers, floats, arrays and
 /// `FixedVec`s of them: no references, no enums, no `bool`), so a large payload can
 /// be initialized in shared memory without a stack copy.
@@ -807,7 +795,7 @@ mod tests {
             "a report needs a trajectory"
         );
         f.has_trajectory = 1;
-        f.trajectory = Trajectory::hold(crate::Vec2::new(1.0, 2.0), 0.0);
+        f.trajectory = Trajectory::hold(shared_types::Vec2::new(1.0, 2.0), 0.0);
         f.state.agent = AgentId(2);
         assert!(f.validate(AgentId(2), 4, 1).is_ok());
         f.trajectory.duration_s = f64::INFINITY;

@@ -1,13 +1,13 @@
 //! `agent`: one AGV planner process of a fleet run, started by the orchestrator
-//! (see `agent::node`).
+//! (see `nodes::agent`).
 
 use std::process::ExitCode;
 
 use clap::Parser;
 
 fn main() -> ExitCode {
-    let args = agent::node::Args::parse();
-    match agent::node::run(&args) {
+    let args = nodes::agent::Args::parse();
+    match nodes::agent::run(&args) {
         Ok(_) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("agent {}: error: {e:#}", args.agent);

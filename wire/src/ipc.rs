@@ -30,9 +30,9 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
-use crate::ids::AgentId;
 use crate::msg::{AgentMsg, DirectiveBatch, FleetCommand, Setup, ZeroValid};
-use crate::MAX_AGENTS;
+use shared_types::AgentId;
+use shared_types::MAX_AGENTS;
 
 /// The socket of an event listener is `<root>/<prefix><id>.event` and must fit in
 /// `sun_path` (108 bytes with its terminating nul, an id of up to 39 digits): root
@@ -163,7 +163,7 @@ pub mod wake {
     /// A process sending on behalf of agent `i` uses `AGENT + i`, so the woken
     /// process drains only that agent's plan service.
     pub const AGENT: usize = 16;
-    pub const MAX: usize = AGENT + crate::MAX_AGENTS;
+    pub const MAX: usize = AGENT + shared_types::MAX_AGENTS;
 }
 
 /// THE service table: the name and limits of every service of a run of `n_agents`.

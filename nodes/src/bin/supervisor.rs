@@ -1,13 +1,13 @@
 //! `supervisor`: the supervisor process of a fleet run, started by the
-//! orchestrator (see `supervisor::node`).
+//! orchestrator (see `nodes::supervisor`).
 
 use std::process::ExitCode;
 
 use clap::Parser;
 
 fn main() -> ExitCode {
-    let args = supervisor::node::Args::parse();
-    match supervisor::node::run(&args) {
+    let args = nodes::supervisor::Args::parse();
+    match nodes::supervisor::run(&args) {
         Ok(_) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("supervisor: error: {e:#}");

@@ -25,15 +25,16 @@ use anyhow::{bail, Context};
 use clap::Parser;
 use iceoryx2::prelude::{ipc::Service as Ipc, CallbackProgression, Node, WaitSet};
 
-use shared_types::ipc::{self, wake, Access, Endpoint, Listener, Notifier, Publisher, Subscriber};
-use shared_types::msg::{
-    monotonic_ns, AgentMsg, AgentMsgKind, BatchKind, CommandKind, CycleGate, DirectiveBatch,
-    FleetCommand, LostAgent, Setup,
-};
-use shared_types::process::{follow_parent, parent_alive, Leave};
 use shared_types::{AgentId, AgentState, Directive, JobSpec, MAX_AGENTS};
+use wire::ipc::{self, wake, Access, Endpoint, Listener, Notifier, Publisher, Subscriber};
+use wire::monotonic_ns;
+use wire::msg::{
+    AgentMsg, AgentMsgKind, BatchKind, CommandKind, CycleGate, DirectiveBatch, FleetCommand,
+    LostAgent, Setup,
+};
+use wire::process::{follow_parent, parent_alive, Leave};
 
-use crate::Supervisor;
+use supervisor::Supervisor;
 
 /// How long a wait lasts at most before the process checks its parent, signals
 /// and every subscriber again.

@@ -31,22 +31,23 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use clap::Parser;
 
-use shared_types::ipc::{self, Access, Endpoint, Listener, Notifier, Publisher, Subscriber};
-use shared_types::msg::{
-    monotonic_ns, AgentMsg, AgentMsgKind, BatchKind, CommandKind, CycleGate, DirectiveBatch,
-    FinalReport, FleetCommand, LostAgent, Setup, SolverSettings,
-};
-use shared_types::process::{follow_parent, parent_alive, Leave};
 use shared_types::{AgentId, Directive, Obstacle, Trajectory, MAX_AGENTS};
+use wire::ipc::{self, Access, Endpoint, Listener, Notifier, Publisher, Subscriber};
+use wire::monotonic_ns;
+use wire::msg::{
+    AgentMsg, AgentMsgKind, BatchKind, CommandKind, CycleGate, DirectiveBatch, FinalReport,
+    FleetCommand, LostAgent, Setup, SolverSettings,
+};
+use wire::process::{follow_parent, parent_alive, Leave};
 
-use crate::budget::{Budget, Unlimited};
-use crate::panoc::PanocConfig;
-use crate::problem::Sampling;
-use crate::pso::PsoConfig;
-use crate::solver::SolverKind;
-use crate::{AgentCore, SolverConfig};
+use agent::budget::{Budget, Unlimited};
+use agent::panoc::PanocConfig;
+use agent::problem::Sampling;
+use agent::pso::PsoConfig;
+use agent::solver::SolverKind;
+use agent::{AgentCore, SolverConfig};
 
-use shared_types::ipc::wake::AGENT as AGENT_EVENT_BASE;
+use wire::ipc::wake::AGENT as AGENT_EVENT_BASE;
 
 /// How long a wait lasts at most before the process checks its parent, signals
 /// and every subscriber again.
