@@ -94,6 +94,13 @@ pub fn mix_seed(parts: &[u64]) -> u64 {
     h
 }
 
+/// The part of an agent's state an update may change before it is void (a
+/// missed deadline): [`AgentCore::checkpoint`], [`AgentCore::stop`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Checkpoint {
+    resource: ResourceId,
+}
+
 /// One agent: its spec, its state, its last plans and reusable solver buffers.
 #[derive(Debug, Clone)]
 pub struct AgentCore {
@@ -134,12 +141,7 @@ impl AgentCore {
         solver: SolverConfig,
         run_seed: u64,
     ) -> Self {
-        let resource = spec
-            .candidates
-            .as_slice()
-            .first()
-            .copied()
-            .unwrap_or_default();
+        let initial = AgentState::initial(&spec);
         Self {
             id: spec.agent,
             spec,
@@ -148,9 +150,9 @@ impl AgentCore {
             obstacles: obstacles.to_vec(),
             solver,
             run_seed,
-            position: spec.start,
-            velocity: Vec2::ZERO,
-            resource,
+            position: initial.position,
+            velocity: initial.velocity,
+            resource: initial.resource,
             active: false,
             arrived: false,
             arrival_s: None,
@@ -520,12 +522,20 @@ impl AgentCore {
         tr
     }
 
+    /// What a missed step goes back to (taken at the start of the update).
+    pub fn checkpoint(&self) -> Checkpoint {
+        Checkpoint {
+            resource: self.resource,
+        }
+    }
+
     /// A missed step (realtime) or a silent update: the agent stops where it
-    /// is for this period and keeps heading to `resource`. Returns the stop.
-    pub fn stop(&mut self, tau_s: f64, resource: ResourceId) -> Trajectory {
+    /// is for this period, and the update's choice is void: it heads to the
+    /// resource of `back_to` again. Returns the stop.
+    pub fn stop(&mut self, tau_s: f64, back_to: Checkpoint) -> Trajectory {
         let tr = self.stop_trajectory(tau_s);
-        self.resource = resource;
-        self.last_final = Some((tr, resource));
+        self.resource = back_to.resource;
+        self.last_final = Some((tr, back_to.resource));
         tr
     }
 

@@ -178,7 +178,7 @@ fn barrier(n: usize, rounds: usize) -> anyhow::Result<Vec<u64>> {
             let f = ipc::plan(&node, a, n, c)?;
             subs.push(ipc::subscriber(&f)?);
             let e = ipc::event(&node, Endpoint::WakeAgent(a), n, c)?;
-            notifiers.push(ipc::notifier(&e, wake::COMMAND)?);
+            notifiers.push(ipc::notifier(&e, wake::ORCHESTRATOR)?);
             keep.push((f, e));
         }
         let mut children = Children(Vec::new());

@@ -15,9 +15,95 @@
 //! did not schedule.
 
 use std::fmt;
+use std::time::{Duration, Instant};
 
 use shared_types::{AgentId, Directive, FixedVec, Trajectory, Vec2, MAX_AGENTS};
 use wire::msg::{AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand};
+
+/// The fleet's processes, as the injector signals them.
+pub trait Processes {
+    /// Sends `sig` to the process of `target` if it still runs; its name.
+    fn signal(&mut self, target: Target, sig: libc::c_int) -> Option<String>;
+}
+
+/// The faults of a run, carried out at the start of their update.
+#[derive(Debug, Clone, Default)]
+pub struct Injector {
+    faults: Vec<Fault>,
+    /// Agents stopped by a `stall`, and when to continue them.
+    stalled: Vec<(AgentId, Instant)>,
+    /// When the last `kill` was carried out (to report the detection time).
+    killed_at: Option<Instant>,
+}
+
+impl Injector {
+    pub fn new(faults: &[Fault]) -> Self {
+        Self {
+            faults: faults.to_vec(),
+            ..Default::default()
+        }
+    }
+
+    /// Whether the orchestrator must hold spare publishers (`garbage`).
+    pub fn needs_spare_publishers(&self) -> bool {
+        self.faults
+            .iter()
+            .any(|f| matches!(f, Fault::Garbage { .. }))
+    }
+
+    /// Carries out the kills and stalls due at the start of update `cycle`;
+    /// returns the round of garbage to send now (`k` of `GARBAGE_UPDATES`),
+    /// which takes the run's ports.
+    pub fn at_update(&mut self, cycle: u64, p: &mut impl Processes) -> Option<u64> {
+        let mut garbage = None;
+        for f in self.faults.clone() {
+            match f {
+                Fault::Kill { target, cycle: c } if c == cycle => {
+                    if let Some(name) = p.signal(target, libc::SIGKILL) {
+                        eprintln!("inject: {f}: SIGKILL to {name}");
+                        self.killed_at = Some(Instant::now());
+                    }
+                }
+                Fault::Stall {
+                    agent,
+                    cycle: c,
+                    ms,
+                } if c == cycle => {
+                    if let Some(name) = p.signal(Target::Agent(agent), libc::SIGSTOP) {
+                        eprintln!("inject: {f}: SIGSTOP to {name} for {ms} ms");
+                        let until = Instant::now() + Duration::from_millis(ms);
+                        self.stalled.push((agent, until));
+                    }
+                }
+                Fault::Garbage { cycle: c } if (c..c + GARBAGE_UPDATES).contains(&cycle) => {
+                    garbage = Some(cycle - c);
+                }
+                _ => {}
+            }
+        }
+        garbage
+    }
+
+    /// Continues the stalled agents whose time is up (every one with `all`:
+    /// a stopped process would see neither the stop nor SIGTERM).
+    pub fn resume(&mut self, p: &mut impl Processes, all: bool) {
+        let now = Instant::now();
+        self.stalled.retain(|&(a, until)| {
+            if !all && now < until {
+                return true;
+            }
+            p.signal(Target::Agent(a), libc::SIGCONT);
+            false
+        });
+    }
+
+    /// `", 23ms after the injected kill"`, when a kill was injected.
+    pub fn since_kill(&self) -> String {
+        self.killed_at
+            .map(|t| format!(", {:?} after the injected kill", t.elapsed()))
+            .unwrap_or_default()
+    }
+}
 
 /// Updates over which `garbage` spreads its bad messages (one per service and
 /// update, so no queue overflows and every one is seen).

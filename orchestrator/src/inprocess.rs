@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use agent::budget::{Budget, Unlimited};
+use agent::budget::Budget;
 use agent::AgentCore;
 use shared_types::{Directive, Trajectory};
 use supervisor::Supervisor;
@@ -22,15 +22,6 @@ pub struct InProcess {
     directives: Vec<Directive>,
     wall_budget_ms: Option<f64>,
     t_c_s: f64,
-}
-
-/// A wall-clock deadline, for the anytime budget.
-pub struct Deadline(pub Instant);
-
-impl Budget for Deadline {
-    fn exhausted(&mut self) -> bool {
-        Instant::now() >= self.0
-    }
 }
 
 impl InProcess {
@@ -60,13 +51,9 @@ impl InProcess {
     }
 }
 
+/// The solver's wall budget of one step, as the agent process has it.
 fn budget(ms: Option<f64>) -> Box<dyn Budget> {
-    match ms {
-        Some(ms) => Box::new(Deadline(
-            Instant::now() + std::time::Duration::from_secs_f64(ms / 1000.0),
-        )),
-        None => Box::new(Unlimited),
-    }
+    nodes::budget::step_budget(ms, None, wire::monotonic_ns)
 }
 
 impl Engine for InProcess {

@@ -5,6 +5,7 @@ use iceoryx2::prelude::ZeroCopySend;
 
 use crate::geometry::Vec2;
 use crate::ids::{AgentId, ResourceId};
+use crate::world::JobSpec;
 
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
@@ -24,6 +25,24 @@ pub struct AgentState {
 }
 
 impl AgentState {
+    /// Before its first update: where its spec starts it, not navigating,
+    /// heading to its first candidate. The one initial state of every part of
+    /// the runtime (the agent core, the supervisor's and the orchestrator's
+    /// view of an agent not heard from yet).
+    pub fn initial(spec: &JobSpec) -> Self {
+        Self {
+            agent: spec.agent,
+            resource: spec
+                .candidates
+                .as_slice()
+                .first()
+                .copied()
+                .unwrap_or_default(),
+            position: spec.start,
+            ..Default::default()
+        }
+    }
+
     pub fn is_active(&self) -> bool {
         self.active != 0
     }

@@ -150,18 +150,13 @@ pub struct ServiceSpec {
     pub borrowed: usize,
 }
 
-/// Event ids carried by the wake-up events (informative: a woken process drains
-/// every subscriber it waits on anyway).
+/// Event ids of the wake-up events: who sent it (`node::WakeId` is the typed
+/// form). They select what the woken process drains: an id `AGENT + i` names
+/// agent `i`'s plan service; the others name no plan service.
 pub mod wake {
-    pub const COMMAND: usize = 1;
-    pub const SETUP: usize = 2;
-    pub const DIRECTIVES: usize = 3;
-    pub const PRESUMED: usize = 4;
-    pub const STATE: usize = 5;
-    pub const FINAL: usize = 6;
-    pub const READY: usize = 7;
-    /// A process sending on behalf of agent `i` uses `AGENT + i`, so the woken
-    /// process drains only that agent's plan service.
+    pub const ORCHESTRATOR: usize = 1;
+    pub const SUPERVISOR: usize = 3;
+    /// A process sending on behalf of agent `i` uses `AGENT + i`.
     pub const AGENT: usize = 16;
     pub const MAX: usize = AGENT + shared_types::MAX_AGENTS;
 }

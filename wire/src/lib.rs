@@ -13,6 +13,7 @@
 pub mod clock;
 pub mod ipc;
 pub mod msg;
+pub mod node;
 pub mod process;
 
 pub use clock::monotonic_ns;

@@ -724,6 +724,104 @@ impl AgentMsg {
     }
 }
 
+/// The sizes of a run a received message is checked against.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct RunSize {
+    pub agents: usize,
+    /// Resources on the floor (before the setup: `MAX_RESOURCES`, or 1 for a
+    /// process that must not accept any resource id it cannot know yet).
+    pub resources: usize,
+}
+
+/// How a message is ordered among those of its sender: what [`CycleGate`] does
+/// with it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Order {
+    /// Not ordered (the setup, a stop, an announcement of lost agents).
+    Any,
+    /// Of update `.0`: dropped when older than the newest admitted.
+    NotOlder(u64),
+    /// Of update `.0`, and sent once per update (a tick): dropped unless newer
+    /// than every one admitted.
+    Newer(u64),
+}
+
+/// What every message of the runtime tells its receiver before it is used: is
+/// it well formed for this run ([`Message::check`]), which update it belongs
+/// to ([`Message::order`]), and when it was published.
+pub trait Message {
+    /// Checks the message against the run's sizes; `sender` is the agent that
+    /// owns the service it came on, if any.
+    fn check(&self, size: RunSize, sender: Option<AgentId>) -> Result<(), MsgError>;
+    fn order(&self) -> Order;
+    /// `CLOCK_MONOTONIC` at publication, ns.
+    fn stamp_ns(&self) -> u64;
+}
+
+impl Message for FleetCommand {
+    fn check(&self, size: RunSize, _: Option<AgentId>) -> Result<(), MsgError> {
+        self.validate(size.agents)
+    }
+    fn order(&self) -> Order {
+        match self.command() {
+            Ok(CommandKind::Tick) => Order::Newer(self.cycle),
+            _ => Order::Any,
+        }
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.stamp_ns
+    }
+}
+
+impl Message for Setup {
+    fn check(&self, size: RunSize, _: Option<AgentId>) -> Result<(), MsgError> {
+        self.validate(size.agents)
+    }
+    fn order(&self) -> Order {
+        Order::Any
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.stamp_ns
+    }
+}
+
+impl Message for DirectiveBatch {
+    fn check(&self, size: RunSize, _: Option<AgentId>) -> Result<(), MsgError> {
+        self.validate(size.agents, size.resources)
+    }
+    fn order(&self) -> Order {
+        Order::NotOlder(self.cycle)
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.stamp_ns
+    }
+}
+
+impl Message for AgentMsg {
+    fn check(&self, size: RunSize, sender: Option<AgentId>) -> Result<(), MsgError> {
+        // A plan message is only ever read from its owner's service.
+        let sender = sender.unwrap_or(self.agent);
+        self.validate(sender, size.agents, size.resources)
+    }
+    fn order(&self) -> Order {
+        Order::NotOlder(self.cycle)
+    }
+    fn stamp_ns(&self) -> u64 {
+        self.stamp_ns
+    }
+}
+
+impl CycleGate {
+    /// Admits a message by its [`Order`].
+    pub fn admit_order(&mut self, order: Order) -> Result<(), MsgError> {
+        match order {
+            Order::Any => Ok(()),
+            Order::NotOlder(c) => self.admit(c),
+            Order::Newer(c) => self.admit_newer(c),
+        }
+    }
+}
+
 /// Types whose all-zero bit pattern is a valid value (integers, floats, arrays and
 /// `FixedVec`s of them: no references, no enums, no `bool`), so a large payload can
 /// be initialized in shared memory without a stack copy.
@@ -742,6 +840,27 @@ unsafe impl ZeroValid for Setup {}
 unsafe impl ZeroValid for DirectiveBatch {}
 // SAFETY: as above.
 unsafe impl ZeroValid for AgentMsg {}
+
+/// A zeroed `T` on the heap, without a stack copy (a `DirectiveBatch` is
+/// 440 KiB): for scripted links and tests that build messages outside shared
+/// memory.
+pub fn boxed_zeroed<T: ZeroValid>() -> Box<T> {
+    let layout = std::alloc::Layout::new::<T>();
+    if layout.size() == 0 {
+        // SAFETY: a zero-sized `T` whose zero pattern is valid needs no memory.
+        return unsafe { Box::from_raw(std::ptr::NonNull::<T>::dangling().as_ptr()) };
+    }
+    // SAFETY: the layout is `T`'s and non-zero; `alloc_zeroed` returns memory
+    // of that layout, all zeros, which `T: ZeroValid` says is a valid `T`; a
+    // null pointer (out of memory) goes to the allocation error handler.
+    unsafe {
+        let p = std::alloc::alloc_zeroed(layout) as *mut T;
+        if p.is_null() {
+            std::alloc::handle_alloc_error(layout);
+        }
+        Box::from_raw(p)
+    }
+}
 
 #[cfg(test)]
 mod tests {

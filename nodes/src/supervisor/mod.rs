@@ -1,0 +1,37 @@
+//! The supervisor process: `supervisor::Supervisor` driven by the supervisor
+//! protocol ([`protocol`]) over iceoryx2 ([`link`]).
+//!
+//! Per update: tick -> the state of every agent at this update (navigating or not,
+//! exactly the `AgentCore::state` the in-process engine passes) -> `update` -> one
+//! directive batch for everybody (a single zero-copy sample) -> wake every agent
+//! and the orchestrator. It sleeps on its wake-up event between messages.
+
+pub mod link;
+pub mod protocol;
+
+use anyhow::Context;
+use clap::Parser;
+
+use wire::node::{Node, Role};
+use wire::process::Leave;
+
+use crate::RunArgs;
+
+#[derive(Debug, Parser)]
+#[command(
+    name = "supervisor",
+    about = "The supervisor of a fleet run (started by the orchestrator)"
+)]
+pub struct Args {
+    #[command(flatten)]
+    pub run: RunArgs,
+}
+
+/// The process's whole life: ports, ready, setup, updates until stop.
+pub fn run(args: &Args) -> anyhow::Result<Leave> {
+    let r = &args.run;
+    let node = Node::start(&r.prefix, &r.root, r.agents, Role::Supervisor, r.parent_pid)
+        .context("supervisor: starting")?;
+    let link = link::ShmLink::open(node).context("supervisor: opening ports")?;
+    protocol::run(link, r.agents)
+}

@@ -1,0 +1,127 @@
+//! Scripted messages for the protocol tests: a small world, its setup, ticks,
+//! batches, and a fake monotonic clock (per test thread).
+
+use std::cell::Cell;
+
+use shared_types::{
+    AgentId, Directive, FixedVec, JobSpec, PlanningParams, ResourceId, ResourceSite, Vec2,
+    MAX_CANDIDATES,
+};
+use wire::msg::{
+    boxed_zeroed, AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand,
+    Setup,
+};
+
+thread_local! {
+    static NOW: Cell<u64> = const { Cell::new(1_000_000_000) };
+}
+
+/// The fake monotonic clock of this test thread, ns.
+pub fn now() -> u64 {
+    NOW.with(|n| n.get())
+}
+
+/// Time passes on the fake clock.
+pub fn advance(ns: u64) {
+    NOW.with(|n| n.set(n.get() + ns));
+}
+
+/// `n` agents in a row at y = 10, two resources at the far side.
+pub fn setup(n: usize) -> Box<Setup> {
+    let mut s: Box<Setup> = boxed_zeroed();
+    s.run_seed = 7;
+    s.n_agents = n as u32;
+    s.params = PlanningParams::default();
+    s.solver = crate::settings::solver_settings(&agent::SolverConfig::default());
+    for (i, (x, y)) in [(20.0, 10.0), (10.0, 25.0)].into_iter().enumerate() {
+        s.resources.push(ResourceSite {
+            id: ResourceId(i as u8),
+            input: Vec2::new(x, y),
+            output: Vec2::new(x + 2.0, y),
+        });
+    }
+    for i in 0..n {
+        let mut spec = JobSpec {
+            agent: AgentId(i as u16),
+            start: Vec2::new(2.0 + 3.0 * i as f64, 10.0),
+            t_init_s: 0.0,
+            due_s: 60.0,
+            candidates: FixedVec::new(),
+            opt_s: [2.0; MAX_CANDIDATES],
+        };
+        spec.candidates.push(ResourceId(0));
+        spec.candidates.push(ResourceId(1));
+        s.specs.push(spec);
+    }
+    s.stamp_ns = now();
+    s
+}
+
+/// A tick of update `cycle` releasing `release`; with `deadlines_ns`, realtime
+/// (step-1 and step-2 deadlines that far from now).
+pub fn tick(cycle: u64, release: &[u16], deadlines_ns: Option<(u64, u64)>) -> FleetCommand {
+    let mut c = FleetCommand {
+        kind: CommandKind::Tick as u32,
+        cycle,
+        tau_s: cycle as f64 * 0.5,
+        n_resources: 2,
+        stamp_ns: now(),
+        ..Default::default()
+    };
+    for &a in release {
+        c.release.push(AgentId(a));
+    }
+    if let Some((d1, d2)) = deadlines_ns {
+        c.step1_deadline_ns = now() + d1;
+        c.step2_deadline_ns = now() + d2;
+    }
+    c
+}
+
+pub fn command(kind: CommandKind, lost: &[(u16, Vec2)]) -> FleetCommand {
+    let mut c = FleetCommand {
+        kind: kind as u32,
+        stamp_ns: now(),
+        ..Default::default()
+    };
+    for &(a, at) in lost {
+        c.lost.push(AgentId(a));
+        c.lost_at[a as usize] = at;
+    }
+    c
+}
+
+/// A directive batch of update `cycle`: every agent active, `hp[i]` the
+/// higher-priority neighbours of agent `i`.
+pub fn batch(cycle: u64, hp: &[&[u16]]) -> Box<DirectiveBatch> {
+    let mut b: Box<DirectiveBatch> = boxed_zeroed();
+    b.kind = BatchKind::Directives as u32;
+    b.n_agents = hp.len() as u32;
+    b.cycle = cycle;
+    b.stamp_ns = now();
+    for (i, list) in hp.iter().enumerate() {
+        let mut d = Directive {
+            agent: AgentId(i as u16),
+            cycle,
+            active: 1,
+            sch: 1,
+            tau_s: cycle as f64 * 0.5,
+            ..Default::default()
+        };
+        for &h in list.iter() {
+            d.hp.push(shared_types::HpEntry {
+                agent: AgentId(h),
+                ..Default::default()
+            });
+        }
+        b.directives.push(d);
+    }
+    b
+}
+
+/// A message of agent `a`.
+pub fn plan(kind: AgentMsgKind, a: u16, cycle: u64) -> AgentMsg {
+    let mut m = AgentMsg::new(kind, AgentId(a), cycle);
+    m.stamp_ns = now();
+    m
+}

@@ -1,0 +1,182 @@
+//! The fleet's processes: where the binaries are, spawning, exits, signals,
+//! and the end of a child's stderr for error messages.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+
+use anyhow::{bail, Context};
+
+use shared_types::AgentId;
+use wire::node::Role;
+
+use crate::inject::{self, Target};
+
+/// How to start a child: its program and the arguments before its own.
+#[derive(Debug, Clone)]
+pub struct Launcher {
+    pub agent: (PathBuf, Vec<String>),
+    pub supervisor: (PathBuf, Vec<String>),
+}
+
+/// Where the `supervisor` and `agent` binaries are: `$AGV_BIN_DIR`, else next to
+/// this executable, else one directory up (`target/release/deps/` for benches and
+/// tests). Without them (`cargo run -p orchestrator` builds only the
+/// orchestrator), the `orchestrator` binary itself plays both roles through its
+/// hidden `agent` and `supervisor` subcommands.
+pub fn launcher() -> anyhow::Result<Launcher> {
+    let exe = std::env::current_exe().context("locating this executable")?;
+    let found = |d: &Path| d.join("agent").is_file() && d.join("supervisor").is_file();
+    let mut dir = std::env::var_os("AGV_BIN_DIR").map(PathBuf::from);
+    if dir.is_none() {
+        let mut d = exe.parent().map(Path::to_path_buf);
+        while let Some(p) = d {
+            if found(&p) {
+                dir = Some(p);
+                break;
+            }
+            if p.ends_with("target") {
+                break;
+            }
+            d = p.parent().map(Path::to_path_buf);
+        }
+    }
+    if let Some(d) = dir {
+        return Ok(Launcher {
+            agent: (d.join("agent"), Vec::new()),
+            supervisor: (d.join("supervisor"), Vec::new()),
+        });
+    }
+    if exe.file_name().is_some_and(|n| n == "orchestrator") {
+        return Ok(Launcher {
+            agent: (exe.clone(), vec!["agent".into()]),
+            supervisor: (exe, vec!["supervisor".into()]),
+        });
+    }
+    bail!(
+        "the agent and supervisor binaries are not next to {}: build the workspace \
+         (cargo build --release --workspace) or set AGV_BIN_DIR",
+        exe.display()
+    )
+}
+
+/// One child process.
+pub struct Proc {
+    pub name: String,
+    child: Child,
+    log: PathBuf,
+    exited: Option<ExitStatus>,
+}
+
+impl Proc {
+    /// Spawns `program args.. --prefix P --root R --agents N --parent-pid PID
+    /// [extra..]` in its own process group (a Ctrl-C on the terminal reaches
+    /// only the orchestrator, which then stops the fleet in order), stderr to
+    /// `<run dir>/logs/<name>.log`.
+    pub fn spawn(
+        role: Role,
+        program: &(PathBuf, Vec<String>),
+        common: &[String],
+        run_dir: &Path,
+    ) -> anyhow::Result<Proc> {
+        use std::os::unix::process::CommandExt;
+        let name = role.node_name();
+        let log = run_dir.join("logs").join(format!("{name}.log"));
+        let err = File::create(&log).with_context(|| format!("creating {}", log.display()))?;
+        let mut c = Command::new(&program.0);
+        c.args(&program.1).args(common);
+        if let Role::Agent(a) = role {
+            c.arg("--agent").arg(a.0.to_string());
+        }
+        c.stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::from(err))
+            .process_group(0);
+        let child = c.spawn().with_context(|| format!("spawning {name}"))?;
+        Ok(Proc {
+            name,
+            child,
+            log,
+            exited: None,
+        })
+    }
+
+    /// The end of the child's stderr, for error messages.
+    pub fn stderr_tail(&self) -> String {
+        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let t = text.trim();
+        let start = t.len().saturating_sub(2000);
+        let start = (start..t.len())
+            .find(|&i| t.is_char_boundary(i))
+            .unwrap_or(0);
+        if t.is_empty() {
+            "(no stderr)".into()
+        } else {
+            t[start..].to_string()
+        }
+    }
+
+    /// The exit status once the child has exited (checked without blocking).
+    pub fn poll_exit(&mut self) -> Option<ExitStatus> {
+        if self.exited.is_none() {
+            if let Ok(Some(s)) = self.child.try_wait() {
+                self.exited = Some(s);
+            }
+        }
+        self.exited
+    }
+
+    /// `sig` to the child if it still runs.
+    pub fn signal(&mut self, sig: libc::c_int) -> bool {
+        if self.poll_exit().is_some() {
+            return false;
+        }
+        // SAFETY: kill(2) on the pid of our own unreaped child (it cannot have
+        // been recycled before we wait for it).
+        unsafe { libc::kill(self.child.id() as libc::pid_t, sig) };
+        true
+    }
+
+    /// SIGKILL and reap.
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// `"exit status: 1; stderr: ..."` of an exited child.
+    pub fn why(&self) -> String {
+        self.exited.map(|s| s.to_string()).unwrap_or_default()
+    }
+}
+
+/// The supervisor and the agents.
+#[derive(Default)]
+pub struct Children {
+    pub supervisor: Option<Proc>,
+    pub agents: Vec<Proc>,
+}
+
+impl Children {
+    pub fn all(&mut self) -> impl Iterator<Item = &mut Proc> {
+        self.supervisor.iter_mut().chain(self.agents.iter_mut())
+    }
+
+    pub fn agent(&mut self, a: AgentId) -> Option<&mut Proc> {
+        self.agents.get_mut(a.index())
+    }
+
+    /// How many still run.
+    pub fn alive(&mut self) -> usize {
+        self.all().map(|p| p.poll_exit().is_none() as usize).sum()
+    }
+}
+
+impl inject::Processes for Children {
+    fn signal(&mut self, target: Target, sig: libc::c_int) -> Option<String> {
+        let p = match target {
+            Target::Agent(a) => self.agents.get_mut(a.index()),
+            Target::Supervisor => self.supervisor.as_mut(),
+        }?;
+        p.signal(sig).then(|| p.name.clone())
+    }
+}

@@ -1,0 +1,863 @@
+//! The multi-process engine: the supervisor and every agent as separate
+//! processes exchanging fixed-layout messages over iceoryx2 shared memory. The
+//! only module of the orchestrator that touches iceoryx2 or spawns processes.
+//!
+//! Life of a run: create every service of the run (`wire::ipc`, per-run prefix
+//! and root; [`ports`]) -> spawn `supervisor` and N `agent` processes
+//! ([`children`]) -> wait until each reports ready, against
+//! `runtime.startup_timeout_s`, polling `try_wait()` -> inject the setup (world,
+//! parameters, job specs) and wait until each is configured -> one tick per
+//! update -> stop -> wait for every child (then kill what is left) -> remove the
+//! run's `/dev/shm/<prefix>*` files and root directory. `Drop` does the stop and
+//! cleanup too, so error paths leave nothing behind either.
+//!
+//! An update ([`Engine::cycle`]): pace (realtime) -> faults due (`inject`) ->
+//! tick -> collect the batch and every final, reaping children that exit ->
+//! assemble the reports.
+//!
+//! Clocks: `Lockstep` ticks as soon as every agent has published its final
+//! trajectory; `Realtime` ticks every `T_c` of wall time, with step deadlines at
+//! `runtime.step1_deadline_frac` / `step2_deadline_frac` of `T_c`; an agent whose
+//! final trajectory has not arrived when the period ends is recorded stopped
+//! where it was (what an agent without a plan does, docs/safety.md).
+//!
+//! Faults: a child that exits mid-run is found within one poll (`try_wait`),
+//! reported in `CycleOutput.failed`, its dead iceoryx2 node cleaned up, and
+//! announced to the others (`Lost`, with where it rests); a dead supervisor
+//! fails every agent and ends the run. Before it creates anything, a run
+//! removes the leftovers of dead runs of its prefix base
+//! (`ipc::clean_stale_runs`: orchestrators killed with SIGKILL). Every message
+//! received goes through the node runtime's gatekeepers (`wire::node`);
+//! `invalid_messages` counts the drops of every process.
+
+mod children;
+mod ports;
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context};
+use iceoryx2::prelude::{ipc::Service as Ipc, Node};
+
+use shared_types::{AgentId, AgentState, FixedVec, Trajectory, Vec2, MAX_AGENTS, MAX_RESOURCES};
+use wire::ipc;
+use wire::monotonic_ns;
+use wire::msg::{AgentMsg, AgentMsgKind, BatchKind, CommandKind, FleetCommand, RunSize, Setup};
+use wire::node::{drain_plans, Role, Woken};
+
+use crate::config::Scenario;
+use crate::engine::{AgentReport, CycleInput, CycleOutput, Dropped, Engine};
+use crate::inject::{self, Fault, Injector};
+use crate::specs::Fleet;
+
+pub use children::{launcher, Launcher};
+use children::{Children, Proc};
+use ports::Ports;
+
+/// How the updates are paced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Clock {
+    /// The next update starts when every agent has published its final trajectory.
+    Lockstep,
+    /// An update every `T_c` of wall time, with step deadlines.
+    Realtime,
+}
+
+/// How long the children get to leave after `Stop` before they get SIGTERM, and
+/// before they are killed.
+const TERM_AFTER: Duration = Duration::from_secs(1);
+const STOP_GRACE: Duration = Duration::from_secs(5);
+/// Longest sleep of a wait before the engine checks its children and the stop flag.
+const POLL: Duration = Duration::from_millis(20);
+/// Lockstep: an update with no message at all for this long counts the silent
+/// agents as failed (a hang guard, far above any planning time).
+const LOCKSTEP_STALL: Duration = Duration::from_secs(120);
+
+/// What the engine knows of each agent across updates: the one record of
+/// where an agent is, also once it is lost (where it rests).
+#[derive(Clone, Copy)]
+struct Known {
+    navigating: bool,
+    lost: bool,
+    state: AgentState,
+}
+
+pub struct ProcessEngine {
+    n: usize,
+    prefix: String,
+    run_dir: PathBuf,
+    iox_root: PathBuf,
+    clock: Clock,
+    t_c_s: f64,
+    step1_frac: f64,
+    step2_frac: f64,
+    stop: Arc<AtomicBool>,
+    // Ports before the node: fields drop in order.
+    ports: Option<Ports>,
+    node: Option<Node<Ipc>>,
+    children: Children,
+    known: Vec<Known>,
+    /// Realtime: monotonic time of update 0's tick.
+    t0_ns: Option<u64>,
+    /// Messages this process dropped, not yet reported.
+    invalid: u64,
+    /// The drop counts the supervisor and each agent reported last (cumulative).
+    invalid_supervisor: u64,
+    invalid_agents: Vec<u64>,
+    injector: Injector,
+    shut_down: bool,
+    /// Startup time: spawn to every process configured.
+    pub startup: Duration,
+}
+
+/// What one update's collection gathered.
+struct Collected {
+    out: CycleOutput,
+    finals: Vec<Option<AgentMsg>>,
+    batch_seen: bool,
+    tick_ns: u64,
+    last_rx_ns: u64,
+    last_progress: Instant,
+    /// The supervisor's cumulative drop count in this update's batches.
+    sup_invalid: Option<u64>,
+}
+
+impl ProcessEngine {
+    /// Creates the run's services, spawns the fleet and waits until every process
+    /// is configured. On any error the processes started so far are stopped and
+    /// the shared memory removed.
+    pub fn new(
+        sc: &Scenario,
+        fleet: &Fleet,
+        run_seed: u64,
+        clock: Clock,
+        stop: Arc<AtomicBool>,
+    ) -> anyhow::Result<Self> {
+        Self::with_faults(sc, fleet, run_seed, clock, stop, &[])
+    }
+
+    /// [`ProcessEngine::new`], with faults to inject during the run.
+    pub fn with_faults(
+        sc: &Scenario,
+        fleet: &Fleet,
+        run_seed: u64,
+        clock: Clock,
+        stop: Arc<AtomicBool>,
+        faults: &[Fault],
+    ) -> anyhow::Result<Self> {
+        let n = fleet.specs.len();
+        if n == 0 || n > MAX_AGENTS {
+            bail!("a fleet of {n} agents: the process engine runs 1..={MAX_AGENTS}");
+        }
+        if sc.resources.len() > MAX_RESOURCES {
+            bail!("{} resources exceed MAX_RESOURCES", sc.resources.len());
+        }
+        let bins = launcher()?;
+        let stale = ipc::clean_stale_runs(&sc.prefix);
+        if !stale.is_empty() {
+            eprintln!(
+                "note: removed the shared memory of {} dead runs ({})",
+                stale.len(),
+                stale.join(", ")
+            );
+        }
+        let prefix = ipc::run_prefix(&sc.prefix, &ipc::run_id());
+        let run_dir = ipc::run_dir(&prefix);
+        let iox_root = run_dir.join("x");
+        std::fs::create_dir_all(run_dir.join("logs"))
+            .with_context(|| format!("creating {}", run_dir.display()))?;
+        let mut eng = Self {
+            n,
+            prefix,
+            run_dir,
+            iox_root,
+            clock,
+            t_c_s: sc.params.t_c_s,
+            step1_frac: sc.runtime.step1_deadline_frac,
+            step2_frac: sc.runtime.step2_deadline_frac,
+            stop,
+            ports: None,
+            node: None,
+            children: Children::default(),
+            known: fleet
+                .specs
+                .iter()
+                .map(|s| Known {
+                    navigating: false,
+                    lost: false,
+                    state: AgentState::initial(s),
+                })
+                .collect(),
+            t0_ns: None,
+            invalid: 0,
+            invalid_supervisor: 0,
+            invalid_agents: vec![0; n],
+            injector: Injector::new(faults),
+            shut_down: false,
+            startup: Duration::ZERO,
+        };
+        let t = Instant::now();
+        eng.start(sc, fleet, run_seed, &bins)?;
+        eng.startup = t.elapsed();
+        Ok(eng)
+    }
+
+    /// The run's shared-memory prefix.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    fn size(&self) -> RunSize {
+        RunSize {
+            agents: self.n,
+            resources: MAX_RESOURCES,
+        }
+    }
+
+    fn start(
+        &mut self,
+        sc: &Scenario,
+        fleet: &Fleet,
+        run_seed: u64,
+        bins: &Launcher,
+    ) -> anyhow::Result<()> {
+        let n = self.n;
+        let cfg = ipc::config(&self.prefix, &self.iox_root)?;
+        let node = ipc::node(&cfg, &Role::Orchestrator.node_name())?;
+        let spare = self.injector.needs_spare_publishers();
+        self.ports = Some(Ports::create(&node, n, spare).context("creating the run's services")?);
+        self.node = Some(node);
+        let common: Vec<String> = [
+            "--prefix".into(),
+            self.prefix.clone(),
+            "--root".into(),
+            self.iox_root.to_string_lossy().into_owned(),
+            "--agents".into(),
+            n.to_string(),
+            "--parent-pid".into(),
+            std::process::id().to_string(),
+        ]
+        .into();
+        let sup = Proc::spawn(Role::Supervisor, &bins.supervisor, &common, &self.run_dir)?;
+        self.children.supervisor = Some(sup);
+        for i in 0..n {
+            let role = Role::Agent(AgentId(i as u16));
+            let p = Proc::spawn(role, &bins.agent, &common, &self.run_dir)?;
+            self.children.agents.push(p);
+        }
+        let deadline = Instant::now() + Duration::from_secs_f64(sc.runtime.startup_timeout_s);
+        self.await_all(BatchKind::Ready, AgentMsgKind::Ready, deadline, "ready")?;
+        let setup = self.setup(sc, fleet, run_seed)?;
+        ipc::send(&self.ports()?.setup, setup)?;
+        self.wake_all();
+        self.await_all(
+            BatchKind::Configured,
+            AgentMsgKind::Configured,
+            deadline,
+            "configured",
+        )
+    }
+
+    /// The setup every child gets: the world, the parameters, every job spec.
+    fn setup(&self, sc: &Scenario, fleet: &Fleet, run_seed: u64) -> anyhow::Result<Setup> {
+        let mut setup = Setup {
+            run_seed,
+            stamp_ns: 0,
+            wall_budget_ms: sc.wall_budget_ms.unwrap_or(0.0),
+            n_agents: self.n as u32,
+            realtime: (self.clock == Clock::Realtime) as u32,
+            params: sc.params,
+            solver: nodes::settings::solver_settings(&sc.solver),
+            ..Default::default()
+        };
+        let (r, dropped) = FixedVec::from_slice_truncated(&sc.resources);
+        setup.resources = r;
+        let (o, dropped_o) = FixedVec::from_slice_truncated(&sc.obstacles);
+        setup.obstacles = o;
+        let (s, dropped_s) = FixedVec::from_slice_truncated(&fleet.specs);
+        setup.specs = s;
+        if dropped + dropped_o + dropped_s > 0 {
+            bail!("the scenario exceeds a message capacity (resources, obstacles or agents)");
+        }
+        setup.stamp_ns = monotonic_ns();
+        Ok(setup)
+    }
+
+    fn ports(&self) -> anyhow::Result<&Ports> {
+        self.ports.as_ref().context("the fleet is stopped")
+    }
+
+    fn wake_all(&self) {
+        if let Some(p) = &self.ports {
+            let _ = ipc::notify(&p.to_supervisor);
+            for (i, nt) in p.to_agents.iter().enumerate() {
+                if !self.known[i].lost {
+                    let _ = ipc::notify(nt);
+                }
+            }
+        }
+    }
+
+    /// Startup: waits until the supervisor and every agent said `what`, against
+    /// the deadline, watching for children that exit.
+    fn await_all(
+        &mut self,
+        sup_kind: BatchKind,
+        agent_kind: AgentMsgKind,
+        deadline: Instant,
+        what: &str,
+    ) -> anyhow::Result<()> {
+        let mut sup_ok = false;
+        let mut ok = vec![false; self.n];
+        let size = self.size();
+        loop {
+            let ports = self.ports.as_mut().context("the fleet is stopped")?;
+            let ready = monotonic_ns();
+            ports
+                .waker
+                .wait(POLL.min(deadline.saturating_duration_since(Instant::now())));
+            let invalid = &mut self.invalid;
+            ports.directives.drain(size, ready, invalid, |b, _| {
+                sup_ok |= b.batch() == Ok(sup_kind);
+            });
+            drain_plans(
+                &mut ports.plans,
+                Woken::All,
+                size,
+                ready,
+                invalid,
+                |j, m, _| {
+                    ok[j] |= m.msg() == Ok(agent_kind);
+                },
+            );
+            if sup_ok && ok.iter().all(|&b| b) {
+                return Ok(());
+            }
+            for p in self.children.all() {
+                if let Some(st) = p.poll_exit() {
+                    bail!(
+                        "{} exited during startup ({st}) before it was {what}: {}",
+                        p.name,
+                        p.stderr_tail()
+                    );
+                }
+            }
+            if self.stop.load(Ordering::Relaxed) {
+                bail!("interrupted during startup");
+            }
+            if Instant::now() >= deadline {
+                bail!("{}", self.startup_timeout(sup_ok, &ok, what));
+            }
+        }
+    }
+
+    fn startup_timeout(&self, sup_ok: bool, ok: &[bool], what: &str) -> String {
+        let mut late: Vec<String> = Vec::new();
+        if !sup_ok {
+            late.push(Role::Supervisor.node_name());
+        }
+        late.extend(
+            ok.iter()
+                .enumerate()
+                .filter(|(_, &b)| !b)
+                .map(|(i, _)| Role::Agent(AgentId(i as u16)).node_name()),
+        );
+        let first = if !sup_ok {
+            self.children.supervisor.as_ref()
+        } else {
+            ok.iter()
+                .position(|&b| !b)
+                .and_then(|i| self.children.agents.get(i))
+        };
+        let tail = first
+            .map(|p| format!("; stderr of {}: {}", p.name, p.stderr_tail()))
+            .unwrap_or_default();
+        format!(
+            "startup timeout: {} of {} processes not {what} after runtime.startup_timeout_s ({}){tail}",
+            late.len(),
+            self.n + 1,
+            late.iter().take(8).cloned().collect::<Vec<_>>().join(", "),
+        )
+    }
+
+    /// Publishes a command (with every lost agent and where it rests) and
+    /// wakes everybody.
+    fn send_command(
+        &self,
+        kind: CommandKind,
+        fill: impl FnOnce(&mut FleetCommand),
+    ) -> anyhow::Result<()> {
+        let mut c = FleetCommand {
+            kind: kind as u32,
+            ..Default::default()
+        };
+        for (i, k) in self.known.iter().enumerate() {
+            if k.lost {
+                c.lost.push(AgentId(i as u16));
+                c.lost_at[i] = k.state.position;
+            }
+        }
+        fill(&mut c);
+        c.stamp_ns = monotonic_ns();
+        ipc::send(&self.ports()?.cmd, c)?;
+        self.wake_all();
+        Ok(())
+    }
+
+    /// Checks every child; returns the agents that died since the last check and
+    /// whether the supervisor died.
+    fn reap(&mut self) -> (Vec<AgentId>, bool) {
+        let mut died = Vec::new();
+        for (i, p) in self.children.agents.iter_mut().enumerate() {
+            if !self.known[i].lost && p.poll_exit().is_some() {
+                died.push(AgentId(i as u16));
+            }
+        }
+        for a in &died {
+            self.lose(a.index());
+        }
+        let sup = self
+            .children
+            .supervisor
+            .as_mut()
+            .is_some_and(|p| p.poll_exit().is_some());
+        (died, sup)
+    }
+
+    /// Agent `i` is lost: it rests where it was recorded at the start of this update.
+    fn lose(&mut self, i: usize) {
+        self.known[i].lost = true;
+        self.known[i].navigating = false;
+    }
+
+    /// One bad message on each of `cmd`, `directives` and `plan/1`, then a
+    /// wake-up to everybody (they drain what came and drop it).
+    fn send_garbage(&mut self, k: u64, cycle: u64) -> anyhow::Result<()> {
+        let n = self.n;
+        let ports = self.ports()?;
+        ipc::send(&ports.cmd, inject::bad_command(k, cycle, n))?;
+        if let Some((dir, plan)) = &ports.spare {
+            ipc::send_in_place(dir, |b| inject::bad_batch(k, cycle, n, b))?;
+            ipc::send(plan, inject::bad_plan(k, cycle, n))?;
+        }
+        self.wake_all();
+        Ok(())
+    }
+
+    /// Drop counts reported by the supervisor and the agents are cumulative:
+    /// takes the increase.
+    fn count_reported_invalid(&mut self, supervisor: Option<u64>, agent: Option<(usize, u64)>) {
+        if let Some(v) = supervisor {
+            if v > self.invalid_supervisor {
+                self.invalid += v - self.invalid_supervisor;
+                self.invalid_supervisor = v;
+            }
+        }
+        if let Some((i, v)) = agent {
+            if let Some(old) = self.invalid_agents.get_mut(i) {
+                if v > *old {
+                    self.invalid += v - *old;
+                    *old = v;
+                }
+            }
+        }
+    }
+
+    fn lost_all(&mut self, out: &mut CycleOutput) {
+        out.supervisor_lost = true;
+        for i in 0..self.n {
+            if !self.known[i].lost {
+                self.lose(i);
+                out.failed.push(AgentId(i as u16));
+            }
+        }
+    }
+
+    fn t_c_ns(&self) -> u64 {
+        (self.t_c_s * 1e9) as u64
+    }
+
+    /// Realtime: waits for tick `cycle` at `t0 + cycle T_c` (at once when late),
+    /// continuing stalled agents meanwhile; then the faults due.
+    fn pace(&mut self, cycle: u64) -> anyhow::Result<()> {
+        if self.clock == Clock::Realtime {
+            let t0 = *self.t0_ns.get_or_insert_with(monotonic_ns);
+            let at = t0 + cycle * self.t_c_ns();
+            loop {
+                self.injector.resume(&mut self.children, false);
+                let now = monotonic_ns();
+                if now >= at || self.stop.load(Ordering::Relaxed) {
+                    break;
+                }
+                std::thread::sleep(Duration::from_nanos(at - now).min(POLL));
+            }
+        }
+        self.injector.resume(&mut self.children, false);
+        if let Some(k) = self.injector.at_update(cycle, &mut self.children) {
+            self.send_garbage(k, cycle)?;
+        }
+        Ok(())
+    }
+
+    /// The tick of this update: releases, waits, deadlines (realtime).
+    fn tick(&mut self, input: &CycleInput<'_>) -> anyhow::Result<u64> {
+        for a in input.release {
+            if let Some(k) = self.known.get_mut(a.index()) {
+                k.navigating = !k.lost;
+            }
+        }
+        let tick_ns = monotonic_ns();
+        let t_c_ns = self.t_c_ns();
+        let deadlines = match self.clock {
+            Clock::Realtime => (
+                tick_ns + (t_c_ns as f64 * self.step1_frac) as u64,
+                tick_ns + (t_c_ns as f64 * self.step2_frac) as u64,
+            ),
+            Clock::Lockstep => (0, 0),
+        };
+        let waits = input.waits_s;
+        self.send_command(CommandKind::Tick, |c| {
+            c.cycle = input.cycle;
+            c.tau_s = input.tau_s;
+            c.step1_deadline_ns = deadlines.0;
+            c.step2_deadline_ns = deadlines.1;
+            c.n_resources = waits.len().min(MAX_RESOURCES) as u32;
+            for (w, &v) in c.waits_s.iter_mut().zip(waits) {
+                *w = v;
+            }
+            for &a in input.release {
+                c.release.push(a);
+            }
+        })?;
+        Ok(tick_ns)
+    }
+
+    /// Collects the batch and every final trajectory of update `cycle`, until
+    /// all are in (or the period ends, realtime), reaping the children that
+    /// exit. `Ok(false)`: the supervisor is gone, the update is over.
+    fn collect(&mut self, cycle: u64, c: &mut Collected) -> anyhow::Result<bool> {
+        let n = self.n;
+        let period_end = (self.clock == Clock::Realtime).then_some(c.tick_ns + self.t_c_ns());
+        let mut last_reap = Instant::now();
+        loop {
+            self.injector.resume(&mut self.children, false);
+            let done = c.batch_seen && (0..n).all(|i| self.known[i].lost || c.finals[i].is_some());
+            if done || self.stop.load(Ordering::Relaxed) {
+                return Ok(true);
+            }
+            let now = monotonic_ns();
+            if period_end.is_some_and(|e| now >= e) {
+                return Ok(true);
+            }
+            let timeout = match period_end {
+                Some(e) => Duration::from_nanos(e - now).min(POLL),
+                None => POLL,
+            };
+            let woken = self.receive(cycle, timeout, c)?;
+            if last_reap.elapsed() >= POLL || !woken {
+                last_reap = Instant::now();
+                if !self.reap_and_announce(cycle, &mut c.out)? {
+                    return Ok(false);
+                }
+            }
+            if period_end.is_none() && c.last_progress.elapsed() > LOCKSTEP_STALL {
+                // Hang guard: whoever is still silent is lost.
+                for i in 0..n {
+                    if !self.known[i].lost && c.finals[i].is_none() {
+                        self.lose(i);
+                        if let Some(p) = self.children.agent(AgentId(i as u16)) {
+                            p.kill();
+                        }
+                        c.out.failed.push(AgentId(i as u16));
+                    }
+                }
+                if !c.batch_seen {
+                    self.lost_all(&mut c.out);
+                    return Ok(false);
+                }
+                self.send_command(CommandKind::Lost, |m| m.cycle = cycle)?;
+            }
+        }
+    }
+
+    /// One wait for messages: this update's batch and finals into `c`.
+    /// Returns whether a wake-up came.
+    fn receive(
+        &mut self,
+        cycle: u64,
+        timeout: Duration,
+        c: &mut Collected,
+    ) -> anyhow::Result<bool> {
+        let size = self.size();
+        let n = self.n;
+        let ports = self.ports.as_mut().context("the fleet is stopped")?;
+        // Latencies count from when this process was ready to receive.
+        let ready = monotonic_ns();
+        let woken = ports.waker.wait(timeout);
+        let any = woken != Woken::All;
+        let invalid = &mut self.invalid;
+        ports.directives.drain(size, ready, invalid, |b, l| {
+            if b.batch() != Ok(BatchKind::Directives) {
+                return;
+            }
+            c.sup_invalid = Some(c.sup_invalid.unwrap_or(0).max(b.invalid_messages));
+            if b.cycle == cycle {
+                c.batch_seen = true;
+                c.last_progress = Instant::now();
+                c.out.supervisor_us = b.supervisor_us;
+                c.out.dropped = Dropped::of(b.directives.as_slice());
+                c.out.latencies_us.push(l / 1000);
+                let states = b.state_latency_ns[..n].iter().filter(|&&l| l > 0);
+                c.out.latencies_us.extend(states.map(|&l| l / 1000));
+            }
+        });
+        drain_plans(&mut ports.plans, woken, size, ready, invalid, |j, m, l| {
+            if m.msg() == Ok(AgentMsgKind::Final) && m.cycle == cycle {
+                c.out.latencies_us.push(l / 1000);
+                c.finals[j] = Some(*m);
+                c.last_rx_ns = monotonic_ns();
+                c.last_progress = Instant::now();
+            }
+        });
+        Ok(any)
+    }
+
+    /// Reaps exited children: dead agents are announced (`Lost`); `Ok(false)`
+    /// when the supervisor died (every agent is then lost).
+    fn reap_and_announce(&mut self, cycle: u64, out: &mut CycleOutput) -> anyhow::Result<bool> {
+        let (died, sup_died) = self.reap();
+        let since = self.injector.since_kill();
+        if sup_died {
+            let why = self
+                .children
+                .supervisor
+                .as_ref()
+                .map(|p| format!("{}{since}; stderr: {}", p.why(), p.stderr_tail()))
+                .unwrap_or_default();
+            eprintln!(
+                "error: the supervisor died during update {cycle} ({why}): no agent can plan \
+                 without it, so every agent stops where it is and the run ends here"
+            );
+            self.lost_all(out);
+            return Ok(false);
+        }
+        if died.is_empty() {
+            return Ok(true);
+        }
+        for a in &died {
+            if let Some(p) = self.children.agents.get(a.index()) {
+                eprintln!(
+                    "error: {} died during update {cycle} ({}{since}): lost, it stops where it is",
+                    p.name,
+                    p.why(),
+                );
+            }
+        }
+        if let Some(node) = &self.node {
+            let _ = node.try_cleanup_dead_nodes();
+        }
+        out.failed.extend_from_slice(&died);
+        self.send_command(CommandKind::Lost, |c| c.cycle = cycle)?;
+        Ok(true)
+    }
+
+    /// The reports of an update from what was collected; an agent silent for
+    /// the whole period (realtime) is recorded stopped where it was.
+    fn assemble(&mut self, input: &CycleInput<'_>, mut c: Collected) -> CycleOutput {
+        let t_c_ns = self.t_c_ns();
+        c.out.cycle_us = c.last_rx_ns.saturating_sub(c.tick_ns) / 1000;
+        let period_over = monotonic_ns() >= c.tick_ns + t_c_ns;
+        if self.clock == Clock::Realtime && period_over {
+            c.out.cycle_us = c.out.cycle_us.max(t_c_ns / 1000 + 1);
+        }
+        self.count_reported_invalid(c.sup_invalid, None);
+        for (i, f) in c.finals.iter().enumerate() {
+            if let Some(m) = f {
+                self.count_reported_invalid(None, Some((i, m.report.invalid_messages)));
+            }
+        }
+        let stopping = self.stop.load(Ordering::Relaxed);
+        for (i, f) in c.finals.iter().enumerate() {
+            let k = &mut self.known[i];
+            if k.lost {
+                continue;
+            }
+            let report = match *f {
+                Some(m) => {
+                    let r = &m.report;
+                    let ls = [
+                        r.tick_latency_ns,
+                        r.directive_latency_ns,
+                        r.presumed_latency_ns,
+                    ];
+                    c.out
+                        .latencies_us
+                        .extend(ls.iter().filter(|&&l| l > 0).map(|&l| l / 1000));
+                    k.state = m.state;
+                    if r.has_report == 0 {
+                        continue;
+                    }
+                    if r.has_arrival != 0 {
+                        k.navigating = false;
+                    }
+                    report_of(AgentId(i as u16), &m)
+                }
+                None if k.navigating && !stopping => {
+                    let r = silent_stop(AgentId(i as u16), k.state, input);
+                    k.state = r.state_after;
+                    r
+                }
+                None => continue,
+            };
+            c.out.agents.push(report);
+        }
+        c.out.invalid_messages += std::mem::take(&mut self.invalid);
+        c.out
+    }
+}
+
+/// An agent's report as its final message carries it.
+fn report_of(agent: AgentId, m: &AgentMsg) -> AgentReport {
+    let r = &m.report;
+    AgentReport {
+        agent,
+        trajectory: m.trajectory,
+        resource_before: r.resource_before,
+        resource: r.resource,
+        sch: r.sch != 0,
+        conflicts: r.conflicts,
+        neighbours: r.neighbours,
+        step1_us: r.step1_us,
+        step2_us: r.step2_us,
+        violation: r.violation,
+        stopped: r.stopped != 0,
+        missed_step1: r.missed_step1 != 0,
+        missed_step2: r.missed_step2 != 0,
+        arrival_s: (r.has_arrival != 0).then_some(r.arrival_s),
+        state_after: m.state,
+    }
+}
+
+/// Realtime, silent for the whole period: an agent without a plan for the
+/// period stops where it is (docs/safety.md).
+fn silent_stop(agent: AgentId, state: AgentState, input: &CycleInput<'_>) -> AgentReport {
+    let mut after = state;
+    after.cycle = input.cycle + 1;
+    after.velocity = Vec2::ZERO;
+    AgentReport {
+        agent,
+        trajectory: Trajectory::hold(state.position, input.tau_s),
+        resource_before: after.resource,
+        resource: after.resource,
+        sch: false,
+        conflicts: 0,
+        neighbours: 0,
+        step1_us: 0,
+        step2_us: 0,
+        violation: 0.0,
+        stopped: true,
+        missed_step1: false,
+        missed_step2: true,
+        arrival_s: None,
+        state_after: after,
+    }
+}
+
+impl Engine for ProcessEngine {
+    fn name(&self) -> &'static str {
+        "processes"
+    }
+
+    fn cycle(&mut self, input: &CycleInput<'_>) -> anyhow::Result<CycleOutput> {
+        self.pace(input.cycle)?;
+        let tick_ns = self.tick(input)?;
+        let mut c = Collected {
+            out: CycleOutput::default(),
+            finals: vec![None; self.n],
+            batch_seen: false,
+            tick_ns,
+            last_rx_ns: tick_ns,
+            last_progress: Instant::now(),
+            sup_invalid: None,
+        };
+        if !self.collect(input.cycle, &mut c)? {
+            // The supervisor is gone: the update ends here.
+            self.count_reported_invalid(c.sup_invalid, None);
+            c.out.invalid_messages += std::mem::take(&mut self.invalid);
+            return Ok(c.out);
+        }
+        Ok(self.assemble(input, c))
+    }
+
+    fn shutdown(&mut self) -> anyhow::Result<()> {
+        if self.shut_down {
+            return Ok(());
+        }
+        self.shut_down = true;
+        // A stopped (stalled) process would not see the stop nor SIGTERM.
+        self.injector.resume(&mut self.children, true);
+        if self.ports.is_some() {
+            let _ = self.send_command(CommandKind::Stop, |_| {});
+        }
+        let killed = self.await_exits();
+        self.ports = None;
+        self.node = None;
+        let purged = ipc::purge(&self.prefix, &self.iox_root);
+        let _ = std::fs::remove_dir_all(&self.run_dir);
+        purged.with_context(|| format!("removing the run's shared memory ({})", self.prefix))?;
+        let left = ipc::leftovers(&self.prefix);
+        if !left.is_empty() {
+            bail!("{} shared-memory files of the run remain", left.len());
+        }
+        if !killed.is_empty() {
+            eprintln!(
+                "warning: {} processes did not stop within {STOP_GRACE:?} and were killed ({})",
+                killed.len(),
+                killed
+                    .iter()
+                    .take(5)
+                    .cloned()
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
+        Ok(())
+    }
+}
+
+impl ProcessEngine {
+    /// Waits for every child; SIGTERM those that did not see the stop (a child
+    /// still opening its ports has no subscriber yet), then kills what is left.
+    /// Returns the names of those killed.
+    fn await_exits(&mut self) -> Vec<String> {
+        let start = Instant::now();
+        let mut termed = false;
+        while self.children.alive() > 0 && start.elapsed() < STOP_GRACE {
+            if !termed && start.elapsed() >= TERM_AFTER {
+                termed = true;
+                for p in self.children.all() {
+                    p.signal(libc::SIGTERM);
+                }
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let mut killed = Vec::new();
+        for p in self.children.all() {
+            if p.poll_exit().is_none() {
+                p.kill();
+                killed.push(p.name.clone());
+            }
+        }
+        killed
+    }
+}
+
+impl Drop for ProcessEngine {
+    fn drop(&mut self) {
+        if let Err(e) = self.shutdown() {
+            eprintln!("error: stopping the fleet: {e:#}");
+        }
+    }
+}

@@ -1,0 +1,466 @@
+//! The node runtime: what every process of a run (orchestrator, supervisor,
+//! agents) does around its own protocol, written once.
+//!
+//! - [`Role`]: who a process is: its iceoryx2 node name, its wake-up service,
+//!   the event id it sends with ([`WakeId`]), and back from a node name (the
+//!   supervisor's liveness check).
+//! - [`Gatekeeper`]: receive-validate-filter-count for one service, the same
+//!   rule for every receiver: a message is checked against the run's sizes
+//!   ([`Message::check`]), gated against stale updates ([`CycleGate`]), and
+//!   counted when dropped. Pure, so protocols are tested with it on scripted
+//!   messages.
+//! - [`Inbox`]: a subscriber behind its gatekeeper, with publish-to-receive
+//!   latencies counted from when the receiver was ready ([`latency_ns`]).
+//! - [`Waker`]: the process's wake-up listener: sleeps until an event or a
+//!   timeout and says which agents' plan services to drain ([`Woken`]).
+//! - [`Watch`]: a child's reasons to leave: SIGINT/SIGTERM, its parent gone.
+//! - [`Node`]: a child's context: config, node, waker, watch, the run's sizes.
+//! - [`liveness`]: which agents iceoryx2's node list shows dead.
+
+use std::fmt::Debug;
+use std::path::Path;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::Duration;
+
+use iceoryx2::prelude::{Config, ZeroCopySend};
+
+use shared_types::AgentId;
+
+use crate::clock::monotonic_ns;
+use crate::ipc::{self, Access, Endpoint, IpcError, Listener, Subscriber};
+use crate::msg::{CycleGate, Message, RunSize};
+use crate::process::{follow_parent, parent_alive, Leave, ParentError};
+
+/// A process of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Orchestrator,
+    Supervisor,
+    Agent(AgentId),
+}
+
+impl Role {
+    /// Its iceoryx2 node name (what the liveness check looks for).
+    pub fn node_name(self) -> String {
+        match self {
+            Role::Orchestrator => "orchestrator".into(),
+            Role::Supervisor => "supervisor".into(),
+            Role::Agent(a) => format!("agent-{}", a.0),
+        }
+    }
+
+    /// The inverse of [`Role::node_name`].
+    pub fn of_node_name(name: &str) -> Option<Role> {
+        match name {
+            "orchestrator" => Some(Role::Orchestrator),
+            "supervisor" => Some(Role::Supervisor),
+            _ => name
+                .strip_prefix("agent-")
+                .and_then(|i| i.parse().ok())
+                .map(|i| Role::Agent(AgentId(i))),
+        }
+    }
+
+    /// The event service that wakes this process.
+    pub fn wake_endpoint(self) -> Endpoint {
+        match self {
+            Role::Orchestrator => Endpoint::WakeOrchestrator,
+            Role::Supervisor => Endpoint::WakeSupervisor,
+            Role::Agent(a) => Endpoint::WakeAgent(a),
+        }
+    }
+}
+
+/// The event id of a wake-up: who sent it. A process woken by agent `i`
+/// drains only agent `i`'s plan service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct WakeId(pub Role);
+
+impl From<WakeId> for usize {
+    fn from(w: WakeId) -> usize {
+        match w.0 {
+            Role::Orchestrator => ipc::wake::ORCHESTRATOR,
+            Role::Supervisor => ipc::wake::SUPERVISOR,
+            Role::Agent(a) => ipc::wake::AGENT + a.index(),
+        }
+    }
+}
+
+impl WakeId {
+    /// The sender of an event id (`None`: not an id of the runtime).
+    pub fn of(id: usize) -> Option<WakeId> {
+        match id {
+            ipc::wake::ORCHESTRATOR => Some(WakeId(Role::Orchestrator)),
+            ipc::wake::SUPERVISOR => Some(WakeId(Role::Supervisor)),
+            i if (ipc::wake::AGENT..ipc::wake::MAX).contains(&i) => {
+                Some(WakeId(Role::Agent(AgentId((i - ipc::wake::AGENT) as u16))))
+            }
+            _ => None,
+        }
+    }
+}
+
+/// Publish-to-receive latency of a message, counted from when the receiver was
+/// ready (`ready_ns`, the start of its wait): a message that arrives while its
+/// receiver computes waits for the computation, which is not communication.
+/// At least 1 ns, so that 0 can mean "none".
+pub fn latency_ns(rx_ns: u64, stamp_ns: u64, ready_ns: u64) -> u64 {
+    rx_ns.saturating_sub(stamp_ns.max(ready_ns)).max(1)
+}
+
+/// Receive-validate-filter-count for one service: every receiver of the
+/// runtime admits messages through one of these.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Gatekeeper {
+    /// The agent that owns the service (plan services), checked as the sender.
+    sender: Option<AgentId>,
+    gate: CycleGate,
+}
+
+impl Gatekeeper {
+    pub fn new(sender: Option<AgentId>) -> Self {
+        Self {
+            sender,
+            gate: CycleGate::default(),
+        }
+    }
+
+    /// Whether `m` may be used: well formed for the run and not older than
+    /// what its sender already sent. A dropped message counts in `invalid`.
+    pub fn admit<T: Message>(&mut self, m: &T, size: RunSize, invalid: &mut u64) -> bool {
+        let ok = m.check(size, self.sender).is_ok() && self.gate.admit_order(m.order()).is_ok();
+        if !ok {
+            *invalid += 1;
+        }
+        ok
+    }
+
+    /// The newest update admitted so far.
+    pub fn newest(&self) -> Option<u64> {
+        self.gate.newest()
+    }
+}
+
+/// A subscriber behind its [`Gatekeeper`].
+pub struct Inbox<T: Debug + ZeroCopySend + 'static> {
+    sub: Subscriber<T>,
+    keeper: Gatekeeper,
+}
+
+impl<T: Debug + ZeroCopySend + Message + 'static> Inbox<T> {
+    pub fn new(sub: Subscriber<T>, sender: Option<AgentId>) -> Self {
+        Self {
+            sub,
+            keeper: Gatekeeper::new(sender),
+        }
+    }
+
+    /// Takes every message queued now: `f(message, latency)` for each one
+    /// admitted (read in place in shared memory, no copy), the others counted
+    /// in `invalid`. A receive error ends the drain (the next one retries).
+    pub fn drain(
+        &mut self,
+        size: RunSize,
+        ready_ns: u64,
+        invalid: &mut u64,
+        mut f: impl FnMut(&T, u64),
+    ) {
+        while let Ok(Some(s)) = self.sub.receive() {
+            let rx = monotonic_ns();
+            let m = s.payload();
+            if self.keeper.admit(m, size, invalid) {
+                f(m, latency_ns(rx, m.stamp_ns(), ready_ns));
+            }
+        }
+    }
+}
+
+/// Which plan services a wake-up asks to drain.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Woken<'a> {
+    /// Woken by these agents: drain theirs.
+    Agents(&'a [usize]),
+    /// A timeout (or a wake-up that named no agent): drain every one, in case a
+    /// wake-up was lost. A lost wake-up costs one wait, never a hang.
+    All,
+}
+
+impl<'a> Woken<'a> {
+    /// The agents whose plan services to drain, of a fleet of `n`.
+    pub fn agents(self, n: usize) -> impl Iterator<Item = usize> + 'a {
+        let (list, all): (&[usize], bool) = match self {
+            Woken::Agents(a) => (a, false),
+            Woken::All => (&[], true),
+        };
+        (0..if all { n } else { 0 }).chain(list.iter().copied().filter(move |&j| j < n))
+    }
+}
+
+/// Drains the plan services `which` asks for: `f(agent, message, latency)`.
+pub fn drain_plans<T: Debug + ZeroCopySend + Message + 'static>(
+    plans: &mut [Option<Inbox<T>>],
+    which: Woken<'_>,
+    size: RunSize,
+    ready_ns: u64,
+    invalid: &mut u64,
+    mut f: impl FnMut(usize, &T, u64),
+) {
+    let n = plans.len();
+    for j in which.agents(n) {
+        if let Some(Some(inbox)) = plans.get_mut(j) {
+            inbox.drain(size, ready_ns, invalid, |m, l| f(j, m, l));
+        }
+    }
+}
+
+/// The wake-up listener of a process.
+pub struct Waker {
+    listener: Listener,
+    woken: Vec<usize>,
+}
+
+impl Waker {
+    pub fn new(listener: Listener) -> Self {
+        Self {
+            listener,
+            woken: Vec::new(),
+        }
+    }
+
+    /// Sleeps until a wake-up or `timeout`; returns which plan services to
+    /// drain. A failing listener (its shared memory gone) sleeps a little
+    /// instead of spinning.
+    pub fn wait(&mut self, timeout: Duration) -> Woken<'_> {
+        self.woken.clear();
+        let woken = &mut self.woken;
+        let mut any = false;
+        let r = self.listener.timed_wait(
+            |a| {
+                any = true;
+                if let Some(WakeId(Role::Agent(j))) = WakeId::of(a.id.as_value()) {
+                    woken.push(j.index());
+                }
+            },
+            timeout,
+        );
+        if r.is_err() {
+            std::thread::sleep(timeout.min(Duration::from_millis(10)));
+        }
+        if any {
+            Woken::Agents(&self.woken)
+        } else {
+            Woken::All
+        }
+    }
+}
+
+/// A child's reasons to leave, checked after every wait.
+pub struct Watch {
+    signal: Arc<AtomicBool>,
+    parent_pid: u32,
+}
+
+/// Why a child could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum StartError {
+    #[error("installing the signal handler")]
+    Signal(#[source] std::io::Error),
+    #[error("watching the orchestrator")]
+    Parent(#[source] ParentError),
+    #[error("fleet of {n} agents{}: out of range 1..={max}", agent.map(|a| format!(", agent {a}")).unwrap_or_default())]
+    Size {
+        n: usize,
+        agent: Option<AgentId>,
+        max: usize,
+    },
+    #[error("opening the run's services")]
+    Ipc(#[from] IpcError),
+}
+
+impl Watch {
+    /// SIGINT/SIGTERM set a flag (the process leaves through its normal path),
+    /// and the kernel sends SIGTERM when the parent dies.
+    pub fn start(parent_pid: u32) -> Result<Self, StartError> {
+        let signal = Arc::new(AtomicBool::new(false));
+        for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+            signal_hook::flag::register(sig, Arc::clone(&signal)).map_err(StartError::Signal)?;
+        }
+        follow_parent(parent_pid).map_err(StartError::Parent)?;
+        Ok(Self { signal, parent_pid })
+    }
+
+    /// Why the process must leave now, if it must.
+    pub fn leave(&self) -> Option<Leave> {
+        if self.signal.load(Ordering::Relaxed) {
+            Some(Leave::Signal)
+        } else if !parent_alive(self.parent_pid) {
+            Some(Leave::Orphaned)
+        } else {
+            None
+        }
+    }
+}
+
+/// How a wait ended: what to drain, and when the process became ready.
+#[derive(Debug, Clone, Copy)]
+pub struct Wait<'a> {
+    pub woken: Woken<'a>,
+    pub ready_ns: u64,
+}
+
+/// A child of a run: its iceoryx2 node, its wake-up, its watch, the run's sizes.
+pub struct Node {
+    pub cfg: Config,
+    pub node: iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    pub waker: Waker,
+    pub watch: Watch,
+    pub size: RunSize,
+    pub role: Role,
+    /// When the process last became ready to receive (the start of its wait).
+    pub ready_ns: u64,
+}
+
+impl Node {
+    /// Watch, config, node and wake-up listener of `role` in the run of
+    /// `prefix` / `root` with `n_agents` agents. Resources are unknown until
+    /// the setup (`size.resources` = 1: no resource id is accepted before).
+    pub fn start(
+        prefix: &str,
+        root: &Path,
+        n_agents: usize,
+        role: Role,
+        parent_pid: u32,
+    ) -> Result<Self, StartError> {
+        let watch = Watch::start(parent_pid)?;
+        let agent = match role {
+            Role::Agent(a) => Some(a),
+            _ => None,
+        };
+        let max = shared_types::MAX_AGENTS;
+        if n_agents == 0 || n_agents > max || agent.is_some_and(|a| a.index() >= n_agents) {
+            return Err(StartError::Size {
+                n: n_agents,
+                agent,
+                max,
+            });
+        }
+        let cfg = ipc::config(prefix, root)?;
+        let node = ipc::node(&cfg, &role.node_name())?;
+        let wake = ipc::event(&node, role.wake_endpoint(), n_agents, Access::Open)?;
+        let waker = Waker::new(ipc::listener(&wake)?);
+        Ok(Self {
+            cfg,
+            node,
+            waker,
+            watch,
+            size: RunSize {
+                agents: n_agents,
+                resources: 1,
+            },
+            role,
+            ready_ns: 0,
+        })
+    }
+
+    /// Sleeps until a wake-up or `timeout`: which plan services to drain and
+    /// when the wait began (latencies count from there), or why the process
+    /// must leave.
+    pub fn wait(&mut self, timeout: Duration) -> Result<Wait<'_>, Leave> {
+        let ready_ns = monotonic_ns();
+        self.ready_ns = ready_ns;
+        let woken = self.waker.wait(timeout);
+        match self.watch.leave() {
+            Some(l) => Err(l),
+            None => Ok(Wait { woken, ready_ns }),
+        }
+    }
+}
+
+/// The agents of a fleet of `n` that iceoryx2's node list shows dead, or gone
+/// while every node of the list could be read (the orchestrator cleans up the
+/// dead nodes it saw). One scan of the run's node directory; `None` when the
+/// list cannot be read.
+pub fn dead_agents(cfg: &Config, n: usize) -> Option<Vec<AgentId>> {
+    let (nodes, unknown) = ipc::node_liveness(cfg).ok()?;
+    let mut seen = vec![None; n];
+    for (name, alive) in &nodes {
+        if let Some(Role::Agent(a)) = Role::of_node_name(name) {
+            if let Some(s) = seen.get_mut(a.index()) {
+                *s = Some(*alive);
+            }
+        }
+    }
+    Some(
+        seen.iter()
+            .enumerate()
+            .filter(|(_, s)| match s {
+                Some(alive) => !alive,
+                None => unknown == 0,
+            })
+            .map(|(i, _)| AgentId(i as u16))
+            .collect(),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::msg::{AgentMsg, AgentMsgKind, CommandKind, FleetCommand};
+
+    #[test]
+    fn roles_and_wake_ids_go_both_ways() {
+        for r in [
+            Role::Orchestrator,
+            Role::Supervisor,
+            Role::Agent(AgentId(0)),
+            Role::Agent(AgentId(127)),
+        ] {
+            assert_eq!(Role::of_node_name(&r.node_name()), Some(r));
+            assert_eq!(WakeId::of(usize::from(WakeId(r))), Some(WakeId(r)));
+        }
+        assert_eq!(Role::of_node_name("agent-x"), None);
+        assert_eq!(WakeId::of(ipc::wake::MAX), None);
+    }
+
+    #[test]
+    fn the_gatekeeper_drops_garbage_and_replays_and_counts_them() {
+        let size = RunSize {
+            agents: 4,
+            resources: 2,
+        };
+        let mut k = Gatekeeper::new(None);
+        let mut invalid = 0;
+        let tick = |c| FleetCommand {
+            kind: CommandKind::Tick as u32,
+            cycle: c,
+            ..Default::default()
+        };
+        assert!(k.admit(&tick(3), size, &mut invalid));
+        assert!(!k.admit(&tick(3), size, &mut invalid), "a replayed tick");
+        assert!(!k.admit(&tick(2), size, &mut invalid), "a stale tick");
+        let garbage = FleetCommand {
+            kind: 99,
+            ..Default::default()
+        };
+        assert!(!k.admit(&garbage, size, &mut invalid));
+        assert_eq!(invalid, 3);
+        // A plan message on another agent's service.
+        let mut k = Gatekeeper::new(Some(AgentId(1)));
+        let m = AgentMsg::new(AgentMsgKind::Presumed, AgentId(2), 0);
+        assert!(!k.admit(&m, size, &mut invalid));
+        let m = AgentMsg::new(AgentMsgKind::Presumed, AgentId(1), 0);
+        assert!(k.admit(&m, size, &mut invalid));
+        assert_eq!(invalid, 4);
+    }
+
+    #[test]
+    fn woken_names_what_to_drain() {
+        let all: Vec<usize> = Woken::All.agents(3).collect();
+        assert_eq!(all, vec![0, 1, 2]);
+        let some: Vec<usize> = Woken::Agents(&[2, 7]).agents(3).collect();
+        assert_eq!(some, vec![2]);
+        assert_eq!(latency_ns(10, 12, 0), 1);
+        assert_eq!(latency_ns(100, 10, 40), 60);
+    }
+}
