@@ -9,6 +9,7 @@
 
 pub mod agent;
 pub mod budget;
+pub mod receive;
 pub mod settings;
 pub mod supervisor;
 #[cfg(test)]

@@ -1,7 +1,13 @@
 //! Scripted messages for the protocol tests: a small world, its setup, ticks,
-//! batches, and a fake monotonic clock (per test thread).
+//! batches, a fake monotonic clock (per test thread), and [`Script`], the
+//! receive side that delivers them. Each pump delivers the next step of the
+//! script through the same gatekeepers as the real inboxes; an empty step is
+//! a wait that times out (the fake clock moves on by the timeout); the end of
+//! the script is a stop.
 
 use std::cell::Cell;
+use std::collections::VecDeque;
+use std::time::Duration;
 
 use shared_types::{
     AgentId, Directive, FixedVec, JobSpec, PlanningParams, ResourceId, ResourceSite, Vec2,
@@ -11,6 +17,79 @@ use wire::msg::{
     boxed_zeroed, AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand,
     Setup,
 };
+use wire::node::{Deliver, Gatekeeper};
+use wire::process::Leave;
+
+use crate::receive::Receive;
+
+/// One scripted message.
+#[allow(clippy::large_enum_variant)] // test scripts: clarity over size
+pub enum In {
+    Cmd(FleetCommand),
+    Setup(Box<Setup>),
+    Batch(Box<DirectiveBatch>),
+    /// A message on agent `.0`'s plan service.
+    Plan(usize, AgentMsg),
+}
+
+/// A scripted receive side.
+pub struct Script {
+    pub steps: VecDeque<Vec<In>>,
+    /// What the liveness check reports.
+    pub dead: Vec<AgentId>,
+    cmd: Gatekeeper,
+    setup: Gatekeeper,
+    batch: Gatekeeper,
+    plans: Vec<Gatekeeper>,
+}
+
+impl Script {
+    pub fn new(n: usize, steps: Vec<Vec<In>>) -> Self {
+        Self {
+            steps: steps.into(),
+            dead: Vec::new(),
+            cmd: Gatekeeper::new(None),
+            setup: Gatekeeper::new(None),
+            batch: Gatekeeper::new(None),
+            plans: (0..n)
+                .map(|j| Gatekeeper::new(Some(AgentId(j as u16))))
+                .collect(),
+        }
+    }
+}
+
+impl Receive for &mut Script {
+    fn pump<D: Deliver>(&mut self, timeout: Duration, to: &mut D) -> Result<(), Leave> {
+        let Some(step) = self.steps.pop_front() else {
+            return Err(Leave::Stop);
+        };
+        if step.is_empty() {
+            advance(timeout.as_nanos() as u64);
+        }
+        let (size, inv) = (to.size(), &mut 0u64);
+        for m in step {
+            match m {
+                In::Cmd(c) if self.cmd.admit(&c, size, inv) => to.command(&c, 1),
+                In::Setup(s) if self.setup.admit(&*s, size, inv) => to.setup(&s),
+                In::Batch(b) if self.batch.admit(&*b, size, inv) => to.batch(&b, 1),
+                In::Plan(j, m) if self.plans[j].admit(&m, size, inv) => to.plan(j, &m, 1),
+                _ => {}
+            }
+        }
+        *to.invalid() += *inv;
+        Ok(())
+    }
+
+    fn drain_plans<D: Deliver>(&mut self, _: &mut D) {}
+
+    fn dead_agents(&self) -> Option<Vec<AgentId>> {
+        Some(self.dead.clone())
+    }
+
+    fn clock(&self) -> fn() -> u64 {
+        now
+    }
+}
 
 thread_local! {
     static NOW: Cell<u64> = const { Cell::new(1_000_000_000) };

@@ -15,6 +15,8 @@
 //!   timeout and says which agents' plan services to drain ([`Woken`]).
 //! - [`Watch`]: a child's reasons to leave: SIGINT/SIGTERM, its parent gone.
 //! - [`Node`]: a child's context: config, node, waker, watch, the run's sizes.
+//! - [`Inboxes`] and [`Deliver`]: a child's inboxes, pumped into its protocol's
+//!   mailbox.
 //! - [`liveness`]: which agents iceoryx2's node list shows dead.
 
 use std::fmt::Debug;
@@ -29,7 +31,7 @@ use shared_types::AgentId;
 
 use crate::clock::monotonic_ns;
 use crate::ipc::{self, Access, Endpoint, IpcError, Listener, Subscriber};
-use crate::msg::{CycleGate, Message, RunSize};
+use crate::msg::{AgentMsg, CycleGate, DirectiveBatch, FleetCommand, Message, RunSize, Setup};
 use crate::process::{follow_parent, parent_alive, Leave, ParentError};
 
 /// A process of a run.
@@ -374,6 +376,78 @@ impl Node {
             Some(l) => Err(l),
             None => Ok(Wait { woken, ready_ns }),
         }
+    }
+}
+
+/// Where a child's protocol takes the messages its gatekeepers admitted.
+pub trait Deliver {
+    /// The sizes received messages are checked against.
+    fn size(&self) -> RunSize;
+    /// The count of messages dropped so far.
+    fn invalid(&mut self) -> &mut u64;
+    fn command(&mut self, c: &FleetCommand, latency_ns: u64);
+    fn setup(&mut self, s: &Setup);
+    fn batch(&mut self, _b: &DirectiveBatch, _latency_ns: u64) {}
+    fn plan(&mut self, agent: usize, m: &AgentMsg, latency_ns: u64);
+}
+
+/// A child's inboxes: commands, the setup, the directive batches (agents
+/// only) and the plan services of the agents it listens to.
+pub struct Inboxes {
+    pub cmd: Inbox<FleetCommand>,
+    pub setup: Inbox<Setup>,
+    pub directives: Option<Inbox<DirectiveBatch>>,
+    pub plans: Vec<Option<Inbox<AgentMsg>>>,
+}
+
+impl Inboxes {
+    /// Sleeps until a wake-up or `timeout`, then delivers what arrived: every
+    /// command, setup and batch, and the plan services the wake-up names.
+    pub fn pump(
+        &mut self,
+        node: &mut Node,
+        timeout: Duration,
+        to: &mut impl Deliver,
+    ) -> Result<(), Leave> {
+        let w = node.wait(timeout)?;
+        self.deliver(w.woken, w.ready_ns, to);
+        Ok(())
+    }
+
+    /// Delivers every plan service's messages now, without waiting.
+    pub fn drain_plans(&mut self, ready_ns: u64, to: &mut impl Deliver) {
+        let size = to.size();
+        let mut invalid = 0;
+        drain_plans(
+            &mut self.plans,
+            Woken::All,
+            size,
+            ready_ns,
+            &mut invalid,
+            |j, m, l| to.plan(j, m, l),
+        );
+        *to.invalid() += invalid;
+    }
+
+    fn deliver(&mut self, woken: Woken<'_>, ready: u64, to: &mut impl Deliver) {
+        let size = to.size();
+        let mut invalid = 0;
+        self.cmd
+            .drain(size, ready, &mut invalid, |c, l| to.command(c, l));
+        self.setup
+            .drain(size, ready, &mut invalid, |s, _| to.setup(s));
+        if let Some(d) = &mut self.directives {
+            d.drain(size, ready, &mut invalid, |b, l| to.batch(b, l));
+        }
+        drain_plans(
+            &mut self.plans,
+            woken,
+            size,
+            ready,
+            &mut invalid,
+            |j, m, l| to.plan(j, m, l),
+        );
+        *to.invalid() += invalid;
     }
 }
 

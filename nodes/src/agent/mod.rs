@@ -19,6 +19,7 @@ use shared_types::AgentId;
 use wire::node::{Node, Role};
 use wire::process::Leave;
 
+use crate::receive::ShmReceiver;
 use crate::RunArgs;
 
 #[derive(Debug, Parser)]
@@ -40,6 +41,10 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
     let r = &args.run;
     let node = Node::start(&r.prefix, &r.root, r.agents, Role::Agent(me), r.parent_pid)
         .with_context(|| format!("agent {me}: starting"))?;
-    let link = link::ShmLink::open(node).with_context(|| format!("agent {me}: opening ports"))?;
-    protocol::run(link, me, r.agents)
+    let ports = |node| {
+        let tx = link::ShmPublisher::open(&node, me)?;
+        Ok::<_, wire::ipc::IpcError>((ShmReceiver::open(node, true, Some(me))?, tx))
+    };
+    let (rx, tx) = ports(node).with_context(|| format!("agent {me}: opening ports"))?;
+    protocol::run(rx, tx, me, r.agents)
 }

@@ -1,5 +1,6 @@
 //! The agent protocol: what one agent does with the messages it receives, over
-//! any [`Link`] (iceoryx2 in the process, a script in the tests below).
+//! any [`Receive`] and [`Publish`] (iceoryx2 in the process, a script in the
+//! tests below).
 //!
 //! Realtime clock: the tick carries monotonic deadlines for step 1 and step 2;
 //! planning runs with an anytime budget ending a margin before each; a step that
@@ -30,14 +31,12 @@ use wire::msg::{
     AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FinalReport, FleetCommand,
     LostAgent, RunSize, Setup,
 };
+use wire::node::Deliver;
 use wire::process::Leave;
 
 use crate::budget::step_budget;
+use crate::receive::{next, Receive, POLL};
 use crate::settings::solver_config;
-
-/// How long a wait lasts at most before the process checks its parent, signals
-/// and every subscriber again.
-pub const POLL: Duration = Duration::from_millis(100);
 
 /// Realtime: the anytime budget of a step ends this share of its window before
 /// the step's deadline (what is left covers the last solver iteration and the
@@ -52,17 +51,10 @@ pub enum Wake<'a> {
     Agents(&'a [AgentId]),
 }
 
-/// What the agent protocol needs from the outside world.
-pub trait Link {
-    /// Sleeps until a wake-up or `timeout`, then hands every admitted message
-    /// to `mail` (`Mailbox::on_*`); `Err`: the process must leave.
-    fn pump(&mut self, timeout: Duration, mail: &mut Mailbox) -> Result<(), Leave>;
-    /// Takes in whatever every plan service holds now, without waiting.
-    fn drain_plans(&mut self, mail: &mut Mailbox);
+/// The agent protocol's send side: its plan service.
+pub trait Publish {
     /// Publishes on this agent's plan service (stamped now), then wakes `wake`.
     fn publish(&mut self, m: AgentMsg, wake: Wake<'_>) -> Result<(), IpcError>;
-    /// The monotonic clock the deadlines are on.
-    fn clock(&self) -> fn() -> u64;
 }
 
 /// My directive of an update, and who waits for my presumed trajectory.
@@ -83,8 +75,8 @@ struct Presumed {
     latency_ns: u64,
 }
 
-/// Everything received and not yet used. The link hands it the messages its
-/// gatekeepers admitted.
+/// Everything received and not yet used. The receive side hands it the
+/// messages its gatekeepers admitted.
 pub struct Mailbox {
     me: AgentId,
     /// The sizes received messages are checked against (resources: from the setup).
@@ -122,7 +114,30 @@ impl Mailbox {
         }
     }
 
-    pub fn on_command(&mut self, c: &FleetCommand, latency_ns: u64) {
+    /// Whether every agent of `hp` sent its presumed trajectory of `cycle` (or is lost).
+    fn has_presumed_of(&self, hp: &[AgentId], cycle: u64) -> bool {
+        hp.iter().all(|h| {
+            self.lost.get(h.index()).copied().unwrap_or(true)
+                || self
+                    .presumed
+                    .get(h.index())
+                    .copied()
+                    .flatten()
+                    .is_some_and(|p| p.cycle == cycle)
+        })
+    }
+}
+
+impl Deliver for Mailbox {
+    fn size(&self) -> RunSize {
+        self.size
+    }
+
+    fn invalid(&mut self) -> &mut u64 {
+        &mut self.invalid
+    }
+
+    fn command(&mut self, c: &FleetCommand, latency_ns: u64) {
         for a in &c.lost {
             if let Some(l) = self.lost.get_mut(a.index()) {
                 *l = true;
@@ -142,11 +157,11 @@ impl Mailbox {
         }
     }
 
-    pub fn on_setup(&mut self, s: &Setup) {
+    fn setup(&mut self, s: &Setup) {
         self.setup = Some(Box::new(*s));
     }
 
-    pub fn on_batch(&mut self, b: &DirectiveBatch, latency_ns: u64) {
+    fn batch(&mut self, b: &DirectiveBatch, latency_ns: u64) {
         if b.batch() != Ok(BatchKind::Directives) {
             return;
         }
@@ -170,7 +185,7 @@ impl Mailbox {
         });
     }
 
-    pub fn on_plan(&mut self, j: usize, m: &AgentMsg, latency_ns: u64) {
+    fn plan(&mut self, j: usize, m: &AgentMsg, latency_ns: u64) {
         if m.msg() == Ok(AgentMsgKind::Presumed) {
             if let Some(p) = self.presumed.get_mut(j) {
                 *p = Some(Presumed {
@@ -180,19 +195,6 @@ impl Mailbox {
                 });
             }
         }
-    }
-
-    /// Whether every agent of `hp` sent its presumed trajectory of `cycle` (or is lost).
-    fn has_presumed_of(&self, hp: &[AgentId], cycle: u64) -> bool {
-        hp.iter().all(|h| {
-            self.lost.get(h.index()).copied().unwrap_or(true)
-                || self
-                    .presumed
-                    .get(h.index())
-                    .copied()
-                    .flatten()
-                    .is_some_and(|p| p.cycle == cycle)
-        })
     }
 }
 
@@ -209,24 +211,22 @@ impl From<Leave> for Interrupt {
     }
 }
 
-/// The agent's life over `link`: ready, setup, updates until stop.
-pub fn run<L: Link>(mut link: L, me: AgentId, n: usize) -> anyhow::Result<Leave> {
+/// The agent's life over `rx` and `tx`: ready, setup, updates until stop.
+pub fn run<R: Receive, P: Publish>(
+    mut rx: R,
+    mut tx: P,
+    me: AgentId,
+    n: usize,
+) -> anyhow::Result<Leave> {
     let mut mail = Mailbox::new(me, n);
-    link.publish(
+    tx.publish(
         AgentMsg::new(AgentMsgKind::Ready, me, 0),
         Wake::Orchestrator,
     )
     .context("announcing ready")?;
-    let setup = loop {
-        if let Some(s) = mail.setup.take() {
-            break s;
-        }
-        if mail.stop {
-            return Ok(Leave::Stop);
-        }
-        if let Err(l) = link.pump(POLL, &mut mail) {
-            return Ok(l);
-        }
+    let setup = match next(&mut rx, &mut mail, |m| m.stop, |m| m.setup.take()) {
+        Ok(s) => s,
+        Err(l) => return Ok(l),
     };
     let spec = setup.specs.as_slice()[me.index()];
     let resources = setup.resources.as_slice();
@@ -240,7 +240,8 @@ pub fn run<L: Link>(mut link: L, me: AgentId, n: usize) -> anyhow::Result<Leave>
         setup.run_seed,
     );
     let mut a = AgentNode {
-        link,
+        rx,
+        tx,
         mail,
         core,
         obstacle_for: vec![false; n],
@@ -250,17 +251,17 @@ pub fn run<L: Link>(mut link: L, me: AgentId, n: usize) -> anyhow::Result<Leave>
         cycle: 0,
     };
     drop(setup);
-    a.link
-        .publish(
-            AgentMsg::new(AgentMsgKind::Configured, me, 0),
-            Wake::Orchestrator,
-        )
-        .context("announcing configured")?;
+    a.tx.publish(
+        AgentMsg::new(AgentMsgKind::Configured, me, 0),
+        Wake::Orchestrator,
+    )
+    .context("announcing configured")?;
     Ok(a.run())
 }
 
-struct AgentNode<L: Link> {
-    link: L,
+struct AgentNode<R: Receive, P: Publish> {
+    rx: R,
+    tx: P,
     mail: Mailbox,
     core: AgentCore,
     /// Dead agents already added as obstacles.
@@ -284,19 +285,12 @@ struct Update {
     back_to: agent::Checkpoint,
 }
 
-impl<L: Link> AgentNode<L> {
+impl<R: Receive, P: Publish> AgentNode<R, P> {
     fn run(&mut self) -> Leave {
         loop {
-            let tick = loop {
-                if self.mail.stop {
-                    return Leave::Stop;
-                }
-                if let Some(t) = self.mail.tick.take() {
-                    break t;
-                }
-                if let Err(l) = self.link.pump(POLL, &mut self.mail) {
-                    return l;
-                }
+            let tick = match next(&mut self.rx, &mut self.mail, |m| m.stop, |m| m.tick.take()) {
+                Ok(t) => t,
+                Err(l) => return l,
             };
             match self.update(&tick) {
                 Ok(()) | Err(Interrupt::Superseded) => {}
@@ -306,7 +300,7 @@ impl<L: Link> AgentNode<L> {
     }
 
     fn now_ns(&self) -> u64 {
-        (self.link.clock())()
+        (self.rx.clock())()
     }
 
     /// One update. Ends early (`Superseded`) only on the realtime clock, after
@@ -461,7 +455,7 @@ impl<L: Link> AgentNode<L> {
             Ok(true) => {}
             // Past the step-1 deadline: whatever was published by then is in
             // the queues now.
-            Ok(false) => self.link.drain_plans(&mut self.mail),
+            Ok(false) => self.rx.drain_plans(&mut self.mail),
             Err(Interrupt::Superseded) => {
                 self.stop_here(u, false, &[])?;
                 return Err(Interrupt::Superseded);
@@ -549,7 +543,7 @@ impl<L: Link> AgentNode<L> {
 
     /// Sending fails only when the shared memory is gone: the run is over.
     fn send(&mut self, m: AgentMsg, wake: Wake<'_>) -> Result<(), Interrupt> {
-        self.link.publish(m, wake).map_err(|e| {
+        self.tx.publish(m, wake).map_err(|e| {
             eprintln!("agent {}: {e}", self.mail.me);
             Interrupt::Leave(Leave::Orphaned)
         })
@@ -576,7 +570,7 @@ impl<L: Link> AgentNode<L> {
                 }
                 None => POLL,
             };
-            self.link.pump(timeout, &mut self.mail)?;
+            self.rx.pump(timeout, &mut self.mail)?;
             if self.mail.stop {
                 return Err(Interrupt::Leave(Leave::Stop));
             }
@@ -589,7 +583,7 @@ impl<L: Link> AgentNode<L> {
     /// The budget of one step: the solver's wall budget (as in-process) and, on
     /// the realtime clock, the step's deadline.
     fn budget(&self, deadline_ns: Option<u64>) -> Box<dyn Budget> {
-        step_budget(self.wall_budget_ms, deadline_ns, self.link.clock())
+        step_budget(self.wall_budget_ms, deadline_ns, self.rx.clock())
     }
 }
 

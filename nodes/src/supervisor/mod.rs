@@ -15,6 +15,7 @@ use clap::Parser;
 use wire::node::{Node, Role};
 use wire::process::Leave;
 
+use crate::receive::ShmReceiver;
 use crate::RunArgs;
 
 #[derive(Debug, Parser)]
@@ -32,6 +33,10 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
     let r = &args.run;
     let node = Node::start(&r.prefix, &r.root, r.agents, Role::Supervisor, r.parent_pid)
         .context("supervisor: starting")?;
-    let link = link::ShmLink::open(node).context("supervisor: opening ports")?;
-    protocol::run(link, r.agents)
+    let ports = |node| {
+        let tx = link::ShmPublisher::open(&node)?;
+        Ok::<_, wire::ipc::IpcError>((ShmReceiver::open(node, false, None)?, tx))
+    };
+    let (rx, tx) = ports(node).context("supervisor: opening ports")?;
+    protocol::run(rx, tx, r.agents)
 }

@@ -1,6 +1,6 @@
 //! The supervisor protocol: what the supervisor does with the messages it
-//! receives, over any [`Link`] (iceoryx2 in the process, a script in the tests
-//! below).
+//! receives, over any [`Receive`] and [`PublishBatch`] (iceoryx2 in the process,
+//! a script in the tests below).
 //!
 //! Realtime clock: states that have not arrived when a share of the step-1 window
 //! is gone are taken as last known (the agent is late and will miss anyway).
@@ -25,11 +25,10 @@ use wire::msg::{
     AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand, LostAgent,
     RunSize, Setup,
 };
-use wire::process::Leave;
+use wire::node::Deliver;
 
-/// How long a wait lasts at most before the process checks its parent, signals
-/// and every subscriber again.
-pub const POLL: Duration = Duration::from_millis(100);
+use crate::receive::{next, Receive, POLL};
+use wire::process::Leave;
 
 /// Realtime: the supervisor waits for states at most this share of the step-1
 /// window (tick to step-1 deadline).
@@ -39,13 +38,8 @@ pub const STATE_WAIT_FRAC: f64 = 0.2;
 /// nodes are dead (one scan of the run's node directory).
 pub const LIVENESS_EVERY: Duration = Duration::from_millis(200);
 
-/// What the supervisor protocol needs from the outside world.
-pub trait Link {
-    /// Sleeps until a wake-up or `timeout`, then hands every admitted message
-    /// to `mail`; `Err`: the process must leave.
-    fn pump(&mut self, timeout: Duration, mail: &mut Mailbox) -> Result<(), Leave>;
-    /// Takes in whatever every plan service holds now, without waiting.
-    fn drain_plans(&mut self, mail: &mut Mailbox);
+/// The supervisor protocol's send side: the directive batches.
+pub trait PublishBatch {
     /// Publishes one batch written in place by `fill` (stamped now), wakes the
     /// orchestrator and, with `wake_agents`, every agent.
     fn publish(
@@ -53,10 +47,6 @@ pub trait Link {
         fill: &mut dyn FnMut(&mut DirectiveBatch),
         wake_agents: bool,
     ) -> Result<(), IpcError>;
-    /// The agents whose processes are dead (`None`: cannot tell now).
-    fn dead_agents(&self) -> Option<Vec<AgentId>>;
-    /// The monotonic clock the deadlines are on.
-    fn clock(&self) -> fn() -> u64;
 }
 
 /// A state as received for an update.
@@ -101,7 +91,26 @@ impl Mailbox {
         }
     }
 
-    pub fn on_command(&mut self, c: &FleetCommand) {
+    fn missing_states(&self, cycle: u64) -> bool {
+        (0..self.states.len())
+            .any(|i| !self.lost[i] && self.states[i].is_none_or(|r| r.state.cycle != cycle))
+    }
+
+    fn superseded(&self, cycle: u64) -> bool {
+        self.tick.is_some_and(|t| t.cycle > cycle)
+    }
+}
+
+impl Deliver for Mailbox {
+    fn size(&self) -> RunSize {
+        self.size
+    }
+
+    fn invalid(&mut self) -> &mut u64 {
+        &mut self.invalid
+    }
+
+    fn command(&mut self, c: &FleetCommand, _latency_ns: u64) {
         for a in &c.lost {
             let i = a.index();
             if i < self.lost.len() {
@@ -116,11 +125,11 @@ impl Mailbox {
         }
     }
 
-    pub fn on_setup(&mut self, s: &Setup) {
+    fn setup(&mut self, s: &Setup) {
         self.setup = Some(Box::new(*s));
     }
 
-    pub fn on_plan(&mut self, j: usize, m: &AgentMsg, latency_ns: u64) {
+    fn plan(&mut self, j: usize, m: &AgentMsg, latency_ns: u64) {
         if j >= self.states.len() {
             return;
         }
@@ -133,15 +142,6 @@ impl Mailbox {
                 latency_ns,
             });
         }
-    }
-
-    fn missing_states(&self, cycle: u64) -> bool {
-        (0..self.states.len())
-            .any(|i| !self.lost[i] && self.states[i].is_none_or(|r| r.state.cycle != cycle))
-    }
-
-    fn superseded(&self, cycle: u64) -> bool {
-        self.tick.is_some_and(|t| t.cycle > cycle)
     }
 }
 
@@ -211,21 +211,14 @@ pub fn place(known: &mut [AgentState], mail: &Mailbox, cycle: u64) -> Placement 
     p
 }
 
-/// The supervisor's life over `link`: ready, setup, updates until stop.
-pub fn run<L: Link>(mut link: L, n: usize) -> anyhow::Result<Leave> {
+/// The supervisor's life over `rx` and `tx`: ready, setup, updates until stop.
+pub fn run<R: Receive, P: PublishBatch>(mut rx: R, mut tx: P, n: usize) -> anyhow::Result<Leave> {
     let mut mail = Mailbox::new(n);
-    link.publish(&mut |b| header(b, BatchKind::Ready, n), false)
+    tx.publish(&mut |b| header(b, BatchKind::Ready, n), false)
         .context("announcing ready")?;
-    let setup = loop {
-        if let Some(s) = mail.setup.take() {
-            break s;
-        }
-        if mail.stop {
-            return Ok(Leave::Stop);
-        }
-        if let Err(l) = link.pump(POLL, &mut mail) {
-            return Ok(l);
-        }
+    let setup = match next(&mut rx, &mut mail, |m| m.stop, |m| m.setup.take()) {
+        Ok(s) => s,
+        Err(l) => return Ok(l),
     };
     mail.size.resources = setup.resources.len().max(1);
     let specs: Vec<JobSpec> = setup.specs.as_slice().to_vec();
@@ -234,11 +227,12 @@ pub fn run<L: Link>(mut link: L, n: usize) -> anyhow::Result<Leave> {
         known: specs.iter().map(AgentState::initial).collect(),
         specs,
         directives: Vec::with_capacity(n),
-        link,
+        rx,
+        tx,
         mail,
     };
     drop(setup);
-    node.link
+    node.tx
         .publish(&mut |b| header(b, BatchKind::Configured, n), false)
         .context("announcing configured")?;
     Ok(node.run())
@@ -249,8 +243,9 @@ fn header(b: &mut DirectiveBatch, kind: BatchKind, n: usize) {
     b.n_agents = n as u32;
 }
 
-struct SupervisorNode<L: Link> {
-    link: L,
+struct SupervisorNode<R: Receive, P: PublishBatch> {
+    rx: R,
+    tx: P,
     mail: Mailbox,
     supervisor: Supervisor,
     specs: Vec<JobSpec>,
@@ -259,19 +254,12 @@ struct SupervisorNode<L: Link> {
     directives: Vec<Directive>,
 }
 
-impl<L: Link> SupervisorNode<L> {
+impl<R: Receive, P: PublishBatch> SupervisorNode<R, P> {
     fn run(&mut self) -> Leave {
         loop {
-            let tick = loop {
-                if self.mail.stop {
-                    return Leave::Stop;
-                }
-                if let Some(t) = self.mail.tick.take() {
-                    break t;
-                }
-                if let Err(l) = self.link.pump(POLL, &mut self.mail) {
-                    return l;
-                }
+            let tick = match next(&mut self.rx, &mut self.mail, |m| m.stop, |m| m.tick.take()) {
+                Ok(t) => t,
+                Err(l) => return l,
             };
             if let Err(l) = self.collect_states(&tick) {
                 return l;
@@ -290,7 +278,7 @@ impl<L: Link> SupervisorNode<L> {
     /// a newer tick, or (realtime) a share of the step-1 window.
     fn collect_states(&mut self, tick: &FleetCommand) -> Result<(), Leave> {
         let cycle = tick.cycle;
-        let now = self.link.clock();
+        let now = self.rx.clock();
         let deadline = (tick.step1_deadline_ns != 0).then(|| {
             let window = tick.step1_deadline_ns.saturating_sub(tick.stamp_ns);
             tick.stamp_ns + (window as f64 * STATE_WAIT_FRAC) as u64
@@ -308,7 +296,7 @@ impl<L: Link> SupervisorNode<L> {
                 Some(d) => Duration::from_nanos(d - now()).min(POLL),
                 None => POLL,
             };
-            self.link.pump(timeout, &mut self.mail)?;
+            self.rx.pump(timeout, &mut self.mail)?;
             if self.mail.stop {
                 return Err(Leave::Stop);
             }
@@ -319,7 +307,7 @@ impl<L: Link> SupervisorNode<L> {
     /// iceoryx2's dead-node detection: every agent whose node is dead or gone
     /// is lost from now on.
     fn find_dead_agents(&mut self, cycle: u64) {
-        for a in self.link.dead_agents().unwrap_or_default() {
+        for a in self.rx.dead_agents().unwrap_or_default() {
             if let Some(l) = self.mail.lost.get_mut(a.index()) {
                 if !*l {
                     eprintln!(
@@ -337,7 +325,7 @@ impl<L: Link> SupervisorNode<L> {
         let cycle = tick.cycle;
         // Whatever the agents published by now (a silent agent's last final
         // says where it stands).
-        self.link.drain_plans(&mut self.mail);
+        self.rx.drain_plans(&mut self.mail);
         let p = place(&mut self.known, &self.mail, cycle);
         let resting: Vec<Vec2> = p.lost.iter().map(|l| l.position).collect();
         let t = Instant::now();
@@ -354,7 +342,7 @@ impl<L: Link> SupervisorNode<L> {
         let invalid = self.mail.invalid;
         let n = self.known.len();
         let directives = &self.directives;
-        self.link.publish(
+        self.tx.publish(
             &mut |b| {
                 header(b, BatchKind::Directives, n);
                 b.cycle = cycle;

@@ -1,89 +1,28 @@
-//! The agent protocol on scripted message sequences, without processes: each
-//! pump of the scripted link delivers the next step of the script through the
-//! same gatekeepers as the real link; an empty step is a wait that times out
-//! (the fake clock moves on by the timeout); the end of the script is a stop.
-
-use std::collections::VecDeque;
+//! The agent protocol on scripted message sequences, without processes
+//! (`testkit::Script`).
 
 use shared_types::Vec2;
 use wire::msg::{AgentMsgKind, CommandKind};
-use wire::node::Gatekeeper;
 
 use super::*;
-use crate::testkit::{self, advance, batch, command, plan, tick};
+use crate::testkit::{self, batch, command, plan, tick, In, Script};
 
-#[allow(clippy::large_enum_variant)] // test scripts: clarity over size
-enum In {
-    Cmd(Box<FleetCommand>),
-    Setup(Box<Setup>),
-    Batch(Box<DirectiveBatch>),
-    /// A message on agent `.0`'s plan service.
-    Plan(usize, AgentMsg),
-}
+/// What the agent published, and whom it woke.
+#[derive(Default)]
+struct Sent(Vec<(AgentMsg, String)>);
 
-struct Script {
-    steps: VecDeque<Vec<In>>,
-    sent: Vec<(AgentMsg, String)>,
-    cmd: Gatekeeper,
-    setup: Gatekeeper,
-    batch: Gatekeeper,
-    plans: Vec<Gatekeeper>,
-}
-
-impl Script {
-    fn new(n: usize, steps: Vec<Vec<In>>) -> Self {
-        Self {
-            steps: steps.into(),
-            sent: Vec::new(),
-            cmd: Gatekeeper::new(None),
-            setup: Gatekeeper::new(None),
-            batch: Gatekeeper::new(None),
-            plans: (0..n)
-                .map(|j| Gatekeeper::new(Some(AgentId(j as u16))))
-                .collect(),
-        }
-    }
-}
-
-impl Link for &mut Script {
-    fn pump(&mut self, timeout: Duration, mail: &mut Mailbox) -> Result<(), Leave> {
-        let Some(step) = self.steps.pop_front() else {
-            return Err(Leave::Stop);
-        };
-        if step.is_empty() {
-            advance(timeout.as_nanos() as u64);
-        }
-        let (size, inv) = (mail.size, &mut 0u64);
-        for m in step {
-            match m {
-                In::Cmd(c) if self.cmd.admit(&*c, size, inv) => mail.on_command(&c, 1),
-                In::Setup(s) if self.setup.admit(&*s, size, inv) => mail.on_setup(&s),
-                In::Batch(b) if self.batch.admit(&*b, size, inv) => mail.on_batch(&b, 1),
-                In::Plan(j, m) if self.plans[j].admit(&m, size, inv) => mail.on_plan(j, &m, 1),
-                _ => {}
-            }
-        }
-        mail.invalid += *inv;
-        Ok(())
-    }
-
-    fn drain_plans(&mut self, _: &mut Mailbox) {}
-
+impl Publish for &mut Sent {
     fn publish(&mut self, m: AgentMsg, wake: Wake<'_>) -> Result<(), IpcError> {
-        self.sent.push((m, format!("{wake:?}")));
+        self.0.push((m, format!("{wake:?}")));
         Ok(())
-    }
-
-    fn clock(&self) -> fn() -> u64 {
-        testkit::now
     }
 }
 
 /// Runs agent `me` of `n` on the script; what it sent.
 fn drive(me: u16, n: usize, steps: Vec<Vec<In>>) -> (Leave, Vec<(AgentMsg, String)>) {
-    let mut s = Script::new(n, steps);
-    let leave = run(&mut s, AgentId(me), n).expect("the scripted link never fails");
-    (leave, s.sent)
+    let (mut rx, mut tx) = (Script::new(n, steps), Sent::default());
+    let leave = run(&mut rx, &mut tx, AgentId(me), n).expect("the scripted link never fails");
+    (leave, tx.0)
 }
 
 fn kinds(sent: &[(AgentMsg, String)]) -> Vec<(AgentMsgKind, u64)> {
@@ -108,7 +47,7 @@ fn a_lockstep_update_sends_state_presumed_then_final() {
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
-            vec![In::Cmd(Box::new(tick(0, &[0], None)))],
+            vec![In::Cmd(tick(0, &[0], None))],
             vec![In::Batch(batch(0, &[&[], &[0]]))],
         ],
     );
@@ -150,7 +89,7 @@ fn it_waits_for_its_neighbours_presumed_and_plans_against_it() {
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
-            vec![In::Cmd(Box::new(tick(0, &[1], None)))],
+            vec![In::Cmd(tick(0, &[1], None))],
             vec![In::Batch(batch(0, &[&[], &[0]]))],
             vec![In::Plan(0, presumed)],
         ],
@@ -164,7 +103,7 @@ fn it_waits_for_its_neighbours_presumed_and_plans_against_it() {
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
-            vec![In::Cmd(Box::new(tick(0, &[1], None)))],
+            vec![In::Cmd(tick(0, &[1], None))],
             vec![In::Batch(batch(0, &[&[], &[0]]))],
         ],
     );
@@ -178,12 +117,12 @@ fn a_lost_neighbour_is_not_waited_for() {
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
-            vec![In::Cmd(Box::new(tick(0, &[1], None)))],
+            vec![In::Cmd(tick(0, &[1], None))],
             vec![In::Batch(batch(0, &[&[], &[0]]))],
-            vec![In::Cmd(Box::new(command(
+            vec![In::Cmd(command(
                 CommandKind::Lost,
                 &[(0, Vec2::new(2.0, 10.0))],
-            )))],
+            ))],
         ],
     );
     let f = finals(&sent);
@@ -199,9 +138,9 @@ fn a_newer_tick_supersedes_the_update_and_the_agent_stops_for_it() {
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
-            vec![In::Cmd(Box::new(tick(0, &[0], far)))],
+            vec![In::Cmd(tick(0, &[0], far))],
             // No batch for update 0: update 1's tick comes first.
-            vec![In::Cmd(Box::new(tick(1, &[], far)))],
+            vec![In::Cmd(tick(1, &[], far))],
             vec![In::Batch(batch(1, &[&[], &[]]))],
         ],
     );
@@ -223,11 +162,7 @@ fn a_directive_missing_at_the_step1_deadline_is_a_miss() {
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
-            vec![In::Cmd(Box::new(tick(
-                0,
-                &[0],
-                Some((50_000_000, 80_000_000)),
-            )))],
+            vec![In::Cmd(tick(0, &[0], Some((50_000_000, 80_000_000))))],
             vec![],
             vec![],
         ],
@@ -252,11 +187,8 @@ fn garbage_and_replays_are_dropped_counted_and_never_run() {
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
-            vec![
-                In::Cmd(Box::new(tick(0, &[0], None))),
-                In::Cmd(Box::new(garbage)),
-            ],
-            vec![In::Plan(1, forged), In::Cmd(Box::new(tick(0, &[0], None)))],
+            vec![In::Cmd(tick(0, &[0], None)), In::Cmd(garbage)],
+            vec![In::Plan(1, forged), In::Cmd(tick(0, &[0], None))],
             vec![In::Batch(batch(0, &[&[], &[]]))],
         ],
     );
@@ -272,11 +204,7 @@ fn garbage_and_replays_are_dropped_counted_and_never_run() {
 
 #[test]
 fn a_stop_before_the_setup_leaves_at_once() {
-    let (leave, sent) = drive(
-        0,
-        2,
-        vec![vec![In::Cmd(Box::new(command(CommandKind::Stop, &[])))]],
-    );
+    let (leave, sent) = drive(0, 2, vec![vec![In::Cmd(command(CommandKind::Stop, &[]))]]);
     assert_eq!(leave, Leave::Stop);
     assert_eq!(kinds(&sent), vec![(Ready, 0)]);
 }

@@ -1,69 +1,16 @@
 //! The supervisor protocol on scripted message sequences, without processes
-//! (the scripted link works as the agent protocol's tests describe).
-
-use std::collections::VecDeque;
+//! (`testkit::Script`).
 
 use wire::msg::{boxed_zeroed, CommandKind};
-use wire::node::Gatekeeper;
 
 use super::*;
-use crate::testkit::{self, advance, command, plan, tick};
+use crate::testkit::{self, command, plan, tick, In, Script};
 
-#[allow(clippy::large_enum_variant)] // test scripts: clarity over size
-enum In {
-    Cmd(Box<FleetCommand>),
-    Setup(Box<Setup>),
-    Plan(usize, AgentMsg),
-}
+/// Every batch published, and whether it woke the agents.
+#[derive(Default)]
+struct Batches(Vec<(Box<DirectiveBatch>, bool)>);
 
-struct Script {
-    steps: VecDeque<Vec<In>>,
-    /// Every batch published, and whether it woke the agents.
-    sent: Vec<(Box<DirectiveBatch>, bool)>,
-    dead: Vec<AgentId>,
-    cmd: Gatekeeper,
-    setup: Gatekeeper,
-    plans: Vec<Gatekeeper>,
-}
-
-impl Script {
-    fn new(n: usize, steps: Vec<Vec<In>>) -> Self {
-        Self {
-            steps: steps.into(),
-            sent: Vec::new(),
-            dead: Vec::new(),
-            cmd: Gatekeeper::new(None),
-            setup: Gatekeeper::new(None),
-            plans: (0..n)
-                .map(|j| Gatekeeper::new(Some(AgentId(j as u16))))
-                .collect(),
-        }
-    }
-}
-
-impl Link for &mut Script {
-    fn pump(&mut self, timeout: Duration, mail: &mut Mailbox) -> Result<(), Leave> {
-        let Some(step) = self.steps.pop_front() else {
-            return Err(Leave::Stop);
-        };
-        if step.is_empty() {
-            advance(timeout.as_nanos() as u64);
-        }
-        let (size, inv) = (mail.size, &mut 0u64);
-        for m in step {
-            match m {
-                In::Cmd(c) if self.cmd.admit(&*c, size, inv) => mail.on_command(&c),
-                In::Setup(s) if self.setup.admit(&*s, size, inv) => mail.on_setup(&s),
-                In::Plan(j, m) if self.plans[j].admit(&m, size, inv) => mail.on_plan(j, &m, 1),
-                _ => {}
-            }
-        }
-        mail.invalid += *inv;
-        Ok(())
-    }
-
-    fn drain_plans(&mut self, _: &mut Mailbox) {}
-
+impl PublishBatch for &mut Batches {
     fn publish(
         &mut self,
         fill: &mut dyn FnMut(&mut DirectiveBatch),
@@ -71,24 +18,16 @@ impl Link for &mut Script {
     ) -> Result<(), IpcError> {
         let mut b: Box<DirectiveBatch> = boxed_zeroed();
         fill(&mut b);
-        self.sent.push((b, wake_agents));
+        self.0.push((b, wake_agents));
         Ok(())
-    }
-
-    fn dead_agents(&self) -> Option<Vec<AgentId>> {
-        Some(self.dead.clone())
-    }
-
-    fn clock(&self) -> fn() -> u64 {
-        testkit::now
     }
 }
 
 fn drive(n: usize, steps: Vec<Vec<In>>) -> Vec<(Box<DirectiveBatch>, bool)> {
-    let mut s = Script::new(n, steps);
-    let leave = run(&mut s, n).expect("the scripted link never fails");
+    let (mut rx, mut tx) = (Script::new(n, steps), Batches::default());
+    let leave = run(&mut rx, &mut tx, n).expect("the scripted link never fails");
     assert_eq!(leave, Leave::Stop);
-    s.sent
+    tx.0
 }
 
 /// The batches of directives published (not the ready / configured headers).
@@ -115,7 +54,7 @@ fn every_state_in_one_batch_out_to_everybody() {
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
-            vec![In::Cmd(Box::new(tick(0, &[0, 1], None)))],
+            vec![In::Cmd(tick(0, &[0, 1], None))],
             vec![In::Plan(0, state(0, 0, true))],
             vec![In::Plan(1, state(1, 0, true))],
         ],
@@ -141,9 +80,9 @@ fn a_superseded_update_is_skipped() {
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
-            vec![In::Cmd(Box::new(tick(0, &[0, 1], None)))],
+            vec![In::Cmd(tick(0, &[0, 1], None))],
             vec![In::Plan(0, state(0, 0, true))],
-            vec![In::Cmd(Box::new(tick(1, &[], None)))],
+            vec![In::Cmd(tick(1, &[], None))],
             vec![
                 In::Plan(0, state(0, 1, true)),
                 In::Plan(1, state(1, 1, true)),
@@ -165,7 +104,7 @@ fn a_lost_agent_rests_where_the_orchestrator_says() {
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
-            vec![In::Cmd(Box::new(t))],
+            vec![In::Cmd(t)],
             // Only agent 0 reports: the lost one is not waited for.
             vec![In::Plan(0, state(0, 0, true))],
         ],
@@ -189,7 +128,7 @@ fn a_dead_node_is_found_while_waiting_and_stops_the_wait() {
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
-            vec![In::Cmd(Box::new(tick(0, &[0, 1], None)))],
+            vec![In::Cmd(tick(0, &[0, 1], None))],
             vec![In::Plan(0, state(0, 0, true))],
         ],
     );
@@ -200,9 +139,10 @@ fn a_dead_node_is_found_while_waiting_and_stops_the_wait() {
     for _ in 0..3 {
         s.steps.push_back(Vec::new());
     }
-    let leave = run(&mut s, 2).expect("the scripted link never fails");
+    let mut tx = Batches::default();
+    let leave = run(&mut s, &mut tx, 2).expect("the scripted link never fails");
     assert_eq!(leave, Leave::Stop);
-    let b = batches(&s.sent);
+    let b = batches(&tx.0);
     assert_eq!(b.len(), 1, "the update went on without the dead agent");
     assert_eq!(b[0].lost.len(), 1);
 }
@@ -216,11 +156,11 @@ fn garbage_is_counted_in_the_next_batch() {
         vec![
             vec![In::Setup(testkit::setup(2))],
             vec![
-                In::Cmd(Box::new(tick(0, &[0, 1], None))),
-                In::Cmd(Box::new(FleetCommand {
+                In::Cmd(tick(0, &[0, 1], None)),
+                In::Cmd(FleetCommand {
                     kind: 42,
                     ..Default::default()
-                })),
+                }),
             ],
             vec![In::Plan(0, state(0, 0, true)), In::Plan(1, wrong_cycle)],
             // Agent 0's state on agent 1's service: a forgery.
@@ -243,8 +183,8 @@ fn a_silent_agent_stands_where_its_last_final_put_it() {
     f.state.cycle = 1;
     f.state.position = shared_types::Vec2::new(9.0, 9.0);
     f.state.velocity = shared_types::Vec2::new(1.0, 0.0);
-    mail.on_plan(1, &f, 1);
-    mail.on_plan(0, &state(0, 1, true), 1);
+    mail.plan(1, &f, 1);
+    mail.plan(0, &state(0, 1, true), 1);
     let p = place(&mut known, &mail, 1);
     assert_eq!(p.states[1].position, shared_types::Vec2::new(9.0, 9.0));
     assert_eq!(p.states[1].velocity, shared_types::Vec2::ZERO, "it stopped");
@@ -253,7 +193,7 @@ fn a_silent_agent_stands_where_its_last_final_put_it() {
     // Lost: it rests where the orchestrator says, and is listed.
     let mut lost = command(CommandKind::Lost, &[(1, shared_types::Vec2::new(3.0, 3.0))]);
     lost.cycle = 1;
-    mail.on_command(&lost);
+    mail.command(&lost, 1);
     let p = place(&mut known, &mail, 1);
     assert_eq!(p.lost.len(), 1);
     assert_eq!(p.states[1].position, shared_types::Vec2::new(3.0, 3.0));
