@@ -259,83 +259,16 @@ impl AgentCore {
         let mut chosen: Option<(Score, f64, ResourceId, Plan)> = None;
         let mut solves = 0;
         let candidates = self.spec.candidates;
-        self.intentions.clear();
-        for (id, tr) in &self.last_intentions {
-            if d.hp.iter().any(|h| h.agent == *id) {
-                self.intentions.push(*tr);
-            }
-        }
+        self.keep_intentions(d);
         let intentions = std::mem::take(&mut self.intentions);
         for (k, &b) in candidates.iter().enumerate() {
             if !(d.may_schedule() || b == self.resource) {
                 continue;
             }
-            let goal = self.input_of(b);
-            let layout = self.layout(tau, goal);
-            let mut guess = StraightLine::fastest(self.position, goal, tau, p.v_max_mps);
-            if d.guess_duration_s[k] > guess.duration_s {
-                guess.duration_s = d.guess_duration_s[k];
-            }
-            self.conflicts.clear();
-            self.conflicts
-                .extend(d.conflicts.iter().filter(|c| c.resource == b));
-            let clear = p.d_safe_m / 2.0 + p.xi_m;
-            self.near_obstacles.clear();
-            for o in &self.obstacles {
-                if guess.distance_to_point(o.center) < o.radius_m + clear + p.d_safe_m {
-                    self.near_obstacles.push(*o);
-                }
-            }
-            let wp: f64 =
-                d.hp.iter()
-                    .filter(|h| h.resource == b)
-                    .map(|h| h.opt_s)
-                    .sum();
-            let w = waits_s.get(b.index()).copied().unwrap_or(0.0);
-            let tail = w + wp + self.spec.opt_s[k];
-            let conflicts = std::mem::take(&mut self.conflicts);
-            let obstacles = std::mem::take(&mut self.near_obstacles);
-            let sampling = self.solver.sampling;
-            let problem = Opt1 {
-                layout,
-                params: &p,
-                sampling: &sampling,
-                guess,
-                conflicts: &conflicts,
-                obstacles: &obstacles,
-                intentions: &intentions,
-                bodies: d.bodies.as_slice(),
-                tail_s: tail,
-                due_s: self.spec.due_s,
-                arrive_after_s: problem::arrival_bound(goal, &intentions, p.deadlock_gap_s()),
-            };
-            let mut rng = self.rng(d.cycle, 1, b.0 as u64);
-            let straight = (conflicts.is_empty() && obstacles.is_empty() && intentions.is_empty())
-                .then(|| {
-                    self.x.resize(layout.dim(), 0.0);
-                    let tr = layout.straight(p.v_max_mps, &mut self.x);
-                    (tr, problem.score(&tr))
-                })
-                // Bodies near the straight line need a search too.
-                .filter(|(_, score)| score.violation <= FEASIBLE_TOL);
-            let plan = if let Some((tr, score)) = straight {
-                Plan {
-                    trajectory: tr,
-                    score,
-                    stats: SolveStats::default(),
-                    optimized: false,
-                }
-            } else {
+            let (plan, tail, solved) = self.plan_to(d, k, b, waits_s, &intentions, budget);
+            if solved {
                 solves += 1;
-                let warm = self.presumed;
-                if let Some(rec) = self.recorded.as_mut() {
-                    rec.push(Recorded::opt1(&problem, warm, &rng));
-                }
-                self.work
-                    .opt1(&self.solver, &problem, warm.as_ref(), &mut rng, budget)
-            };
-            self.conflicts = conflicts;
-            self.near_obstacles = obstacles;
+            }
             let ct = tau + plan.trajectory.duration_s + tail;
             completion[k] = ct;
             // Feasible first, then least completion time; the current resource
@@ -379,6 +312,108 @@ impl AgentCore {
             completion_s: completion,
             conflicts: d.conflicts.len(),
             solves,
+        }
+    }
+
+    /// The last known intentions of the current higher-priority neighbours
+    /// (`d.hp`), into `self.intentions`.
+    fn keep_intentions(&mut self, d: &Directive) {
+        self.intentions.clear();
+        for (id, tr) in &self.last_intentions {
+            if d.hp.iter().any(|h| h.agent == *id) {
+                self.intentions.push(*tr);
+            }
+        }
+    }
+
+    /// OPT1 for candidate `k` (resource `b`): the presumed plan to `b`, its
+    /// completion offset `tail` (waits plus processing, (11)) and whether a
+    /// search was run.
+    fn plan_to(
+        &mut self,
+        d: &Directive,
+        k: usize,
+        b: ResourceId,
+        waits_s: &[f64],
+        intentions: &[Trajectory],
+        budget: &mut dyn Budget,
+    ) -> (Plan, f64, bool) {
+        let tau = d.tau_s;
+        let p = self.params;
+        let goal = self.input_of(b);
+        let layout = self.layout(tau, goal);
+        let mut guess = StraightLine::fastest(self.position, goal, tau, p.v_max_mps);
+        if d.guess_duration_s[k] > guess.duration_s {
+            guess.duration_s = d.guess_duration_s[k];
+        }
+        self.gather_near(d, b, &guess);
+        let wp: f64 =
+            d.hp.iter()
+                .filter(|h| h.resource == b)
+                .map(|h| h.opt_s)
+                .sum();
+        let w = waits_s.get(b.index()).copied().unwrap_or(0.0);
+        let tail = w + wp + self.spec.opt_s[k];
+        let conflicts = std::mem::take(&mut self.conflicts);
+        let obstacles = std::mem::take(&mut self.near_obstacles);
+        let sampling = self.solver.sampling;
+        let problem = Opt1 {
+            layout,
+            params: &p,
+            sampling: &sampling,
+            guess,
+            conflicts: &conflicts,
+            obstacles: &obstacles,
+            intentions,
+            bodies: d.bodies.as_slice(),
+            tail_s: tail,
+            due_s: self.spec.due_s,
+            arrive_after_s: problem::arrival_bound(goal, intentions, p.deadlock_gap_s()),
+        };
+        let mut rng = self.rng(d.cycle, 1, b.0 as u64);
+        let straight = (conflicts.is_empty() && obstacles.is_empty() && intentions.is_empty())
+            .then(|| {
+                self.x.resize(layout.dim(), 0.0);
+                let tr = layout.straight(p.v_max_mps, &mut self.x);
+                (tr, problem.score(&tr))
+            })
+            // Bodies near the straight line need a search too.
+            .filter(|(_, score)| score.violation <= FEASIBLE_TOL);
+        let mut solved = false;
+        let plan = if let Some((tr, score)) = straight {
+            Plan {
+                trajectory: tr,
+                score,
+                stats: SolveStats::default(),
+                optimized: false,
+            }
+        } else {
+            solved = true;
+            let warm = self.presumed;
+            if let Some(rec) = self.recorded.as_mut() {
+                rec.push(Recorded::opt1(&problem, warm, &rng));
+            }
+            self.work
+                .opt1(&self.solver, &problem, warm.as_ref(), &mut rng, budget)
+        };
+        self.conflicts = conflicts;
+        self.near_obstacles = obstacles;
+        (plan, tail, solved)
+    }
+
+    /// The directive's conflicts for resource `b` (20) into `self.conflicts`, and
+    /// the obstacles that may matter near `guess` (24) into `self.near_obstacles`.
+    fn gather_near(&mut self, d: &Directive, b: ResourceId, guess: &StraightLine) {
+        let p = self.params;
+        self.conflicts.clear();
+        self.conflicts
+            .extend(d.conflicts.iter().filter(|c| c.resource == b));
+        let clear = p.d_safe_m / 2.0 + p.xi_m;
+        self.near_obstacles.clear();
+        for o in &self.obstacles {
+            if guess.distance_to_point(o.center) < o.radius_m + clear + p.d_safe_m {
+                self.near_obstacles.push(*o);
+            }
         }
     }
 

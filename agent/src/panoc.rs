@@ -7,7 +7,7 @@
 //! seed-independent) order, one after the other. Each run is a few rounds of
 //! PANOC with a growing penalty weight, each warm-started from the last; after
 //! every round the iterate is projected onto the speed bound
-//! ([`Layout::project_speed`]) and judged by the exact score with Deb's rules,
+//! (`Layout::project_speed`) and judged by the exact score with Deb's rules,
 //! and the rounds stop once it is feasible. The start itself is judged too, so
 //! the result is never worse than the best structured start.
 //!
@@ -112,7 +112,6 @@ impl Panoc {
         let v_max = problem.v_max_mps();
         let dim = layout.dim();
         let mut stats = SolveStats::default();
-        let mut best_score = Score::WORST;
         best.clear();
         best.resize(dim, 0.0);
         self.x.resize(dim, 0.0);
@@ -121,9 +120,6 @@ impl Panoc {
             let memory = cfg.lbfgs_memory.max(1);
             self.cache = Some((dim, PANOCCache::new(dim, cfg.tolerance, memory)));
         }
-        let Some((_, cache)) = self.cache.as_mut() else {
-            return (best_score, stats);
-        };
         let base = Smoothing {
             weight: cfg.weight,
             margin_m: cfg.margin_m,
@@ -132,27 +128,20 @@ impl Panoc {
 
         problem.prepare(&base, &mut self.smooth);
 
-        // Screen the starts by smooth cost; judge each start as it is.
-        self.order.clear();
-        for k in 0..starts.len() {
-            self.x.copy_from_slice(starts.get(k));
-            bounds.clamp(&mut self.x);
-            let c = problem.smooth_cost(&self.x, &base, &self.smooth, None);
-            stats.evaluations += 1;
-            self.order
-                .push((if c.is_finite() { c } else { f64::INFINITY }, k));
-            let tr = layout.project_speed(&mut self.x, v_max);
-            let sc = problem.score(&tr);
-            if sc.better_than(&best_score) {
-                best_score = sc;
-                best.copy_from_slice(&self.x);
-            }
-        }
-        self.order
-            .sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let mut best_score = self.screen_starts(problem, bounds, starts, &base, &mut stats, best);
+        let Some((_, cache)) = self.cache.as_mut() else {
+            return (best_score, stats);
+        };
 
         let rect = Rectangle::new(Some(&bounds.lo), Some(&bounds.hi));
         let evaluations = Cell::new(0u32);
+        let rounds = Rounds {
+            cfg,
+            problem,
+            rect: &rect,
+            evaluations: &evaluations,
+            smooth: &self.smooth,
+        };
         'starts: for &(_, k) in self.order.iter().take(cfg.starts.max(1)) {
             self.x.copy_from_slice(starts.get(k));
             bounds.clamp(&mut self.x);
@@ -163,42 +152,16 @@ impl Panoc {
                     stats.cut_short = true;
                     break 'starts;
                 }
-                self.centre.clear();
-                self.centre.extend_from_slice(&self.x);
-                let centre = &self.centre;
-                let smooth = &self.smooth;
-                let mu = cfg.proximal;
-                let cost = |u: &[f64], c: &mut f64| {
-                    evaluations.set(evaluations.get() + 1);
-                    *c = problem.smooth_cost(u, &sm, smooth, None) + proximal(mu, centre, u, None);
-                    if c.is_finite() {
-                        Ok(())
-                    } else {
-                        Err(SolverError::Cost("non-finite smooth cost"))
-                    }
-                };
-                let grad = |u: &[f64], g: &mut [f64]| {
-                    evaluations.set(evaluations.get() + 1);
-                    let c = problem.smooth_cost(u, &sm, smooth, Some(g))
-                        + proximal(mu, centre, u, Some(g));
-                    if c.is_finite() && g.iter().all(|v| v.is_finite()) {
-                        Ok(())
-                    } else {
-                        Err(SolverError::Cost("non-finite smooth gradient"))
-                    }
-                };
-                let pb = Problem::new(&rect, grad, cost);
-                let mut opt = PANOCOptimizer::new(pb, cache)
-                    .with_tolerance(cfg.tolerance)
-                    .with_max_iter(cfg.iterations.max(1));
-                self.cand.copy_from_slice(&self.x);
-                match opt.solve(&mut self.cand) {
-                    Ok(status) => {
-                        stats.iterations += status.iterations() as u32;
-                        self.x.copy_from_slice(&self.cand);
-                    }
-                    // A failed round keeps the last good iterate.
-                    Err(_) => break,
+                // A failed round keeps the last good iterate.
+                if !rounds.run(
+                    &sm,
+                    cache,
+                    &mut self.x,
+                    &mut self.cand,
+                    &mut self.centre,
+                    &mut stats,
+                ) {
+                    break;
                 }
                 let tr = layout.project_speed(&mut self.cand, v_max);
                 let sc = problem.score(&tr);
@@ -222,6 +185,107 @@ impl Panoc {
         }
         stats.evaluations += evaluations.get();
         (best_score, stats)
+    }
+
+    /// Screens the starts by smooth cost at weight `base` into `self.order`
+    /// (best first) and judges each start as it is (clamped, speed-projected):
+    /// returns the best score, whose point goes to `best`.
+    fn screen_starts(
+        &mut self,
+        problem: &dyn Planning,
+        bounds: &SearchBox,
+        starts: &Starts,
+        base: &Smoothing,
+        stats: &mut SolveStats,
+        best: &mut [f64],
+    ) -> Score {
+        let layout = problem.layout();
+        let v_max = problem.v_max_mps();
+        let mut best_score = Score::WORST;
+        // Screen the starts by smooth cost; judge each start as it is.
+        self.order.clear();
+        for k in 0..starts.len() {
+            self.x.copy_from_slice(starts.get(k));
+            bounds.clamp(&mut self.x);
+            let c = problem.smooth_cost(&self.x, base, &self.smooth, None);
+            stats.evaluations += 1;
+            self.order
+                .push((if c.is_finite() { c } else { f64::INFINITY }, k));
+            let tr = layout.project_speed(&mut self.x, v_max);
+            let sc = problem.score(&tr);
+            if sc.better_than(&best_score) {
+                best_score = sc;
+                best.copy_from_slice(&self.x);
+            }
+        }
+        self.order
+            .sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        best_score
+    }
+}
+
+/// What every PANOC round of one solve reads.
+struct Rounds<'a> {
+    cfg: &'a PanocConfig,
+    problem: &'a dyn Planning,
+    rect: &'a Rectangle<'a>,
+    /// Cost and gradient evaluations, counted by the closures PANOC calls.
+    evaluations: &'a Cell<u32>,
+    smooth: &'a SmoothCache,
+}
+
+impl Rounds<'_> {
+    /// One PANOC round from `x` at penalty weights `sm`, with the proximal
+    /// centre at `x`: on success the new iterate goes to `x` and `cand` and it
+    /// returns `true`; a failed round leaves `x` as it was and returns `false`.
+    fn run(
+        &self,
+        sm: &Smoothing,
+        cache: &mut PANOCCache<f64>,
+        x: &mut [f64],
+        cand: &mut [f64],
+        centre: &mut Vec<f64>,
+        stats: &mut SolveStats,
+    ) -> bool {
+        let cfg = self.cfg;
+        let problem = self.problem;
+        let evaluations = self.evaluations;
+        centre.clear();
+        centre.extend_from_slice(x);
+        let centre = &*centre;
+        let smooth = self.smooth;
+        let mu = cfg.proximal;
+        let cost = |u: &[f64], c: &mut f64| {
+            evaluations.set(evaluations.get() + 1);
+            *c = problem.smooth_cost(u, sm, smooth, None) + proximal(mu, centre, u, None);
+            if c.is_finite() {
+                Ok(())
+            } else {
+                Err(SolverError::Cost("non-finite smooth cost"))
+            }
+        };
+        let grad = |u: &[f64], g: &mut [f64]| {
+            evaluations.set(evaluations.get() + 1);
+            let c = problem.smooth_cost(u, sm, smooth, Some(g)) + proximal(mu, centre, u, Some(g));
+            if c.is_finite() && g.iter().all(|v| v.is_finite()) {
+                Ok(())
+            } else {
+                Err(SolverError::Cost("non-finite smooth gradient"))
+            }
+        };
+        let pb = Problem::new(self.rect, grad, cost);
+        let mut opt = PANOCOptimizer::new(pb, cache)
+            .with_tolerance(cfg.tolerance)
+            .with_max_iter(cfg.iterations.max(1));
+        cand.copy_from_slice(x);
+        match opt.solve(cand) {
+            Ok(status) => {
+                stats.iterations += status.iterations() as u32;
+                x.copy_from_slice(cand);
+                true
+            }
+            Err(_) => false,
+        }
     }
 }
 

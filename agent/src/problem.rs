@@ -181,7 +181,7 @@ pub struct Opt1<'a> {
     /// Obstacles that may matter (24).
     pub obstacles: &'a [Obstacle],
     /// Presumed trajectories of the current higher-priority neighbours as received
-    /// at the previous update (their latest known intentions) [extension].
+    /// at the previous update (their latest known intentions) \[extension\].
     pub intentions: &'a [Trajectory],
     /// Where the other agents within stopping reach are at `tau_k`: kept
     /// `d_safe` off over the coming period (stop-safe rule, docs/safety.md).

@@ -1,5 +1,9 @@
 //! Command line: raw arguments (clap), then what to do.
 
+// The doc comments of the clap arguments below are `--help` text, not rustdoc:
+// `[random]` and `<seed>` there are a TOML section and a placeholder.
+#![allow(rustdoc::invalid_html_tags, rustdoc::broken_intra_doc_links)]
+
 use std::io::{IsTerminal, Write};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -254,93 +258,39 @@ impl Drop for Bar {
     }
 }
 
+/// Options of `orchestrator run` (the fields of [`Command::Run`]).
+struct RunOpts {
+    config: Option<PathBuf>,
+    agents: Option<usize>,
+    seed: Option<u64>,
+    engine: EngineKind,
+    clock: ClockKind,
+    out: Option<PathBuf>,
+    no_anticipation: bool,
+    solver: Option<SolverArg>,
+    quiet: bool,
+    inject: Vec<String>,
+}
+
+/// Options of `orchestrator sweep` (the fields of [`Command::Sweep`]).
+struct SweepOpts {
+    config: Option<PathBuf>,
+    agents: Vec<usize>,
+    seeds: u64,
+    engine: EngineKind,
+    clock: ClockKind,
+    compare_anticipation: bool,
+    solver: Option<SolverArg>,
+    out: Option<PathBuf>,
+}
+
+/// Runs one subcommand and returns the process exit code.
 pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
     match cli.command {
-        Command::Agent(args) => Ok(match nodes::agent::run(&args) {
-            Ok(_) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("agent {}: error: {e:#}", args.agent);
-                ExitCode::FAILURE
-            }
-        }),
-        Command::Supervisor(args) => Ok(match nodes::supervisor::run(&args) {
-            Ok(_) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("supervisor: error: {e:#}");
-                ExitCode::FAILURE
-            }
-        }),
-        Command::Stress(plan) => {
-            if let Err(e) = plan.validate() {
-                return bad_input(format!("{e}\n"));
-            }
-            let out = plan.out_dir();
-            let runs = plan.runs;
-            let stop = stop_flag()?;
-            let bar = progress_bar(
-                runs,
-                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} cases {msg}",
-            );
-            let failures = std::sync::atomic::AtomicUsize::new(0);
-            let outcomes =
-                crate::stress::run(&plan, &stop, &|done, _, o| {
-                    if o.unsafe_() {
-                        failures.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
-                        let line =
-                            format!(
-                        "UNSAFE case {}: {} collisions, {} obstacle, {} floor{}\n  rerun: {}",
-                        o.case.index,
-                        o.collisions,
-                        o.obstacle_violations,
-                        o.floor_violations,
-                        o.error.as_ref().map(|e| format!(", error: {e}")).unwrap_or_default(),
-                        o.case.command
-                    );
-                        match &bar {
-                            Some(b) => b.println(line),
-                            None => eprintln!("{line}"),
-                        }
-                    }
-                    if let Some(b) = &bar {
-                        b.set_position(done as u64);
-                        b.set_message(format!(
-                            "({} unsafe)",
-                            failures.load(std::sync::atomic::Ordering::Relaxed)
-                        ));
-                    }
-                })?;
-            if let Some(b) = &bar {
-                b.finish_and_clear();
-            }
-            crate::stress::write(&out, &outcomes)?;
-            let mut stdout = std::io::stdout().lock();
-            let _ = writeln!(
-                stdout,
-                "{}results: {}",
-                crate::stress::table(&outcomes),
-                out.display()
-            );
-            let bad = outcomes.iter().any(|o| o.unsafe_());
-            Ok(batch_exit(&stop, bad))
-        }
-        Command::Check { config } => match scenario(Some(&config), None) {
-            Ok(sc) => {
-                println!(
-                    "{}: ok: scenario {:?}, {} agents, {} resources, {} obstacles, T_c {} s",
-                    config.display(),
-                    sc.name,
-                    sc.agent_count(),
-                    sc.resources.len(),
-                    sc.obstacles.len(),
-                    sc.params.t_c_s
-                );
-                for w in &sc.warnings {
-                    println!("warning: {w}");
-                }
-                Ok(ExitCode::from(exit::OK))
-            }
-            Err(e) => bad_input(e),
-        },
+        Command::Agent(args) => Ok(agent_cmd(&args)),
+        Command::Supervisor(args) => Ok(supervisor_cmd(&args)),
+        Command::Stress(plan) => stress_cmd(&plan),
+        Command::Check { config } => check_cmd(&config),
         Command::Run {
             config,
             agents,
@@ -352,87 +302,18 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             solver,
             quiet,
             inject,
-        } => {
-            let mut sc = match scenario(config.as_deref(), agents) {
-                Ok(sc) => sc,
-                Err(e) => return bad_input(e),
-            };
-            if no_anticipation {
-                sc.params.anticipation = 0;
-            }
-            if let Some(k) = solver {
-                set_solver(&mut sc, k);
-            }
-            let seed = seed.unwrap_or(sc.seed);
-            let n = sc.agent_count();
-            let out = out.unwrap_or_else(|| {
-                PathBuf::from("results").join(format!("{}-{}-n{n}-s{seed}", sc.name, engine.name()))
-            });
-            if engine == EngineKind::Inprocess && clock == ClockKind::Realtime {
-                return bad_input("--clock realtime needs --engine processes\n");
-            }
-            let mut faults = Vec::with_capacity(inject.len());
-            for v in &inject {
-                match inject::parse(v, n) {
-                    Ok(f) => faults.push(f),
-                    Err(e) => return bad_input(format!("error: {e}\n")),
-                }
-            }
-            if !faults.is_empty() && engine != EngineKind::Processes {
-                return bad_input("--inject needs --engine processes\n");
-            }
-            let stop = stop_flag()?;
-            let fleet = specs::fleet(&sc, seed);
-            let mut eng = match make_engine(engine, clock, &sc, &fleet, seed, &stop, &faults) {
-                Ok(e) => e,
-                Err(e) if stop.load(std::sync::atomic::Ordering::Relaxed) => {
-                    eprintln!("interrupted while starting the fleet: {e:#}");
-                    return Ok(ExitCode::from(exit::INTERRUPTED));
-                }
-                Err(e) => return Err(e),
-            };
-            let mut bar = Bar(if quiet {
-                None
-            } else {
-                progress_bar(
-                    n as u64,
-                    "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} agents done, {msg}",
-                )
-            });
-            let rec = run::play(&sc, &fleet, eng.as_mut(), &stop, &mut bar)?;
-            drop(bar);
-            let mut summary = report::summarize(&sc, &rec, eng.name(), clock.name(), seed, 0);
-            summary.injected = faults.iter().map(|f| f.to_string()).collect();
-            report::write_all(&out, &summary, &rec)?;
-            plot::trajectories(&out.join("trajectories.svg"), &sc, &rec, seed)?;
-            plot::step_times(&out.join("step_times.svg"), &sc, &rec)?;
-            // A closed stdout (`| head`) must not turn a finished run into a panic.
-            let mut stdout = std::io::stdout().lock();
-            let _ = if quiet {
-                writeln!(stdout, "{}", out.join("summary.json").display())
-            } else {
-                writeln!(
-                    stdout,
-                    "{}results: {}",
-                    report::human(&summary),
-                    out.display()
-                )
-            };
-            let code = if rec.ending == Ending::Interrupted {
-                exit::INTERRUPTED
-            } else if !summary.failed_agents.is_empty() {
-                exit::FAILED
-            } else if summary.collisions > 0
-                || summary.obstacle_violations > 0
-                || summary.floor_violations > 0
-                || summary.completed < n
-            {
-                exit::FLEET
-            } else {
-                exit::OK
-            };
-            Ok(ExitCode::from(code))
-        }
+        } => run_cmd(RunOpts {
+            config,
+            agents,
+            seed,
+            engine,
+            clock,
+            out,
+            no_anticipation,
+            solver,
+            quiet,
+            inject,
+        }),
         Command::Sweep {
             config,
             agents,
@@ -442,65 +323,291 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             compare_anticipation,
             solver,
             out,
-        } => {
-            let mut sc = match scenario(config.as_deref(), None) {
-                Ok(sc) => sc,
-                Err(e) => return bad_input(e),
-            };
-            if let Some(k) = solver {
-                set_solver(&mut sc, k);
-            }
-            if agents.is_empty() || seeds == 0 {
-                return bad_input("--agents and --seeds must not be empty\n");
-            }
-            for &n in &agents {
-                if let Err(e) = sc.clone().with_agents(n) {
-                    return bad_input(e);
-                }
-            }
-            let seeds: Vec<u64> = (1..=seeds).collect();
-            let out = out.unwrap_or_else(|| {
-                PathBuf::from("results").join(format!("sweep-{}-{}", sc.name, engine.name()))
-            });
-            let stop = stop_flag()?;
-            let total = agents.len() * seeds.len() * if compare_anticipation { 2 } else { 1 };
-            let bar = progress_bar(
-                total as u64,
-                "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} runs",
-            );
-            let factory = |sc: &Scenario, fleet: &specs::Fleet, seed: u64| {
-                make_engine(engine, clock, sc, fleet, seed, &stop, &[])
-            };
-            let result = sweep::sweep(
-                &sc,
-                &agents,
-                &seeds,
-                compare_anticipation,
-                engine == EngineKind::Inprocess,
-                engine.name(),
-                clock.name(),
-                &factory,
-                &stop,
-                &|done, _| {
-                    if let Some(b) = &bar {
-                        b.set_position(done as u64);
-                    }
-                },
-            )?;
-            if let Some(b) = &bar {
-                b.finish_and_clear();
-            }
-            sweep::write(&out, &result)?;
-            let mut stdout = std::io::stdout().lock();
-            let _ = writeln!(
-                stdout,
-                "{}results: {}",
-                sweep::table(&result),
-                out.display()
-            );
-            let rows = sweep::rows(&result);
-            let bad = rows.iter().any(|r| r.collisions > 0 || r.incomplete > 0);
-            Ok(batch_exit(&stop, bad))
+        } => sweep_cmd(SweepOpts {
+            config,
+            agents,
+            seeds,
+            engine,
+            clock,
+            compare_anticipation,
+            solver,
+            out,
+        }),
+    }
+}
+
+/// `orchestrator agent`: one agent process.
+fn agent_cmd(args: &nodes::agent::Args) -> ExitCode {
+    match nodes::agent::run(args) {
+        Ok(_) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("agent {}: error: {e:#}", args.agent);
+            ExitCode::FAILURE
         }
     }
+}
+
+/// `orchestrator supervisor`: the supervisor process.
+fn supervisor_cmd(args: &nodes::supervisor::Args) -> ExitCode {
+    match nodes::supervisor::run(args) {
+        Ok(_) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("supervisor: error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// `orchestrator stress`: runs the safety stress suite, reports every unsafe case
+/// as it ends, writes the results and tabulates them.
+fn stress_cmd(plan: &crate::stress::Plan) -> anyhow::Result<ExitCode> {
+    if let Err(e) = plan.validate() {
+        return bad_input(format!("{e}\n"));
+    }
+    let out = plan.out_dir();
+    let runs = plan.runs;
+    let stop = stop_flag()?;
+    let bar = progress_bar(
+        runs,
+        "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} cases {msg}",
+    );
+    let failures = std::sync::atomic::AtomicUsize::new(0);
+    let outcomes = crate::stress::run(plan, &stop, &|done, _, o| {
+        if o.unsafe_() {
+            failures.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            let line = format!(
+                "UNSAFE case {}: {} collisions, {} obstacle, {} floor{}\n  rerun: {}",
+                o.case.index,
+                o.collisions,
+                o.obstacle_violations,
+                o.floor_violations,
+                o.error
+                    .as_ref()
+                    .map(|e| format!(", error: {e}"))
+                    .unwrap_or_default(),
+                o.case.command
+            );
+            match &bar {
+                Some(b) => b.println(line),
+                None => eprintln!("{line}"),
+            }
+        }
+        if let Some(b) = &bar {
+            b.set_position(done as u64);
+            b.set_message(format!(
+                "({} unsafe)",
+                failures.load(std::sync::atomic::Ordering::Relaxed)
+            ));
+        }
+    })?;
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    crate::stress::write(&out, &outcomes)?;
+    let mut stdout = std::io::stdout().lock();
+    let _ = writeln!(
+        stdout,
+        "{}results: {}",
+        crate::stress::table(&outcomes),
+        out.display()
+    );
+    let bad = outcomes.iter().any(|o| o.unsafe_());
+    Ok(batch_exit(&stop, bad))
+}
+
+/// `orchestrator check`: validates a scenario file and prints what it describes
+/// and its warnings.
+fn check_cmd(config: &Path) -> anyhow::Result<ExitCode> {
+    match scenario(Some(config), None) {
+        Ok(sc) => {
+            println!(
+                "{}: ok: scenario {:?}, {} agents, {} resources, {} obstacles, T_c {} s",
+                config.display(),
+                sc.name,
+                sc.agent_count(),
+                sc.resources.len(),
+                sc.obstacles.len(),
+                sc.params.t_c_s
+            );
+            for w in &sc.warnings {
+                println!("warning: {w}");
+            }
+            Ok(ExitCode::from(exit::OK))
+        }
+        Err(e) => bad_input(e),
+    }
+}
+
+/// `orchestrator run`: plays one scenario to the end, writes the report and plots,
+/// and prints the summary (or only its path with `--quiet`).
+fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
+    let RunOpts {
+        config,
+        agents,
+        seed,
+        engine,
+        clock,
+        out,
+        no_anticipation,
+        solver,
+        quiet,
+        inject,
+    } = opts;
+    let mut sc = match scenario(config.as_deref(), agents) {
+        Ok(sc) => sc,
+        Err(e) => return bad_input(e),
+    };
+    if no_anticipation {
+        sc.params.anticipation = 0;
+    }
+    if let Some(k) = solver {
+        set_solver(&mut sc, k);
+    }
+    let seed = seed.unwrap_or(sc.seed);
+    let n = sc.agent_count();
+    let out = out.unwrap_or_else(|| {
+        PathBuf::from("results").join(format!("{}-{}-n{n}-s{seed}", sc.name, engine.name()))
+    });
+    if engine == EngineKind::Inprocess && clock == ClockKind::Realtime {
+        return bad_input("--clock realtime needs --engine processes\n");
+    }
+    let mut faults = Vec::with_capacity(inject.len());
+    for v in &inject {
+        match inject::parse(v, n) {
+            Ok(f) => faults.push(f),
+            Err(e) => return bad_input(format!("error: {e}\n")),
+        }
+    }
+    if !faults.is_empty() && engine != EngineKind::Processes {
+        return bad_input("--inject needs --engine processes\n");
+    }
+    let stop = stop_flag()?;
+    let fleet = specs::fleet(&sc, seed);
+    let mut eng = match make_engine(engine, clock, &sc, &fleet, seed, &stop, &faults) {
+        Ok(e) => e,
+        Err(e) if stop.load(std::sync::atomic::Ordering::Relaxed) => {
+            eprintln!("interrupted while starting the fleet: {e:#}");
+            return Ok(ExitCode::from(exit::INTERRUPTED));
+        }
+        Err(e) => return Err(e),
+    };
+    let mut bar = Bar(if quiet {
+        None
+    } else {
+        progress_bar(
+            n as u64,
+            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} agents done, {msg}",
+        )
+    });
+    let rec = run::play(&sc, &fleet, eng.as_mut(), &stop, &mut bar)?;
+    drop(bar);
+    let mut summary = report::summarize(&sc, &rec, eng.name(), clock.name(), seed, 0);
+    summary.injected = faults.iter().map(|f| f.to_string()).collect();
+    report::write_all(&out, &summary, &rec)?;
+    plot::trajectories(&out.join("trajectories.svg"), &sc, &rec, seed)?;
+    plot::step_times(&out.join("step_times.svg"), &sc, &rec)?;
+    // A closed stdout (`| head`) must not turn a finished run into a panic.
+    let mut stdout = std::io::stdout().lock();
+    let _ = if quiet {
+        writeln!(stdout, "{}", out.join("summary.json").display())
+    } else {
+        writeln!(
+            stdout,
+            "{}results: {}",
+            report::human(&summary),
+            out.display()
+        )
+    };
+    Ok(ExitCode::from(run_exit(&rec, &summary, n)))
+}
+
+/// The exit code of one run of `agents` agents: interrupted, failed agents, an
+/// unsafe or unfinished fleet, or OK.
+fn run_exit(rec: &run::RunRecord, summary: &report::Summary, agents: usize) -> u8 {
+    if rec.ending == Ending::Interrupted {
+        exit::INTERRUPTED
+    } else if !summary.failed_agents.is_empty() {
+        exit::FAILED
+    } else if summary.collisions > 0
+        || summary.obstacle_violations > 0
+        || summary.floor_violations > 0
+        || summary.completed < agents
+    {
+        exit::FLEET
+    } else {
+        exit::OK
+    }
+}
+
+/// `orchestrator sweep`: runs every (agent count, seed) combination, writes the
+/// results and prints the table.
+fn sweep_cmd(opts: SweepOpts) -> anyhow::Result<ExitCode> {
+    let SweepOpts {
+        config,
+        agents,
+        seeds,
+        engine,
+        clock,
+        compare_anticipation,
+        solver,
+        out,
+    } = opts;
+    let mut sc = match scenario(config.as_deref(), None) {
+        Ok(sc) => sc,
+        Err(e) => return bad_input(e),
+    };
+    if let Some(k) = solver {
+        set_solver(&mut sc, k);
+    }
+    if agents.is_empty() || seeds == 0 {
+        return bad_input("--agents and --seeds must not be empty\n");
+    }
+    for &n in &agents {
+        if let Err(e) = sc.clone().with_agents(n) {
+            return bad_input(e);
+        }
+    }
+    let seeds: Vec<u64> = (1..=seeds).collect();
+    let out = out.unwrap_or_else(|| {
+        PathBuf::from("results").join(format!("sweep-{}-{}", sc.name, engine.name()))
+    });
+    let stop = stop_flag()?;
+    let total = agents.len() * seeds.len() * if compare_anticipation { 2 } else { 1 };
+    let bar = progress_bar(
+        total as u64,
+        "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} runs",
+    );
+    let factory = |sc: &Scenario, fleet: &specs::Fleet, seed: u64| {
+        make_engine(engine, clock, sc, fleet, seed, &stop, &[])
+    };
+    let result = sweep::sweep(
+        &sc,
+        &agents,
+        &seeds,
+        compare_anticipation,
+        engine == EngineKind::Inprocess,
+        engine.name(),
+        clock.name(),
+        &factory,
+        &stop,
+        &|done, _| {
+            if let Some(b) = &bar {
+                b.set_position(done as u64);
+            }
+        },
+    )?;
+    if let Some(b) = &bar {
+        b.finish_and_clear();
+    }
+    sweep::write(&out, &result)?;
+    let mut stdout = std::io::stdout().lock();
+    let _ = writeln!(
+        stdout,
+        "{}results: {}",
+        sweep::table(&result),
+        out.display()
+    );
+    let rows = sweep::rows(&result);
+    let bad = rows.iter().any(|r| r.collisions > 0 || r.incomplete > 0);
+    Ok(batch_exit(&stop, bad))
 }

@@ -429,11 +429,18 @@ pub fn parse(text: &str, source_name: &str) -> Result<Scenario, ConfigErrors> {
     validate(raw).map_err(fail)
 }
 
+/// Collects every problem (and every warning) found while validating.
 struct Check {
     errors: Vec<ConfigError>,
+    warnings: Vec<String>,
 }
 
 impl Check {
+    /// Records a problem that does not stop a run.
+    fn warn(&mut self, message: String) {
+        self.warnings.push(message);
+    }
+
     fn err(&mut self, path: impl Into<String>, message: impl Into<String>) {
         self.errors.push(ConfigError {
             path: path.into(),
@@ -483,18 +490,60 @@ impl Check {
     }
 }
 
+/// Validates a raw config section by section, in file order, collecting every
+/// problem before giving up.
 fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
-    let mut c = Check { errors: Vec::new() };
-    let mut warnings = Vec::new();
+    let mut c = Check {
+        errors: Vec::new(),
+        warnings: Vec::new(),
+    };
+    check_scenario(&raw.scenario, &mut c);
+    check_planning(&raw.planning, &mut c);
+    let (floor_min, floor_max) = floor(&raw.floor, &mut c);
+    let params = planning_params(&raw.planning, floor_min, floor_max, &mut c);
+    let res = resources(&raw.resources, &params, &mut c);
+    let obstacles = obstacles(&raw.obstacles, &res.sites, &params, &mut c);
+    let agents = agents_spec(raw.random.as_ref(), &raw.agents, &res, &params, &mut c);
+    let (solver, wall_budget_ms) = solver(&raw.solver, &mut c);
+    let queue = queue_mode(&raw.queue, &mut c);
+    let prefix = global_prefix(&raw.global, &mut c);
+    let runtime = runtime_settings(&raw.runtime, &mut c);
 
-    // Scenario.
-    if raw.scenario.name.trim().is_empty() {
+    if !c.errors.is_empty() {
+        return Err(c.errors);
+    }
+    Ok(Scenario {
+        name: raw.scenario.name,
+        description: raw.scenario.description,
+        seed: raw.scenario.seed,
+        time_limit_s: raw.scenario.time_limit_s,
+        params,
+        resources: res.sites,
+        resource_names: res.names,
+        wait_s: res.wait_s,
+        obstacles,
+        queue,
+        agents,
+        solver_name: solver.kind.name().into(),
+        solver,
+        wall_budget_ms,
+        prefix,
+        runtime,
+        warnings: c.warnings,
+    })
+}
+
+/// Checks `[scenario]`: a name and a positive time limit.
+fn check_scenario(s: &RawScenario, c: &mut Check) {
+    if s.name.trim().is_empty() {
         c.err("scenario.name", "must not be empty");
     }
-    c.positive("scenario.time_limit_s", raw.scenario.time_limit_s);
+    c.positive("scenario.time_limit_s", s.time_limit_s);
+}
 
-    // Planning.
-    let pl = &raw.planning;
+/// Checks each `[planning]` value on its own and `T_p > T_c`; the checks that need
+/// the floor and every other value are in [`planning_params`].
+fn check_planning(pl: &RawPlanning, c: &mut Check) {
     c.positive("planning.t_c_s", pl.t_c_s);
     c.positive("planning.t_p_s", pl.t_p_s);
     c.positive("planning.v_max_mps", pl.v_max_mps);
@@ -521,10 +570,12 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
             ),
         );
     }
+}
 
-    // Floor.
-    let lo = Vec2::new(raw.floor.min[0], raw.floor.min[1]);
-    let hi = Vec2::new(raw.floor.max[0], raw.floor.max[1]);
+/// Checks `[floor]` (min below max in x and y) and returns its corners, m.
+fn floor(f: &RawFloor, c: &mut Check) -> (Vec2, Vec2) {
+    let lo = Vec2::new(f.min[0], f.min[1]);
+    let hi = Vec2::new(f.max[0], f.max[1]);
     if !(lo.is_finite() && hi.is_finite() && lo.x < hi.x && lo.y < hi.y) {
         c.err(
             "floor",
@@ -534,7 +585,18 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
             ),
         );
     }
+    (lo, hi)
+}
 
+/// Builds the [`PlanningParams`] and, when nothing else is wrong so far, checks
+/// `R_com` against the safety bounds (an error below `d_safe + 2 v_max T_c`, a
+/// warning below `2 v_max T_p + d_safe + 2 xi`).
+fn planning_params(
+    pl: &RawPlanning,
+    floor_min: Vec2,
+    floor_max: Vec2,
+    c: &mut Check,
+) -> PlanningParams {
     let params = PlanningParams {
         t_c_s: pl.t_c_s,
         t_p_s: pl.t_p_s,
@@ -542,8 +604,8 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
         d_safe_m: pl.d_safe_m,
         xi_m: pl.xi_m,
         r_com_m: pl.r_com_m,
-        floor_min: lo,
-        floor_max: hi,
+        floor_min,
+        floor_max,
         n_control_points: pl.control_points,
         anticipation: pl.anticipation as u32,
         reserved: 0,
@@ -562,38 +624,62 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
             ),
         );
     } else if c.errors.is_empty() && params.r_com_m < params.min_safe_r_com_m() {
-        warnings.push(format!(
+        c.warn(format!(
             "planning.r_com_m = {} is below 2 v_max T_p + d_safe + 2 xi = {:.3}: agents out of range may meet within T_p",
             params.r_com_m,
             params.min_safe_r_com_m()
         ));
     }
+    params
+}
 
-    // Resources.
-    if raw.resources.is_empty() || raw.resources.len() > MAX_RESOURCES {
+/// The validated `[[resources]]`, one entry per resource in file order.
+struct Resources {
+    names: Vec<String>,
+    sites: Vec<ResourceSite>,
+    /// Initial (fifo) or fixed waiting time, s.
+    wait_s: Vec<f64>,
+    /// Default processing time for agents that give none, s.
+    opt_s: Vec<Option<f64>>,
+}
+
+impl Resources {
+    /// Index of the first resource with this name.
+    fn id(&self, name: &str) -> Option<usize> {
+        self.names.iter().position(|n| n == name)
+    }
+}
+
+/// Checks `[[resources]]`: count, unique non-empty names, input and output on the
+/// floor, non-negative waits, positive processing times.
+fn resources(raw: &[RawResource], params: &PlanningParams, c: &mut Check) -> Resources {
+    let (lo, hi) = (params.floor_min, params.floor_max);
+    if raw.is_empty() || raw.len() > MAX_RESOURCES {
         c.err(
             "resources",
             format!(
                 "needs 1..={MAX_RESOURCES} resources (message capacity), got {}",
-                raw.resources.len()
+                raw.len()
             ),
         );
     }
-    let mut names: Vec<String> = Vec::new();
-    let mut resources = Vec::new();
-    let mut wait_s = Vec::new();
-    let mut res_opt = Vec::new();
-    for (k, r) in raw.resources.iter().enumerate() {
+    let mut res = Resources {
+        names: Vec::new(),
+        sites: Vec::new(),
+        wait_s: Vec::new(),
+        opt_s: Vec::new(),
+    };
+    for (k, r) in raw.iter().enumerate() {
         let path = format!("resources[{k}]");
         if r.name.trim().is_empty() {
             c.err(format!("{path}.name"), "must not be empty");
-        } else if names.contains(&r.name) {
+        } else if res.names.contains(&r.name) {
             c.err(
                 format!("{path}.name"),
                 format!("duplicate resource name {:?}", r.name),
             );
         }
-        names.push(r.name.clone());
+        res.names.push(r.name.clone());
         let input = c.point(&format!("{path}.input"), r.input, lo, hi);
         let output = match r.output {
             Some(o) => c.point(&format!("{path}.output"), o, lo, hi),
@@ -603,32 +689,45 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
         if let Some(o) = r.opt_s {
             c.positive(&format!("{path}.opt_s"), o);
         }
-        resources.push(ResourceSite {
+        res.sites.push(ResourceSite {
             id: ResourceId(k as u8),
             input,
             output,
         });
-        wait_s.push(r.wait_s);
-        res_opt.push(r.opt_s);
+        res.wait_s.push(r.wait_s);
+        res.opt_s.push(r.opt_s);
     }
-    let resource_id = |name: &str| names.iter().position(|n| n == name);
+    res
+}
 
-    // Obstacles.
-    if raw.obstacles.len() > MAX_OBSTACLES {
+/// Checks `[[obstacles]]`: count, centre on the floor, positive radius, and no
+/// resource input or output within radius + `d_safe/2 + xi`.
+fn obstacles(
+    raw: &[RawObstacle],
+    sites: &[ResourceSite],
+    params: &PlanningParams,
+    c: &mut Check,
+) -> Vec<Obstacle> {
+    if raw.len() > MAX_OBSTACLES {
         c.err(
             "obstacles",
             format!(
                 "at most {MAX_OBSTACLES} obstacles (message capacity), got {}",
-                raw.obstacles.len()
+                raw.len()
             ),
         );
     }
     let mut obstacles = Vec::new();
-    for (k, o) in raw.obstacles.iter().enumerate() {
+    for (k, o) in raw.iter().enumerate() {
         let path = format!("obstacles[{k}]");
-        let center = c.point(&format!("{path}.center"), o.center, lo, hi);
+        let center = c.point(
+            &format!("{path}.center"),
+            o.center,
+            params.floor_min,
+            params.floor_max,
+        );
         c.positive(&format!("{path}.radius_m"), o.radius_m);
-        for (ri, r) in resources.iter().enumerate() {
+        for (ri, r) in sites.iter().enumerate() {
             for (what, p) in [("input", r.input), ("output", r.output)] {
                 if p.dist(center) < o.radius_m + params.d_safe_m / 2.0 + params.xi_m {
                     c.err(
@@ -646,9 +745,18 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
             radius_m: o.radius_m,
         });
     }
+    obstacles
+}
 
-    // Agents.
-    let agents = match (&raw.random, raw.agents.is_empty()) {
+/// Checks that exactly one of `[[agents]]` and `[random]` is given and validates it.
+fn agents_spec(
+    random: Option<&RawRandom>,
+    explicit: &[RawAgent],
+    res: &Resources,
+    params: &PlanningParams,
+    c: &mut Check,
+) -> AgentsSpec {
+    match (random, explicit.is_empty()) {
         (Some(_), false) => {
             c.err("agents", "give either [[agents]] or [random], not both");
             AgentsSpec::Explicit(Vec::new())
@@ -660,178 +768,247 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
             );
             AgentsSpec::Explicit(Vec::new())
         }
-        (Some(r), true) => {
-            if r.agents == 0 || r.agents as usize > MAX_AGENTS {
-                c.err(
-                    "random.agents",
-                    format!(
-                        "must be in 1..={MAX_AGENTS} (message capacity), got {}",
-                        r.agents
-                    ),
-                );
-            }
-            c.positive("random.release_gap_s", r.release_gap_s);
-            if r.release_gap_s.is_finite()
-                && params.v_max_mps > 0.0
-                && r.release_gap_s < params.d_safe_m / params.v_max_mps
-            {
-                c.err(
-                    "random.release_gap_s",
-                    format!(
-                        "{} s is shorter than d_safe / v_max = {:.3} s: agents released from one output would start too close",
-                        r.release_gap_s,
-                        params.d_safe_m / params.v_max_mps
-                    ),
-                );
-            }
-            let others = resources.len().saturating_sub(1);
-            let (cmin, cmax) = (r.candidates_min as usize, r.candidates_max as usize);
-            if cmin == 0 || cmin > cmax || cmax > others.min(MAX_CANDIDATES) {
-                c.err(
-                    "random.candidates_min",
-                    format!(
-                        "need 1 <= candidates_min <= candidates_max <= {} (other resources, at most {MAX_CANDIDATES}), got {cmin}..{cmax}",
-                        others.min(MAX_CANDIDATES)
-                    ),
-                );
-            }
-            let opt = c.range("random.opt_s", r.opt_s);
-            if opt.0 <= 0.0 {
-                c.err(
-                    "random.opt_s",
-                    format!(
-                        "processing times must be positive, got [{}, {}]",
-                        r.opt_s[0], r.opt_s[1]
-                    ),
-                );
-            }
-            AgentsSpec::Random(RandomRules {
-                agents: r.agents as usize,
-                release_gap_s: r.release_gap_s,
-                candidates: (cmin, cmax),
-                opt_s: opt,
-                initial_wait_s: c.range("random.initial_wait_s", r.initial_wait_s),
-                due_slack_s: c.range("random.due_slack_s", r.due_slack_s),
-            })
-        }
-        (None, false) => {
-            if raw.agents.len() > MAX_AGENTS {
-                c.err(
-                    "agents",
-                    format!(
-                        "at most {MAX_AGENTS} agents (message capacity), got {}",
-                        raw.agents.len()
-                    ),
-                );
-            }
-            let mut list = Vec::new();
-            for (k, a) in raw.agents.iter().enumerate() {
-                let path = format!("agents[{k}]");
-                let start = c.point(&format!("{path}.start"), a.start, lo, hi);
-                c.non_negative(&format!("{path}.t_init_s"), a.t_init_s);
-                if !(a.due_s.is_finite() && a.due_s > a.t_init_s) {
-                    c.err(
-                        format!("{path}.due_s"),
-                        format!(
-                            "must be a number after t_init_s ({}), got {}",
-                            a.t_init_s, a.due_s
-                        ),
-                    );
-                }
-                if a.candidates.is_empty() || a.candidates.len() > MAX_CANDIDATES {
-                    c.err(
-                        format!("{path}.candidates"),
-                        format!(
-                            "needs 1..={MAX_CANDIDATES} resources (message capacity), got {}",
-                            a.candidates.len()
-                        ),
-                    );
-                }
-                let mut cands = Vec::new();
-                let mut seen = HashSet::new();
-                for (j, name) in a.candidates.iter().enumerate() {
-                    match resource_id(name) {
-                        Some(id) => {
-                            if !seen.insert(id) {
-                                c.err(
-                                    format!("{path}.candidates[{j}]"),
-                                    format!("duplicate candidate {name:?}"),
-                                );
-                            }
-                            cands.push(ResourceId(id as u8));
-                        }
-                        None => c.err(
-                            format!("{path}.candidates[{j}]"),
-                            format!("no resource named {name:?} (known: {})", names.join(", ")),
-                        ),
-                    }
-                }
-                let opt_s: Vec<f64> = match &a.opt_s {
-                    Some(v) => {
-                        if v.len() != a.candidates.len() {
-                            c.err(
-                                format!("{path}.opt_s"),
-                                format!(
-                                    "needs one processing time per candidate ({}), got {}",
-                                    a.candidates.len(),
-                                    v.len()
-                                ),
-                            );
-                        }
-                        for (j, &o) in v.iter().enumerate() {
-                            c.positive(&format!("{path}.opt_s[{j}]"), o);
-                        }
-                        v.clone()
-                    }
-                    None => cands
-                        .iter()
-                        .enumerate()
-                        .map(|(j, r)| match res_opt.get(r.index()).copied().flatten() {
-                            Some(o) => o,
-                            None => {
-                                c.err(
-                                    format!("{path}.opt_s"),
-                                    format!(
-                                        "missing: candidate {:?} (candidates[{j}]) has no resource opt_s to default to",
-                                        names[r.index()]
-                                    ),
-                                );
-                                0.0
-                            }
-                        })
-                        .collect(),
-                };
-                list.push(ExplicitAgent {
-                    start,
-                    t_init_s: a.t_init_s,
-                    due_s: a.due_s,
-                    candidates: cands,
-                    opt_s,
-                });
-            }
-            for i in 0..list.len() {
-                for j in i + 1..list.len() {
-                    let (a, b) = (&list[i], &list[j]);
-                    let gap = a.start.dist(b.start);
-                    let together =
-                        (a.t_init_s - b.t_init_s).abs() * params.v_max_mps < params.d_safe_m;
-                    if together && gap < params.d_safe_m {
-                        c.err(
-                            format!("agents[{j}].start"),
-                            format!(
-                                "{gap:.3} m from agents[{i}].start, closer than d_safe = {} m at release",
-                                params.d_safe_m
-                            ),
-                        );
-                    }
-                }
-            }
-            AgentsSpec::Explicit(list)
-        }
-    };
+        (Some(r), true) => AgentsSpec::Random(random_rules(r, res.sites.len(), params, c)),
+        (None, false) => AgentsSpec::Explicit(explicit_agents(explicit, res, params, c)),
+    }
+}
 
-    // Solver.
-    let s = &raw.solver;
+/// Checks `[random]`: agent count, release gap (at least `d_safe / v_max`),
+/// candidate counts against the other resources, and the time ranges, s.
+fn random_rules(
+    r: &RawRandom,
+    resource_count: usize,
+    params: &PlanningParams,
+    c: &mut Check,
+) -> RandomRules {
+    if r.agents == 0 || r.agents as usize > MAX_AGENTS {
+        c.err(
+            "random.agents",
+            format!(
+                "must be in 1..={MAX_AGENTS} (message capacity), got {}",
+                r.agents
+            ),
+        );
+    }
+    c.positive("random.release_gap_s", r.release_gap_s);
+    if r.release_gap_s.is_finite()
+        && params.v_max_mps > 0.0
+        && r.release_gap_s < params.d_safe_m / params.v_max_mps
+    {
+        c.err(
+            "random.release_gap_s",
+            format!(
+                "{} s is shorter than d_safe / v_max = {:.3} s: agents released from one output would start too close",
+                r.release_gap_s,
+                params.d_safe_m / params.v_max_mps
+            ),
+        );
+    }
+    let others = resource_count.saturating_sub(1);
+    let (cmin, cmax) = (r.candidates_min as usize, r.candidates_max as usize);
+    if cmin == 0 || cmin > cmax || cmax > others.min(MAX_CANDIDATES) {
+        c.err(
+            "random.candidates_min",
+            format!(
+                "need 1 <= candidates_min <= candidates_max <= {} (other resources, at most {MAX_CANDIDATES}), got {cmin}..{cmax}",
+                others.min(MAX_CANDIDATES)
+            ),
+        );
+    }
+    let opt = c.range("random.opt_s", r.opt_s);
+    if opt.0 <= 0.0 {
+        c.err(
+            "random.opt_s",
+            format!(
+                "processing times must be positive, got [{}, {}]",
+                r.opt_s[0], r.opt_s[1]
+            ),
+        );
+    }
+    RandomRules {
+        agents: r.agents as usize,
+        release_gap_s: r.release_gap_s,
+        candidates: (cmin, cmax),
+        opt_s: opt,
+        initial_wait_s: c.range("random.initial_wait_s", r.initial_wait_s),
+        due_slack_s: c.range("random.due_slack_s", r.due_slack_s),
+    }
+}
+
+/// Checks `[[agents]]`: the count, each agent, then that no two agents released
+/// together start closer than `d_safe`.
+fn explicit_agents(
+    raw: &[RawAgent],
+    res: &Resources,
+    params: &PlanningParams,
+    c: &mut Check,
+) -> Vec<ExplicitAgent> {
+    if raw.len() > MAX_AGENTS {
+        c.err(
+            "agents",
+            format!(
+                "at most {MAX_AGENTS} agents (message capacity), got {}",
+                raw.len()
+            ),
+        );
+    }
+    let list: Vec<ExplicitAgent> = raw
+        .iter()
+        .enumerate()
+        .map(|(k, a)| explicit_agent(&format!("agents[{k}]"), a, res, params, c))
+        .collect();
+    check_release_gaps(&list, params, c);
+    list
+}
+
+/// Checks one `[[agents]]` entry at `path`: start on the floor, release and due
+/// times, s, candidates, processing times.
+fn explicit_agent(
+    path: &str,
+    a: &RawAgent,
+    res: &Resources,
+    params: &PlanningParams,
+    c: &mut Check,
+) -> ExplicitAgent {
+    let start = c.point(
+        &format!("{path}.start"),
+        a.start,
+        params.floor_min,
+        params.floor_max,
+    );
+    c.non_negative(&format!("{path}.t_init_s"), a.t_init_s);
+    if !(a.due_s.is_finite() && a.due_s > a.t_init_s) {
+        c.err(
+            format!("{path}.due_s"),
+            format!(
+                "must be a number after t_init_s ({}), got {}",
+                a.t_init_s, a.due_s
+            ),
+        );
+    }
+    let candidates = agent_candidates(path, &a.candidates, res, c);
+    let opt_s = agent_opt_s(path, a, &candidates, res, c);
+    ExplicitAgent {
+        start,
+        t_init_s: a.t_init_s,
+        due_s: a.due_s,
+        candidates,
+        opt_s,
+    }
+}
+
+/// Checks an agent's `candidates` (count, known, no duplicates) and returns the
+/// ids of the known ones.
+fn agent_candidates(
+    path: &str,
+    names: &[String],
+    res: &Resources,
+    c: &mut Check,
+) -> Vec<ResourceId> {
+    if names.is_empty() || names.len() > MAX_CANDIDATES {
+        c.err(
+            format!("{path}.candidates"),
+            format!(
+                "needs 1..={MAX_CANDIDATES} resources (message capacity), got {}",
+                names.len()
+            ),
+        );
+    }
+    let mut cands = Vec::new();
+    let mut seen = HashSet::new();
+    for (j, name) in names.iter().enumerate() {
+        match res.id(name) {
+            Some(id) => {
+                if !seen.insert(id) {
+                    c.err(
+                        format!("{path}.candidates[{j}]"),
+                        format!("duplicate candidate {name:?}"),
+                    );
+                }
+                cands.push(ResourceId(id as u8));
+            }
+            None => c.err(
+                format!("{path}.candidates[{j}]"),
+                format!(
+                    "no resource named {name:?} (known: {})",
+                    res.names.join(", ")
+                ),
+            ),
+        }
+    }
+    cands
+}
+
+/// Checks an agent's `opt_s` (one positive time per candidate, s) or, without
+/// one, takes each candidate resource's `opt_s`.
+fn agent_opt_s(
+    path: &str,
+    a: &RawAgent,
+    cands: &[ResourceId],
+    res: &Resources,
+    c: &mut Check,
+) -> Vec<f64> {
+    match &a.opt_s {
+        Some(v) => {
+            if v.len() != a.candidates.len() {
+                c.err(
+                    format!("{path}.opt_s"),
+                    format!(
+                        "needs one processing time per candidate ({}), got {}",
+                        a.candidates.len(),
+                        v.len()
+                    ),
+                );
+            }
+            for (j, &o) in v.iter().enumerate() {
+                c.positive(&format!("{path}.opt_s[{j}]"), o);
+            }
+            v.clone()
+        }
+        None => cands
+            .iter()
+            .enumerate()
+            .map(|(j, r)| match res.opt_s.get(r.index()).copied().flatten() {
+                Some(o) => o,
+                None => {
+                    c.err(
+                        format!("{path}.opt_s"),
+                        format!(
+                            "missing: candidate {:?} (candidates[{j}]) has no resource opt_s to default to",
+                            res.names[r.index()]
+                        ),
+                    );
+                    0.0
+                }
+            })
+            .collect(),
+    }
+}
+
+/// Checks that no two agents released within `d_safe / v_max` of each other start
+/// closer than `d_safe`, m.
+fn check_release_gaps(list: &[ExplicitAgent], params: &PlanningParams, c: &mut Check) {
+    for i in 0..list.len() {
+        for j in i + 1..list.len() {
+            let (a, b) = (&list[i], &list[j]);
+            let gap = a.start.dist(b.start);
+            let together = (a.t_init_s - b.t_init_s).abs() * params.v_max_mps < params.d_safe_m;
+            if together && gap < params.d_safe_m {
+                c.err(
+                    format!("agents[{j}].start"),
+                    format!(
+                        "{gap:.3} m from agents[{i}].start, closer than d_safe = {} m at release",
+                        params.d_safe_m
+                    ),
+                );
+            }
+        }
+    }
+}
+
+/// Checks `[solver]` (kind, PSO, sampling and PANOC settings) and returns the
+/// solver configuration and the wall-clock budget per optimization, ms (None: off).
+fn solver(s: &RawSolver, c: &mut Check) -> (SolverConfig, Option<f64>) {
     let kind = SolverKind::from_name(&s.kind).unwrap_or_else(|| {
         let known: Vec<&str> = SolverKind::ALL.iter().map(|k| k.name()).collect();
         c.err(
@@ -875,8 +1052,35 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
             format!("must be in [0, 1] m, got {}", s.panoc_margin_m),
         );
     }
+    let config = SolverConfig {
+        kind,
+        pso: PsoConfig {
+            particles: s.particles as usize,
+            iterations: s.iterations as usize,
+            ..PsoConfig::default()
+        },
+        panoc: PanocConfig {
+            starts: s.panoc_starts as usize,
+            iterations: s.panoc_iterations as usize,
+            rounds: s.panoc_rounds as usize,
+            margin_m: s.panoc_margin_m,
+            ..PanocConfig::default()
+        },
+        sampling: Sampling {
+            path_samples: s.path_samples as usize,
+            conflict_samples: s.conflict_samples as usize,
+            window_samples: s.window_samples as usize,
+            due_weight: s.due_weight,
+            ..Sampling::default()
+        },
+    };
+    let wall_budget_ms = (s.wall_budget_ms > 0.0).then_some(s.wall_budget_ms);
+    (config, wall_budget_ms)
+}
 
-    let queue = match raw.queue.mode.as_str() {
+/// Checks `[queue]`: `mode` is `fifo` or `fixed`.
+fn queue_mode(q: &RawQueue, c: &mut Check) -> QueueMode {
+    match q.mode.as_str() {
         "fifo" => QueueMode::Fifo,
         "fixed" => QueueMode::Fixed,
         other => {
@@ -886,9 +1090,13 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
             );
             QueueMode::Fifo
         }
-    };
+    }
+}
 
-    let prefix = raw.global.prefix.clone();
+/// Checks `[global]`: a prefix of 1..=[`MAX_PREFIX_LEN`] characters of
+/// `[A-Za-z0-9_-]`, and returns it.
+fn global_prefix(g: &RawGlobal, c: &mut Check) -> String {
+    let prefix = g.prefix.clone();
     if prefix.is_empty()
         || prefix.len() > MAX_PREFIX_LEN
         || !prefix
@@ -902,8 +1110,12 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
             ),
         );
     }
+    prefix
+}
 
-    let rt = &raw.runtime;
+/// Checks `[runtime]`: startup timeout, s, step deadlines as shares of `T_c` (step 1
+/// before step 2), heartbeat periods.
+fn runtime_settings(rt: &RawRuntime, c: &mut Check) -> RuntimeSettings {
     c.positive("runtime.startup_timeout_s", rt.startup_timeout_s);
     for (name, v) in [
         ("runtime.step1_deadline_frac", rt.step1_deadline_frac),
@@ -928,53 +1140,10 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
             format!("must be at least 2, got {}", rt.heartbeat_periods),
         );
     }
-
-    if !c.errors.is_empty() {
-        return Err(c.errors);
+    RuntimeSettings {
+        startup_timeout_s: rt.startup_timeout_s,
+        step1_deadline_frac: rt.step1_deadline_frac,
+        step2_deadline_frac: rt.step2_deadline_frac,
+        heartbeat_periods: rt.heartbeat_periods,
     }
-    Ok(Scenario {
-        name: raw.scenario.name,
-        description: raw.scenario.description,
-        seed: raw.scenario.seed,
-        time_limit_s: raw.scenario.time_limit_s,
-        params,
-        resources,
-        resource_names: names,
-        wait_s,
-        obstacles,
-        queue,
-        agents,
-        solver: SolverConfig {
-            kind,
-            pso: PsoConfig {
-                particles: s.particles as usize,
-                iterations: s.iterations as usize,
-                ..PsoConfig::default()
-            },
-            panoc: PanocConfig {
-                starts: s.panoc_starts as usize,
-                iterations: s.panoc_iterations as usize,
-                rounds: s.panoc_rounds as usize,
-                margin_m: s.panoc_margin_m,
-                ..PanocConfig::default()
-            },
-            sampling: Sampling {
-                path_samples: s.path_samples as usize,
-                conflict_samples: s.conflict_samples as usize,
-                window_samples: s.window_samples as usize,
-                due_weight: s.due_weight,
-                ..Sampling::default()
-            },
-        },
-        solver_name: kind.name().into(),
-        wall_budget_ms: (s.wall_budget_ms > 0.0).then_some(s.wall_budget_ms),
-        prefix,
-        runtime: RuntimeSettings {
-            startup_timeout_s: rt.startup_timeout_s,
-            step1_deadline_frac: rt.step1_deadline_frac,
-            step2_deadline_frac: rt.step2_deadline_frac,
-            heartbeat_periods: rt.heartbeat_periods,
-        },
-        warnings,
-    })
 }

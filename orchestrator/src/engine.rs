@@ -8,10 +8,21 @@ use shared_types::{AgentId, AgentState, ResourceId, Trajectory};
 #[derive(Debug, Clone, Copy)]
 pub struct CycleInput<'a> {
     pub cycle: u64,
+    /// Update time `tau_k`, s.
     pub tau_s: f64,
+    /// The update period `T_c`, s: the next update is at `tau_k + T_c`
+    /// ([`CycleInput::t_next_s`]). Carried here only, never by an engine.
+    pub t_c_s: f64,
     pub waits_s: &'a [f64],
     /// Agents M.O.R.M. releases onto the floor at this update.
     pub release: &'a [AgentId],
+}
+
+impl CycleInput<'_> {
+    /// The next update time `tau_k + T_c`, s.
+    pub fn t_next_s(&self) -> f64 {
+        self.tau_s + self.t_c_s
+    }
 }
 
 /// What one agent did in one update.

@@ -1,7 +1,8 @@
 //! Fault injection (`orchestrator run --inject FAULT`, repeatable): what to break,
-//! at which update, parsed and validated before anything starts. The process
-//! engine carries the faults out (`processes.rs`); the summary lists them
-//! (`injected`).
+//! at which update, parsed and validated before anything starts. [`Injector`]
+//! carries the kills and stalls out on the process engine's children at the
+//! start of their update (the engine sends the garbage on its own ports); the
+//! summary lists them (`injected`).
 //!
 //! | fault | what the engine does at the start of update `cycle`, before its tick |
 //! |---|---|

@@ -21,7 +21,6 @@ pub struct InProcess {
     specs: Vec<shared_types::JobSpec>,
     directives: Vec<Directive>,
     wall_budget_ms: Option<f64>,
-    t_c_s: f64,
 }
 
 impl InProcess {
@@ -46,7 +45,6 @@ impl InProcess {
             specs: fleet.specs.clone(),
             directives: Vec::new(),
             wall_budget_ms: sc.wall_budget_ms,
-            t_c_s: sc.params.t_c_s,
         }
     }
 }
@@ -111,7 +109,7 @@ impl Engine for InProcess {
             .map(|(a, s)| s.and(a.presumed().copied()))
             .collect();
         // Step 2.
-        let t_next = input.tau_s + self.t_c_s;
+        let t_next = input.t_next_s();
         let reports: Vec<Option<AgentReport>> = self
             .agents
             .par_iter_mut()

@@ -37,19 +37,8 @@ fn plot_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
 pub fn executed_paths(rec: &RunRecord) -> Vec<Vec<Vec2>> {
     let n = rec.fleet.specs.len();
     let mut paths = vec![Vec::new(); n];
-    for (ci, c) in rec.cycles.iter().enumerate() {
-        let t_next = rec.cycles.get(ci + 1).map_or(c.tau_s + 0.5, |x| x.tau_s);
-        for a in &c.agents {
-            let end = a.arrival_s.unwrap_or(t_next).min(t_next);
-            let mut t = c.tau_s;
-            while t < end {
-                paths[a.agent.index()].push(a.trajectory.position(t));
-                t += 0.1;
-            }
-            if a.arrival_s.is_some() {
-                paths[a.agent.index()].push(a.trajectory.end());
-            }
-        }
+    for (_, a, q) in rec.samples(0.1) {
+        paths[a.agent.index()].push(q);
     }
     paths
 }
@@ -81,6 +70,34 @@ pub fn trajectories(path: &Path, sc: &Scenario, rec: &RunRecord, seed: u64) -> a
         .light_line_style(WHITE.mix(0.0))
         .draw()
         .map_err(plot_err)?;
+    let side = (hi.x - lo.x) / 120.0;
+    draw_floor(&mut chart, sc, side)?;
+    let paths = executed_paths(rec);
+    for (i, path) in paths.iter().enumerate() {
+        draw_agent(&mut chart, sc, rec, i, path, side)?;
+    }
+    if rec.fleet.specs.len() <= 12 {
+        chart
+            .configure_series_labels()
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()
+            .map_err(plot_err)?;
+    }
+    root.present()
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+type Floor<'a, 'b> = ChartContext<
+    'a,
+    SVGBackend<'b>,
+    Cartesian2d<plotters::coord::types::RangedCoordf64, plotters::coord::types::RangedCoordf64>,
+>;
+
+/// The floor: obstacles (grey discs) and resources (input square, output
+/// dot, name).
+fn draw_floor(chart: &mut Floor<'_, '_>, sc: &Scenario, side: f64) -> anyhow::Result<()> {
     // Obstacles.
     for o in &sc.obstacles {
         let pts: Vec<(f64, f64)> = (0..=48)
@@ -97,7 +114,6 @@ pub fn trajectories(path: &Path, sc: &Scenario, rec: &RunRecord, seed: u64) -> a
             .map_err(plot_err)?;
     }
     // Resources.
-    let side = (hi.x - lo.x) / 120.0;
     for (k, r) in sc.resources.iter().enumerate() {
         let name = sc
             .resource_name(shared_types::ResourceId(k as u8))
@@ -126,82 +142,83 @@ pub fn trajectories(path: &Path, sc: &Scenario, rec: &RunRecord, seed: u64) -> a
             )))
             .map_err(plot_err)?;
     }
-    let paths = executed_paths(rec);
-    for (i, s) in rec.fleet.specs.iter().enumerate() {
-        let c = color(i);
-        // Straight-line guess to the first resource.
-        if let Some(first) = rec.first_resource[i] {
-            let to = sc.resources[first.index()].input;
-            let dash: Vec<(f64, f64)> = (0..=40)
-                .map(|k| {
-                    let q = s.start.lerp(to, k as f64 / 40.0);
-                    (q.x, q.y)
-                })
-                .collect();
+    Ok(())
+}
+
+/// Agent `i`: its straight-line guess to its first resource, its executed
+/// path, its start, and a cross with a label where it changed its resource.
+fn draw_agent(
+    chart: &mut Floor<'_, '_>,
+    sc: &Scenario,
+    rec: &RunRecord,
+    i: usize,
+    path: &[Vec2],
+    side: f64,
+) -> anyhow::Result<()> {
+    let s = &rec.fleet.specs[i];
+    let c = color(i);
+    // Straight-line guess to the first resource.
+    if let Some(first) = rec.first_resource[i] {
+        let to = sc.resources[first.index()].input;
+        let dash: Vec<(f64, f64)> = (0..=40)
+            .map(|k| {
+                let q = s.start.lerp(to, k as f64 / 40.0);
+                (q.x, q.y)
+            })
+            .collect();
+        chart
+            .draw_series(
+                dash.chunks(2)
+                    .map(|seg| PathElement::new(seg.to_vec(), c.mix(0.5).stroke_width(1))),
+            )
+            .map_err(plot_err)?;
+    }
+    chart
+        .draw_series(LineSeries::new(
+            path.iter().map(|q| (q.x, q.y)),
+            c.stroke_width(2),
+        ))
+        .map_err(plot_err)?
+        .label(format!("A{}", i + 1))
+        .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
+    chart
+        .draw_series(std::iter::once(TriangleMarker::new(
+            (s.start.x, s.start.y),
+            6,
+            c.filled(),
+        )))
+        .map_err(plot_err)?;
+    // Resource switches: where the agent was when it changed its mind.
+    for ch in &rec.resource_changes[i] {
+        let at = rec
+            .cycles
+            .get(ch.cycle as usize)
+            .and_then(|cy| cy.agents.iter().find(|a| a.agent.index() == i))
+            .map(|a| a.trajectory.start());
+        if let Some(q) = at {
             chart
-                .draw_series(
-                    dash.chunks(2)
-                        .map(|seg| PathElement::new(seg.to_vec(), c.mix(0.5).stroke_width(1))),
-                )
+                .draw_series(std::iter::once(Cross::new(
+                    (q.x, q.y),
+                    6,
+                    c.stroke_width(2),
+                )))
+                .map_err(plot_err)?;
+            let label = format!(
+                "A{} {}->{} at {:.1} s",
+                i + 1,
+                sc.resource_name(shared_types::ResourceId(ch.from)),
+                sc.resource_name(shared_types::ResourceId(ch.to)),
+                ch.tau_s
+            );
+            chart
+                .draw_series(std::iter::once(Text::new(
+                    label,
+                    (q.x + side * 1.5, q.y - side * 1.5),
+                    ("sans-serif", 13).into_font().color(&c),
+                )))
                 .map_err(plot_err)?;
         }
-        chart
-            .draw_series(LineSeries::new(
-                paths[i].iter().map(|q| (q.x, q.y)),
-                c.stroke_width(2),
-            ))
-            .map_err(plot_err)?
-            .label(format!("A{}", i + 1))
-            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], c.stroke_width(2)));
-        chart
-            .draw_series(std::iter::once(TriangleMarker::new(
-                (s.start.x, s.start.y),
-                6,
-                c.filled(),
-            )))
-            .map_err(plot_err)?;
-        // Resource switches: where the agent was when it changed its mind.
-        for ch in &rec.resource_changes[i] {
-            let at = rec
-                .cycles
-                .get(ch.cycle as usize)
-                .and_then(|cy| cy.agents.iter().find(|a| a.agent.index() == i))
-                .map(|a| a.trajectory.start());
-            if let Some(q) = at {
-                chart
-                    .draw_series(std::iter::once(Cross::new(
-                        (q.x, q.y),
-                        6,
-                        c.stroke_width(2),
-                    )))
-                    .map_err(plot_err)?;
-                let label = format!(
-                    "A{} {}->{} at {:.1} s",
-                    i + 1,
-                    sc.resource_name(shared_types::ResourceId(ch.from)),
-                    sc.resource_name(shared_types::ResourceId(ch.to)),
-                    ch.tau_s
-                );
-                chart
-                    .draw_series(std::iter::once(Text::new(
-                        label,
-                        (q.x + side * 1.5, q.y - side * 1.5),
-                        ("sans-serif", 13).into_font().color(&c),
-                    )))
-                    .map_err(plot_err)?;
-            }
-        }
     }
-    if rec.fleet.specs.len() <= 12 {
-        chart
-            .configure_series_labels()
-            .background_style(WHITE.mix(0.8))
-            .border_style(BLACK)
-            .draw()
-            .map_err(plot_err)?;
-    }
-    root.present()
-        .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
 

@@ -94,15 +94,8 @@ pub struct Summary {
     pub warnings: Vec<String>,
 }
 
-/// Everything the summary says, computed from the record.
-pub fn summarize(
-    sc: &Scenario,
-    rec: &RunRecord,
-    engine: &str,
-    clock: &str,
-    seed: u64,
-    deadline_misses_engine: u64,
-) -> Summary {
+/// Each agent's line of the summary, and its P% (25).
+fn per_agent(sc: &Scenario, rec: &RunRecord) -> (Vec<AgentSummary>, Vec<Option<f64>>) {
     let n = rec.fleet.specs.len();
     let name = |r: shared_types::ResourceId| sc.resource_name(r).to_string();
     let mut per_agent = Vec::with_capacity(n);
@@ -132,32 +125,66 @@ pub fn summarize(
             resource_changes: rec.resource_changes[i].clone(),
         });
     }
+    (per_agent, ps)
+}
+
+/// The timings and counts of every update and every agent report.
+#[derive(Default)]
+struct Tally {
+    step1_us: Vec<u64>,
+    step2_us: Vec<u64>,
+    supervisor_us: Vec<u64>,
+    cycle_us: Vec<u64>,
+    max_conflicts: u32,
+    max_neighbours: u32,
+    safety_stops: u64,
+    /// Updates longer than `T_c`.
+    misses: u64,
+    /// Agent steps that missed their deadline (realtime).
+    step_misses: u64,
+    max_violation_m: f64,
+}
+
+impl Tally {
+    fn of(rec: &RunRecord, t_c_us: u64) -> Self {
+        let mut t = Tally::default();
+        for c in &rec.cycles {
+            t.supervisor_us.push(c.supervisor_us);
+            t.cycle_us.push(c.cycle_us);
+            t.misses += (c.cycle_us > t_c_us) as u64;
+            for a in &c.agents {
+                t.step1_us.push(a.step1_us);
+                t.step2_us.push(a.step2_us);
+                t.max_conflicts = t.max_conflicts.max(a.conflicts);
+                t.max_neighbours = t.max_neighbours.max(a.neighbours);
+                t.safety_stops += a.stopped as u64;
+                t.step_misses += (a.missed_step1 || a.missed_step2) as u64;
+                t.max_violation_m = t.max_violation_m.max(a.violation);
+            }
+        }
+        t
+    }
+}
+
+/// Everything the summary says, computed from the record.
+pub fn summarize(
+    sc: &Scenario,
+    rec: &RunRecord,
+    engine: &str,
+    clock: &str,
+    seed: u64,
+    deadline_misses_engine: u64,
+) -> Summary {
+    let n = rec.fleet.specs.len();
+    let name = |r: shared_types::ResourceId| sc.resource_name(r).to_string();
+    let (per_agent, ps) = per_agent(sc, rec);
     let done: Vec<f64> = ps.iter().flatten().copied().collect();
     let mean = (!done.is_empty()).then(|| done.iter().sum::<f64>() / done.len() as f64);
-    let mut s1 = Vec::new();
-    let mut s2 = Vec::new();
-    let mut sup = Vec::new();
-    let mut cyc = Vec::new();
-    let (mut maxc, mut maxn, mut safety_stops, mut misses) = (0, 0, 0u64, 0u64);
-    let mut step_misses = 0u64;
-    let mut max_violation = 0.0f64;
-    let t_c_us = (sc.params.t_c_s * 1e6) as u64;
-    for c in &rec.cycles {
-        sup.push(c.supervisor_us);
-        cyc.push(c.cycle_us);
-        if c.cycle_us > t_c_us {
-            misses += 1;
-        }
-        for a in &c.agents {
-            s1.push(a.step1_us);
-            s2.push(a.step2_us);
-            maxc = maxc.max(a.conflicts);
-            maxn = maxn.max(a.neighbours);
-            safety_stops += a.stopped as u64;
-            step_misses += (a.missed_step1 || a.missed_step2) as u64;
-            max_violation = max_violation.max(a.violation);
-        }
-    }
+    let t = Tally::of(rec, (sc.params.t_c_s * 1e6) as u64);
+    let (s1, s2, sup, cyc) = (&t.step1_us, &t.step2_us, &t.supervisor_us, &t.cycle_us);
+    let (maxc, maxn, safety_stops, misses) =
+        (t.max_conflicts, t.max_neighbours, t.safety_stops, t.misses);
+    let (step_misses, max_violation) = (t.step_misses, t.max_violation_m);
     // Lockstep: updates that took longer than T_c. Realtime: also every agent
     // step that missed its deadline (the agent kept its previous trajectory).
     let deadline_misses = misses + step_misses + deadline_misses_engine;
@@ -193,10 +220,10 @@ pub fn summarize(
         bodies_dropped: rec.dropped.bodies,
         max_conflicts_step1: maxc,
         max_neighbours_step2: maxn,
-        step1_ms: percentiles(&s1, 1e3),
-        step2_ms: percentiles(&s2, 1e3),
-        supervisor_ms: percentiles(&sup, 1e3),
-        cycle_ms: percentiles(&cyc, 1e3),
+        step1_ms: percentiles(s1, 1e3),
+        step2_ms: percentiles(s2, 1e3),
+        supervisor_ms: percentiles(sup, 1e3),
+        cycle_ms: percentiles(cyc, 1e3),
         latency_us: percentiles(&rec.latencies_us, 1.0),
         deadline_misses,
         step_deadline_misses: step_misses,
@@ -223,6 +250,15 @@ pub fn summarize(
 /// The human summary.
 pub fn human(s: &Summary) -> String {
     let mut o = String::new();
+    human_outcome(&mut o, s);
+    human_timing(&mut o, s);
+    human_table(&mut o, s);
+    human_notes(&mut o, s);
+    o
+}
+
+/// What happened: the run, completion and P%, collisions and margins.
+fn human_outcome(o: &mut String, s: &Summary) {
     let pct = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.1}"));
     let _ = writeln!(
         o,
@@ -278,6 +314,10 @@ pub fn human(s: &Summary) -> String {
             s.conflicts_dropped, s.neighbours_dropped, s.bodies_dropped
         );
     }
+}
+
+/// Timing: the steps, the supervisor, messages, and the verdict on `T_c`.
+fn human_timing(o: &mut String, s: &Summary) {
     let _ = writeln!(
         o,
         "per agent per update: step 1 p50 {:.2} / p99 {:.2} / max {:.2} ms (max {} conflicts); step 2 p50 {:.2} / p99 {:.2} / max {:.2} ms (max {} neighbours)",
@@ -306,6 +346,10 @@ pub fn human(s: &Summary) -> String {
         s.deadline_misses,
         s.cycles
     );
+}
+
+/// Table IV of the paper, for small fleets.
+fn human_table(o: &mut String, s: &Summary) {
     if s.per_agent.len() <= 12 {
         // Table IV of the paper: final (arrival) time, completion time, due date.
         let _ = writeln!(
@@ -332,6 +376,10 @@ pub fn human(s: &Summary) -> String {
             );
         }
     }
+}
+
+/// Safety stops, failures, injected faults, warnings.
+fn human_notes(o: &mut String, s: &Summary) {
     if s.safety_stops > 0 {
         let _ = writeln!(
             o,
@@ -354,7 +402,6 @@ pub fn human(s: &Summary) -> String {
     for w in &s.warnings {
         let _ = writeln!(o, "warning: {w}");
     }
-    o
 }
 
 /// Writes `summary.json`, `timings.csv` and `trajectories.csv` into `dir`.
@@ -399,42 +446,16 @@ pub fn write_all(dir: &Path, s: &Summary, rec: &RunRecord) -> anyhow::Result<()>
         std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
     );
     writeln!(f, "t_s,agent,x_m,y_m,resource")?;
-    let dt = 0.1;
-    for (ci, c) in rec.cycles.iter().enumerate() {
-        let t_next = rec
-            .cycles
-            .get(ci + 1)
-            .map(|n| n.tau_s)
-            .unwrap_or(c.tau_s + 0.5);
-        for a in &c.agents {
-            let end = a.arrival_s.unwrap_or(t_next).min(t_next);
-            let steps = ((end - c.tau_s) / dt).round().max(0.0) as usize;
-            for k in 0..steps {
-                let t = c.tau_s + k as f64 * dt;
-                let q = a.trajectory.position(t);
-                writeln!(
-                    f,
-                    "{:.2},{},{:.4},{:.4},{}",
-                    t,
-                    a.agent.0 + 1,
-                    q.x,
-                    q.y,
-                    a.resource.0 + 1
-                )?;
-            }
-            if let Some(ta) = a.arrival_s {
-                let q = a.trajectory.end();
-                writeln!(
-                    f,
-                    "{:.2},{},{:.4},{:.4},{}",
-                    ta,
-                    a.agent.0 + 1,
-                    q.x,
-                    q.y,
-                    a.resource.0 + 1
-                )?;
-            }
-        }
+    for (t, a, q) in rec.samples(0.1) {
+        writeln!(
+            f,
+            "{:.2},{},{:.4},{:.4},{}",
+            t,
+            a.agent.0 + 1,
+            q.x,
+            q.y,
+            a.resource.0 + 1
+        )?;
     }
     f.flush()?;
     Ok(())

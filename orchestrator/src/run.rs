@@ -74,6 +74,8 @@ pub enum Ending {
 #[derive(Debug, Clone)]
 pub struct RunRecord {
     pub fleet: Fleet,
+    /// The update period `T_c`, s.
+    pub t_c_s: f64,
     pub cycles: Vec<CycleRecord>,
     pub ending: Ending,
     pub release_s: Vec<Option<f64>>,
@@ -105,6 +107,39 @@ pub struct RunRecord {
     pub digest: Digest,
 }
 
+impl RunRecord {
+    /// What every agent executed in every update: its report and the span
+    /// `[tau_k, end)` it followed its final trajectory over (to the next
+    /// update, or to its arrival). The one walk along the executed paths of
+    /// the CSVs and figures.
+    pub fn executed(&self) -> impl Iterator<Item = (&AgentReport, f64, f64)> + '_ {
+        self.cycles.iter().enumerate().flat_map(move |(ci, c)| {
+            let t_next = self
+                .cycles
+                .get(ci + 1)
+                .map_or(c.tau_s + self.t_c_s, |x| x.tau_s);
+            c.agents
+                .iter()
+                .map(move |a| (a, c.tau_s, a.arrival_s.unwrap_or(t_next).min(t_next)))
+        })
+    }
+}
+
+impl RunRecord {
+    /// The executed positions every `dt_s` of every span of [`RunRecord::executed`],
+    /// plus the arrival point: `(t, report, position)`.
+    pub fn samples(&self, dt_s: f64) -> impl Iterator<Item = (f64, &AgentReport, Vec2)> + '_ {
+        self.executed().flat_map(move |(a, from, end)| {
+            let steps = ((end - from) / dt_s).round().max(0.0) as usize;
+            let along = (0..steps).map(move |k| {
+                let t = from + k as f64 * dt_s;
+                (t, a, a.trajectory.position(t))
+            });
+            along.chain(a.arrival_s.map(|ta| (ta, a, a.trajectory.end())))
+        })
+    }
+}
+
 /// Observes progress (a progress bar, or nothing).
 pub trait Progress {
     fn update(&mut self, _cycle: u64, _tau_s: f64, _done: usize, _total: usize) {}
@@ -113,6 +148,26 @@ pub trait Progress {
 pub struct Silent;
 impl Progress for Silent {}
 
+/// The run as it goes: the record, M.O.R.M.'s queues, and where every agent is.
+struct Player<'a> {
+    sc: &'a Scenario,
+    fleet: &'a Fleet,
+    morm: Morm,
+    rec: RunRecord,
+    /// Where each navigating agent is at the current update, and the
+    /// trajectory it follows from there.
+    on_floor: Vec<Option<Vec2>>,
+    following: Vec<Option<Trajectory>>,
+    finished: Vec<bool>,
+    /// Faults (docs/reliability.md): an agent whose process died while on the
+    /// floor stays there, stopped where it was at the start of that update,
+    /// for the rest of the run: a body at rest in the collision and release
+    /// checks.
+    dead_at: Vec<Option<Vec2>>,
+}
+
+/// Plays `sc` with `fleet` on `engine` until every agent is done, the time
+/// limit, a stop, or the supervisor's loss; then shuts the engine down.
 pub fn play(
     sc: &Scenario,
     fleet: &Fleet,
@@ -120,169 +175,250 @@ pub fn play(
     stop: &AtomicBool,
     progress: &mut dyn Progress,
 ) -> anyhow::Result<RunRecord> {
+    let mut pl = Player::new(sc, fleet);
     let n = fleet.specs.len();
-    let p = sc.params;
-    let mut morm = Morm::new(sc.queue, &fleet.initial_wait_s);
-    let mut rec = RunRecord {
-        fleet: fleet.clone(),
-        cycles: Vec::new(),
-        ending: Ending::Done,
-        release_s: vec![None; n],
-        ideal_completion_s: vec![None; n],
-        arrival_s: vec![None; n],
-        completion_s: vec![None; n],
-        final_resource: vec![None; n],
-        first_resource: vec![None; n],
-        resource_changes: vec![Vec::new(); n],
-        collisions: Vec::new(),
-        min_separation: None,
-        near_misses: Vec::new(),
-        min_obstacle_margin: None,
-        obstacle_violations: Vec::new(),
-        min_floor_margin: None,
-        floor_violations: Vec::new(),
-        dropped: Dropped::default(),
-        failed: Vec::new(),
-        latencies_us: Vec::new(),
-        invalid_messages: 0,
-        digest: Digest::default(),
-    };
-    // Where each navigating agent is at the current update, and the trajectory it
-    // follows from there.
-    let mut on_floor: Vec<Option<Vec2>> = vec![None; n];
-    let mut following: Vec<Option<Trajectory>> = vec![None; n];
-    let mut finished = vec![false; n];
-    // Faults (issue 5, docs/reliability.md): an agent whose process died while on
-    // the floor stays there, stopped at its last known position, for the rest of
-    // the run: a stationary body in the collision check and the release check.
-    let mut dead_at: Vec<Option<Vec2>> = vec![None; n];
+    let t_c_s = sc.params.t_c_s;
     let mut waits = Vec::new();
     let mut release = Vec::new();
     let mut cycle: u64 = 0;
     loop {
-        let tau = cycle as f64 * p.t_c_s;
-        let done = finished.iter().filter(|&&f| f).count();
+        let tau = cycle as f64 * t_c_s;
+        let done = pl.finished.iter().filter(|&&f| f).count();
         progress.update(cycle, tau, done, n);
-        if done == n {
-            rec.ending = Ending::Done;
+        if let Some(e) = pl.ending(done, tau, stop) {
+            pl.rec.ending = e;
             break;
         }
-        if tau > sc.time_limit_s {
-            rec.ending = Ending::TimeLimit;
-            break;
-        }
-        if stop.load(Ordering::Relaxed) {
-            rec.ending = Ending::Interrupted;
-            break;
-        }
-        morm.waits(tau, &mut waits);
-        // Release: at the first update at or after T_init when the start is clear
-        // now and of every navigating agent's plan for the next few seconds.
-        release.clear();
-        for (i, s) in fleet.specs.iter().enumerate() {
-            if rec.release_s[i].is_none() && !finished[i] && s.t_init_s <= tau + 1e-9 {
-                let still = StraightLine::fastest(s.start, s.start, tau, p.v_max_mps);
-                let clear = on_floor
-                    .iter()
-                    .zip(&following)
-                    .all(|(q, tr)| match (q, tr) {
-                        (Some(q), _) if q.dist(s.start) < p.d_safe_m + p.xi_m => false,
-                        (Some(_), Some(tr)) => {
-                            min_distance(tr, &still, tau, tau + RELEASE_LOOKAHEAD_S, 0.05).1
-                                >= p.d_safe_m + p.xi_m + p.v_max_mps * 0.05
-                        }
-                        _ => true,
-                    });
-                if clear {
-                    release.push(AgentId(i as u16));
-                    rec.release_s[i] = Some(tau);
-                    on_floor[i] = Some(s.start);
-                    // Ideal completion (25): a straight drive at v_max from T_init
-                    // into the queue as it stands at release.
-                    let ideal = s
-                        .candidates
-                        .iter()
-                        .enumerate()
-                        .map(|(k, &b)| {
-                            let t_a = s.t_init_s
-                                + s.start.dist(sc.resources[b.index()].input) / p.v_max_mps;
-                            morm.completion_if_arriving(b.index(), t_a, s.opt_s[k])
-                        })
-                        .fold(f64::INFINITY, f64::min);
-                    rec.ideal_completion_s[i] = Some(ideal);
-                }
-            }
-        }
-        let out = engine.cycle(&CycleInput {
+        pl.morm.waits(tau, &mut waits);
+        pl.release(tau, &mut release);
+        let input = CycleInput {
             cycle,
             tau_s: tau,
+            t_c_s,
             waits_s: &waits,
             release: &release,
-        })?;
+        };
+        let out = engine.cycle(&input)?;
         let supervisor_lost = out.supervisor_lost;
-        rec.latencies_us.extend_from_slice(&out.latencies_us);
-        rec.invalid_messages += out.invalid_messages;
-        rec.dropped.add(out.dropped);
-        for &f in &out.failed {
-            if !finished[f.index()] {
-                finished[f.index()] = true;
-                dead_at[f.index()] = on_floor[f.index()];
-                rec.failed.push((f, cycle));
+        pl.record_cycle(&input, out);
+        cycle += 1;
+        if supervisor_lost {
+            pl.rec.ending = Ending::SupervisorLost;
+            break;
+        }
+    }
+    engine.shutdown()?;
+    Ok(pl.rec)
+}
+
+impl<'a> Player<'a> {
+    fn new(sc: &'a Scenario, fleet: &'a Fleet) -> Self {
+        let n = fleet.specs.len();
+        Self {
+            sc,
+            fleet,
+            morm: Morm::new(sc.queue, &fleet.initial_wait_s),
+            rec: RunRecord {
+                fleet: fleet.clone(),
+                t_c_s: sc.params.t_c_s,
+                cycles: Vec::new(),
+                ending: Ending::Done,
+                release_s: vec![None; n],
+                ideal_completion_s: vec![None; n],
+                arrival_s: vec![None; n],
+                completion_s: vec![None; n],
+                final_resource: vec![None; n],
+                first_resource: vec![None; n],
+                resource_changes: vec![Vec::new(); n],
+                collisions: Vec::new(),
+                min_separation: None,
+                near_misses: Vec::new(),
+                min_obstacle_margin: None,
+                obstacle_violations: Vec::new(),
+                min_floor_margin: None,
+                floor_violations: Vec::new(),
+                dropped: Dropped::default(),
+                failed: Vec::new(),
+                latencies_us: Vec::new(),
+                invalid_messages: 0,
+                digest: Digest::default(),
+            },
+            on_floor: vec![None; n],
+            following: vec![None; n],
+            finished: vec![false; n],
+            dead_at: vec![None; n],
+        }
+    }
+
+    /// Why the run ends before update time `tau`, if it does.
+    fn ending(&self, done: usize, tau: f64, stop: &AtomicBool) -> Option<Ending> {
+        if done == self.finished.len() {
+            Some(Ending::Done)
+        } else if tau > self.sc.time_limit_s {
+            Some(Ending::TimeLimit)
+        } else if stop.load(Ordering::Relaxed) {
+            Some(Ending::Interrupted)
+        } else {
+            None
+        }
+    }
+
+    /// Release: at the first update at or after `T_init` when the start is
+    /// clear now and of every navigating agent's plan for the next few seconds.
+    fn release(&mut self, tau: f64, release: &mut Vec<AgentId>) {
+        let p = self.sc.params;
+        release.clear();
+        for (i, s) in self.fleet.specs.iter().enumerate() {
+            if self.rec.release_s[i].is_some() || self.finished[i] || s.t_init_s > tau + 1e-9 {
+                continue;
+            }
+            let still = StraightLine::fastest(s.start, s.start, tau, p.v_max_mps);
+            let clear = self
+                .on_floor
+                .iter()
+                .zip(&self.following)
+                .all(|(q, tr)| match (q, tr) {
+                    (Some(q), _) if q.dist(s.start) < p.d_safe_m + p.xi_m => false,
+                    (Some(_), Some(tr)) => {
+                        min_distance(tr, &still, tau, tau + RELEASE_LOOKAHEAD_S, 0.05).1
+                            >= p.d_safe_m + p.xi_m + p.v_max_mps * 0.05
+                    }
+                    _ => true,
+                });
+            if clear {
+                release.push(AgentId(i as u16));
+                self.rec.release_s[i] = Some(tau);
+                self.on_floor[i] = Some(s.start);
+                self.rec.ideal_completion_s[i] = Some(self.ideal_completion_s(s));
             }
         }
-        let t_next = tau + p.t_c_s;
+    }
+
+    /// Ideal completion (25): a straight drive at `v_max` from `T_init` into
+    /// the queue as it stands at release.
+    fn ideal_completion_s(&self, s: &shared_types::JobSpec) -> f64 {
+        let v = self.sc.params.v_max_mps;
+        s.candidates
+            .iter()
+            .enumerate()
+            .map(|(k, &b)| {
+                let t_a = s.t_init_s + s.start.dist(self.sc.resources[b.index()].input) / v;
+                self.morm.completion_if_arriving(b.index(), t_a, s.opt_s[k])
+            })
+            .fold(f64::INFINITY, f64::min)
+    }
+
+    /// Everything an update's output says: failures, reports, arrivals, then
+    /// the checks of what was executed over the period.
+    fn record_cycle(&mut self, input: &CycleInput<'_>, out: crate::engine::CycleOutput) {
+        let (cycle, tau, t_next) = (input.cycle, input.tau_s, input.t_next_s());
+        self.rec.latencies_us.extend_from_slice(&out.latencies_us);
+        self.rec.invalid_messages += out.invalid_messages;
+        self.rec.dropped.add(out.dropped);
+        for &f in &out.failed {
+            if !self.finished[f.index()] {
+                self.finished[f.index()] = true;
+                self.dead_at[f.index()] = self.on_floor[f.index()];
+                self.rec.failed.push((f, cycle));
+            }
+        }
         let mut reports = out.agents;
         reports.sort_by_key(|r| r.agent);
         let mut segments = Vec::with_capacity(reports.len());
         for r in &reports {
-            let i = r.agent.index();
-            if i >= n || finished[i] {
-                continue;
-            }
-            rec.digest.u64(cycle);
-            rec.digest.u64(i as u64);
-            rec.digest.trajectory(&r.trajectory);
-            if rec.first_resource[i].is_none() {
-                rec.first_resource[i] = Some(r.resource_before);
-            }
-            if r.resource != r.resource_before {
-                rec.resource_changes[i].push(ResourceChange {
-                    cycle,
-                    tau_s: tau,
-                    from: r.resource_before.0,
-                    to: r.resource.0,
-                });
-            }
-            rec.final_resource[i] = Some(r.resource);
-            let end = r.arrival_s.unwrap_or(t_next).min(t_next);
-            segments.push(Segment {
-                agent: i as u16,
-                trajectory: r.trajectory,
-                from_s: tau,
-                to_s: end,
-            });
-            if let Some(ta) = r.arrival_s {
-                let k = fleet.specs[i]
-                    .candidates
-                    .iter()
-                    .position(|&c| c == r.resource)
-                    .unwrap_or(0);
-                rec.arrival_s[i] = Some(ta);
-                rec.completion_s[i] =
-                    Some(morm.arrive(r.resource.index(), ta, fleet.specs[i].opt_s[k]));
-                finished[i] = true;
-                on_floor[i] = None;
-                following[i] = None;
-            } else {
-                on_floor[i] = Some(r.state_after.position);
-                following[i] = Some(r.trajectory);
+            if let Some(seg) = self.record_report(cycle, tau, t_next, r) {
+                segments.push(seg);
             }
         }
+        self.check_margins(&segments);
+        for (i, q) in self.dead_at.iter().enumerate() {
+            if let Some(q) = *q {
+                segments.push(Segment {
+                    agent: i as u16,
+                    trajectory: Trajectory::hold(q, tau),
+                    from_s: tau,
+                    to_s: t_next,
+                });
+            }
+        }
+        self.check_separation(&segments);
+        for (i, f) in self.finished.iter().enumerate() {
+            if *f {
+                self.on_floor[i] = self.dead_at[i];
+                self.following[i] = self.dead_at[i].map(|q| Trajectory::hold(q, t_next));
+            }
+        }
+        self.rec.cycles.push(CycleRecord {
+            cycle,
+            tau_s: tau,
+            supervisor_us: out.supervisor_us,
+            cycle_us: out.cycle_us,
+            agents: reports,
+        });
+    }
+
+    /// One agent's report: digest, resource changes, arrival (M.O.R.M. queues
+    /// it), where it goes next. Returns what it executed over the period.
+    fn record_report(
+        &mut self,
+        cycle: u64,
+        tau: f64,
+        t_next: f64,
+        r: &AgentReport,
+    ) -> Option<Segment> {
+        let i = r.agent.index();
+        if i >= self.finished.len() || self.finished[i] {
+            return None;
+        }
+        let rec = &mut self.rec;
+        rec.digest.u64(cycle);
+        rec.digest.u64(i as u64);
+        rec.digest.trajectory(&r.trajectory);
+        if rec.first_resource[i].is_none() {
+            rec.first_resource[i] = Some(r.resource_before);
+        }
+        if r.resource != r.resource_before {
+            rec.resource_changes[i].push(ResourceChange {
+                cycle,
+                tau_s: tau,
+                from: r.resource_before.0,
+                to: r.resource.0,
+            });
+        }
+        rec.final_resource[i] = Some(r.resource);
+        if let Some(ta) = r.arrival_s {
+            let spec = &self.fleet.specs[i];
+            let k = spec
+                .candidates
+                .iter()
+                .position(|&c| c == r.resource)
+                .unwrap_or(0);
+            rec.arrival_s[i] = Some(ta);
+            rec.completion_s[i] = Some(self.morm.arrive(r.resource.index(), ta, spec.opt_s[k]));
+            self.finished[i] = true;
+            self.on_floor[i] = None;
+            self.following[i] = None;
+        } else {
+            self.on_floor[i] = Some(r.state_after.position);
+            self.following[i] = Some(r.trajectory);
+        }
+        Some(Segment {
+            agent: i as u16,
+            trajectory: r.trajectory,
+            from_s: tau,
+            to_s: r.arrival_s.unwrap_or(t_next).min(t_next),
+        })
+    }
+
+    /// Obstacle and floor margins of what was executed.
+    fn check_margins(&mut self, segments: &[Segment]) {
+        let p = self.sc.params;
+        let rec = &mut self.rec;
         let same_place = |a: &Margin, b: &Margin| a.agent == b.agent && a.obstacle == b.obstacle;
         let margin = |m: &Margin| m.margin_m;
         let promised = p.d_safe_m / 2.0;
-        for seg in &segments {
-            obstacle_margins(seg, &sc.obstacles, p.d_safe_m, |m| {
+        for seg in segments {
+            obstacle_margins(seg, &self.sc.obstacles, p.d_safe_m, |m| {
                 if rec
                     .min_obstacle_margin
                     .is_none_or(|x| m.margin_m < x.margin_m)
@@ -301,18 +437,15 @@ pub fn play(
                 keep_least(&mut rec.floor_violations, m, same_place, margin);
             }
         }
-        for (i, q) in dead_at.iter().enumerate() {
-            if let Some(q) = *q {
-                segments.push(Segment {
-                    agent: i as u16,
-                    trajectory: Trajectory::hold(q, tau),
-                    from_s: tau,
-                    to_s: t_next,
-                });
-            }
-        }
+    }
+
+    /// Pairwise separation of what was executed (dead agents at rest included):
+    /// the minimum, collisions and near misses.
+    fn check_separation(&mut self, segments: &[Segment]) {
+        let p = self.sc.params;
+        let rec = &mut self.rec;
         closest_approaches(
-            &segments,
+            segments,
             p.v_max_mps,
             p.r_com_m.max(2.0 * p.d_safe_m),
             |e| {
@@ -332,25 +465,5 @@ pub fn play(
                 }
             },
         );
-        for (i, f) in finished.iter().enumerate() {
-            if *f {
-                on_floor[i] = dead_at[i];
-                following[i] = dead_at[i].map(|q| Trajectory::hold(q, t_next));
-            }
-        }
-        rec.cycles.push(CycleRecord {
-            cycle,
-            tau_s: tau,
-            supervisor_us: out.supervisor_us,
-            cycle_us: out.cycle_us,
-            agents: reports,
-        });
-        cycle += 1;
-        if supervisor_lost {
-            rec.ending = Ending::SupervisorLost;
-            break;
-        }
     }
-    engine.shutdown()?;
-    Ok(rec)
 }

@@ -8,6 +8,10 @@
 //! Case `i` of seed `S` depends on `(S, i)` only, so `--first i --runs 1`
 //! replays it.
 
+// The doc comments of the clap arguments below are `--help` text, not rustdoc:
+// `<seed>` there is a placeholder, not an HTML tag.
+#![allow(rustdoc::invalid_html_tags)]
+
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};

@@ -89,22 +89,42 @@ impl Supervisor {
         resting: &[Vec2],
         out: &mut Vec<Directive>,
     ) -> UpdateStats {
-        let n = states.len();
-        let p = self.params;
-        let wait = |r: ResourceId| waits_s.get(r.index()).copied().unwrap_or(0.0);
+        let inp = Inputs {
+            tau_s,
+            states,
+            specs,
+            waits_s,
+            resting,
+        };
         let active: Vec<bool> = states.iter().map(|s| s.is_active()).collect();
 
-        out.clear();
-        out.extend((0..n).map(|i| Directive {
-            agent: AgentId(i as u16),
-            cycle,
-            tau_s,
-            current_resource: states[i].resource,
-            presumed_resource: states[i].resource,
-            ..Default::default()
-        }));
+        reset_directives(cycle, tau_s, states, out);
+        let ranking = self.priorities(&inp, &active);
 
-        // Priorities.
+        let mut stats = UpdateStats {
+            active: ranking.order.len(),
+            ..Default::default()
+        };
+        self.fill_neighbours_and_bodies(&inp, &ranking, out, &mut stats);
+
+        stats.scheduling = self.grant_permissions(&inp, &ranking, out);
+        self.was_active.clone_from(&active);
+
+        self.resolve(&inp, &ranking.order, out, &mut stats);
+        stats
+    }
+
+    /// Individual performances `ip_i` and the priority order (highest first),
+    /// with each agent's rank in it; remembers the order for the next update.
+    fn priorities(&mut self, inp: &Inputs, active: &[bool]) -> Ranking {
+        let Inputs {
+            tau_s,
+            states,
+            specs,
+            ..
+        } = *inp;
+        let n = states.len();
+        let p = self.params;
         let ips: Vec<f64> = (0..n)
             .map(|i| {
                 let r = states[i].resource;
@@ -113,14 +133,14 @@ impl Supervisor {
                     &states[i],
                     &specs[i],
                     input_of(&self.resources, r),
-                    wait(r),
+                    inp.wait(r),
                     &p,
                 )
             })
             .collect();
         // Neighbours heading to the same resource keep their arrival order.
         let order =
-            priority_order_locked(&ips, &active, &self.order, p.priority_hysteresis, |a, b| {
+            priority_order_locked(&ips, active, &self.order, p.priority_hysteresis, |a, b| {
                 states[a].resource == states[b].resource
                     && are_neighbours(&states[a], &states[b], &p)
             });
@@ -129,51 +149,35 @@ impl Supervisor {
         for (k, &i) in order.iter().enumerate() {
             rank[i] = k as u16;
         }
+        Ranking { ips, order, rank }
+    }
 
-        // Higher-priority neighbours HP_i.
-        let mut stats = UpdateStats {
-            active: order.len(),
-            ..Default::default()
-        };
+    /// Fills each active agent's directive with its rank, `ip_i`, its
+    /// higher-priority neighbours `HP_i` and the bodies within stopping reach.
+    fn fill_neighbours_and_bodies(
+        &self,
+        inp: &Inputs,
+        ranking: &Ranking,
+        out: &mut [Directive],
+        stats: &mut UpdateStats,
+    ) {
+        let p = self.params;
+        let states = inp.states;
+        let order = &ranking.order;
         let stop_reach = p.stop_reach_m();
         let mut near: Vec<(f64, usize)> = Vec::new();
         let mut bodies: Vec<(f64, Vec2)> = Vec::new();
-        for &i in &order {
+        for &i in order {
             let pi = states[i].position;
-            // HP_i, nearest first when they do not all fit; sent in priority order.
-            near.clear();
-            for &j in &order[..rank[i] as usize] {
-                if are_neighbours(&states[i], &states[j], &p) {
-                    near.push((pi.dist(states[j].position), j));
-                }
-            }
             let d = &mut out[i];
-            if near.len() > MAX_NEIGHBOURS {
-                near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
-                d.hp_dropped = (near.len() - MAX_NEIGHBOURS) as u16;
-                d.hp_dropped_nearest_m = near[MAX_NEIGHBOURS].0;
-                stats.neighbours_dropped += near.len() - MAX_NEIGHBOURS;
-                near.truncate(MAX_NEIGHBOURS);
-                near.sort_by_key(|&(_, j)| rank[j]);
-            }
-            d.active = 1;
-            d.rank = rank[i];
-            d.ip = ips[i];
-            for &(_, j) in &near {
-                d.hp.push(HpEntry {
-                    agent: AgentId(j as u16),
-                    resource: states[j].resource,
-                    opt_s: specs[j].opt_at(states[j].resource).unwrap_or(0.0),
-                });
-            }
-            stats.max_hp = stats.max_hp.max(d.hp.len());
+            fill_hp(inp, ranking, &p, i, &mut near, d, stats);
             // Bodies: every other agent on the floor within stopping reach.
             bodies.clear();
             let others = order
                 .iter()
                 .filter(|&&j| j != i)
                 .map(|&j| states[j].position)
-                .chain(resting.iter().copied());
+                .chain(inp.resting.iter().copied());
             for q in others {
                 let dist = pi.dist(q);
                 if dist <= stop_reach {
@@ -194,12 +198,25 @@ impl Supervisor {
                 d.bodies.push(q);
             }
         }
+    }
 
+    /// Scheduling permissions `sch_i`: longest waiting first, then by priority;
+    /// returns how many were granted.
+    fn grant_permissions(
+        &mut self,
+        inp: &Inputs,
+        ranking: &Ranking,
+        out: &mut [Directive],
+    ) -> usize {
+        let p = self.params;
+        let Inputs { states, specs, .. } = *inp;
+        let rank = &ranking.rank;
         // Scheduling conflicts: longest waiting first, then by priority; a
         // permission is granted only if no neighbour got one in this update. The
         // choice made at release counts as a scheduling, so a new agent becomes
         // eligible from its second update.
-        let mut eligible: Vec<usize> = order
+        let mut eligible: Vec<usize> = ranking
+            .order
             .iter()
             .copied()
             .filter(|&i| specs[i].candidates.len() > 1 && self.was_active.get(i) == Some(&true))
@@ -222,94 +239,25 @@ impl Supervisor {
                 self.waited[i] = self.waited[i].saturating_add(1);
             }
         }
-        stats.scheduling = granted.len();
-        self.was_active.clone_from(&active);
+        granted.len()
+    }
 
-        // Sequential resolution, highest priority first.
+    /// Sequential resolution, highest priority first: each agent's presumed
+    /// resource and its collision conflicts against the agents resolved before.
+    fn resolve(
+        &mut self,
+        inp: &Inputs,
+        order: &[usize],
+        out: &mut [Directive],
+        stats: &mut UpdateStats,
+    ) {
+        let p = self.params;
+        let Inputs { tau_s, states, .. } = *inp;
         self.resolved.clear();
-        for &i in &order {
-            let spec = &specs[i];
+        for &i in order {
             let st = &states[i];
-            let sch = out[i].sch != 0;
-            let mut best: Option<(f64, ResourceId, StraightLine)> = None;
             self.found.clear();
-            for (k, &b) in spec.candidates.iter().enumerate() {
-                if !sch && b != st.resource {
-                    continue;
-                }
-                let input = input_of(&self.resources, b);
-                let mut guess = StraightLine::fastest(st.position, input, tau_s, p.v_max_mps);
-                // Resource deadlock (10): arrive after higher-priority neighbours
-                // presumed to go to the same resource.
-                let mut wp = 0.0;
-                for h in out[i].hp.iter() {
-                    if let Some(r) = self.resolved.iter().find(|r| r.agent == h.agent.index()) {
-                        if r.resource == b {
-                            guess.duration_s = guess
-                                .duration_s
-                                .max(r.guess.duration_s + p.deadlock_gap_s());
-                            wp += h.opt_s;
-                        }
-                    }
-                }
-                out[i].guess_duration_s[k] = guess.duration_s;
-                // Collision conflicts against all higher-priority agents.
-                let first = self.found.len();
-                if p.anticipation != 0 {
-                    for r in &self.resolved {
-                        let until = guess.t_end().min(r.guess.t_end());
-                        close_intervals(
-                            &guess,
-                            &r.guess,
-                            p.d_safe_m,
-                            tau_s,
-                            until,
-                            &mut self.intervals,
-                        );
-                        for iv in &self.intervals {
-                            self.found.push(Conflict {
-                                other: AgentId(r.agent as u16),
-                                resource: b,
-                                degree: 1,
-                                from_s: iv.from_s,
-                                to_s: iv.to_s,
-                                guess: r.guess,
-                            });
-                        }
-                    }
-                }
-                // Conflict degree: 1 + other agents in conflict at overlapping times.
-                let group = &mut self.found[first..];
-                for a in 0..group.len() {
-                    let ia = Interval {
-                        from_s: group[a].from_s,
-                        to_s: group[a].to_s,
-                    };
-                    let mut others: Vec<AgentId> = Vec::new();
-                    for c in group.iter() {
-                        let ic = Interval {
-                            from_s: c.from_s,
-                            to_s: c.to_s,
-                        };
-                        if c.other != group[a].other
-                            && ia.overlaps(&ic)
-                            && !others.contains(&c.other)
-                        {
-                            others.push(c.other);
-                        }
-                    }
-                    group[a].degree = 1 + others.len() as u32;
-                }
-                // Presumed resource: heuristic completion time.
-                let detour: f64 = group
-                    .iter()
-                    .map(|c| c.degree as f64 * p.d_safe_m / p.v_max_mps)
-                    .sum();
-                let est = tau_s + guess.duration_s + detour + wait(b) + wp + spec.opt_s[k];
-                if best.is_none_or(|(e, _, _)| est < e) {
-                    best = Some((est, b, guess));
-                }
-            }
+            let best = self.best_candidate(inp, i, &mut out[i]);
             let (_, presumed, guess) = best.unwrap_or((
                 0.0,
                 st.resource,
@@ -331,7 +279,201 @@ impl Supervisor {
                 guess,
             });
         }
-        stats
+    }
+
+    /// The considered candidate of least heuristic completion time for agent
+    /// `i` (its estimate, resource and guess), writing each candidate's guess
+    /// duration into `d` and collecting its conflicts into `self.found`.
+    fn best_candidate(
+        &mut self,
+        inp: &Inputs,
+        i: usize,
+        d: &mut Directive,
+    ) -> Option<(f64, ResourceId, StraightLine)> {
+        let p = self.params;
+        let tau_s = inp.tau_s;
+        let spec = &inp.specs[i];
+        let st = &inp.states[i];
+        let sch = d.sch != 0;
+        let mut best: Option<(f64, ResourceId, StraightLine)> = None;
+        for (k, &b) in spec.candidates.iter().enumerate() {
+            if !sch && b != st.resource {
+                continue;
+            }
+            let input = input_of(&self.resources, b);
+            let mut guess = StraightLine::fastest(st.position, input, tau_s, p.v_max_mps);
+            let wp = self.deadlock_delay(d, b, &mut guess);
+            d.guess_duration_s[k] = guess.duration_s;
+            // Collision conflicts against all higher-priority agents.
+            let first = self.found.len();
+            if p.anticipation != 0 {
+                self.collect_conflicts(tau_s, &guess, b);
+            }
+            let group = &mut self.found[first..];
+            conflict_degrees(group);
+            // Presumed resource: heuristic completion time.
+            let detour: f64 = group
+                .iter()
+                .map(|c| c.degree as f64 * p.d_safe_m / p.v_max_mps)
+                .sum();
+            let est = tau_s + guess.duration_s + detour + inp.wait(b) + wp + spec.opt_s[k];
+            if best.is_none_or(|(e, _, _)| est < e) {
+                best = Some((est, b, guess));
+            }
+        }
+        best
+    }
+
+    /// Resource deadlock (10): delays `guess` to arrive after the higher-priority
+    /// neighbours in `d.hp` presumed to go to `b`; returns their processing
+    /// times summed (`wp`).
+    fn deadlock_delay(&self, d: &Directive, b: ResourceId, guess: &mut StraightLine) -> f64 {
+        let p = self.params;
+        let mut wp = 0.0;
+        for h in d.hp.iter() {
+            if let Some(r) = self.resolved.iter().find(|r| r.agent == h.agent.index()) {
+                if r.resource == b {
+                    guess.duration_s = guess
+                        .duration_s
+                        .max(r.guess.duration_s + p.deadlock_gap_s());
+                    wp += h.opt_s;
+                }
+            }
+        }
+        wp
+    }
+
+    /// Collision conflicts (degree 1 for now) of `guess` to `b` against every
+    /// agent resolved so far, appended to `self.found`.
+    fn collect_conflicts(&mut self, tau_s: f64, guess: &StraightLine, b: ResourceId) {
+        let p = self.params;
+        for r in &self.resolved {
+            let until = guess.t_end().min(r.guess.t_end());
+            close_intervals(
+                guess,
+                &r.guess,
+                p.d_safe_m,
+                tau_s,
+                until,
+                &mut self.intervals,
+            );
+            for iv in &self.intervals {
+                self.found.push(Conflict {
+                    other: AgentId(r.agent as u16),
+                    resource: b,
+                    degree: 1,
+                    from_s: iv.from_s,
+                    to_s: iv.to_s,
+                    guess: r.guess,
+                });
+            }
+        }
+    }
+}
+
+/// The inputs of one update, as its steps read them.
+#[derive(Clone, Copy)]
+struct Inputs<'a> {
+    tau_s: f64,
+    states: &'a [AgentState],
+    specs: &'a [JobSpec],
+    waits_s: &'a [f64],
+    resting: &'a [Vec2],
+}
+
+impl Inputs<'_> {
+    /// The published wait `w_b` at resource `r` (0 when unknown).
+    fn wait(&self, r: ResourceId) -> f64 {
+        self.waits_s.get(r.index()).copied().unwrap_or(0.0)
+    }
+}
+
+/// Individual performances, the priority order and each agent's rank in it.
+struct Ranking {
+    /// `ip_i`, by agent id.
+    ips: Vec<f64>,
+    /// Active agents, highest priority first.
+    order: Vec<usize>,
+    /// Position in `order`, by agent id (`u16::MAX` when inactive).
+    rank: Vec<u16>,
+}
+
+/// One blank directive per agent (inactive, presumed at its current resource).
+fn reset_directives(cycle: u64, tau_s: f64, states: &[AgentState], out: &mut Vec<Directive>) {
+    let n = states.len();
+    out.clear();
+    out.extend((0..n).map(|i| Directive {
+        agent: AgentId(i as u16),
+        cycle,
+        tau_s,
+        current_resource: states[i].resource,
+        presumed_resource: states[i].resource,
+        ..Default::default()
+    }));
+}
+
+/// Marks agent `i` active with its rank and `ip_i`, and fills its `HP_i`:
+/// higher-priority neighbours, the nearest when they do not all fit, sent in
+/// priority order.
+fn fill_hp(
+    inp: &Inputs,
+    ranking: &Ranking,
+    p: &PlanningParams,
+    i: usize,
+    near: &mut Vec<(f64, usize)>,
+    d: &mut Directive,
+    stats: &mut UpdateStats,
+) {
+    let Inputs { states, specs, .. } = *inp;
+    let rank = &ranking.rank;
+    let pi = states[i].position;
+    // HP_i, nearest first when they do not all fit; sent in priority order.
+    near.clear();
+    for &j in &ranking.order[..rank[i] as usize] {
+        if are_neighbours(&states[i], &states[j], p) {
+            near.push((pi.dist(states[j].position), j));
+        }
+    }
+    if near.len() > MAX_NEIGHBOURS {
+        near.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        d.hp_dropped = (near.len() - MAX_NEIGHBOURS) as u16;
+        d.hp_dropped_nearest_m = near[MAX_NEIGHBOURS].0;
+        stats.neighbours_dropped += near.len() - MAX_NEIGHBOURS;
+        near.truncate(MAX_NEIGHBOURS);
+        near.sort_by_key(|&(_, j)| rank[j]);
+    }
+    d.active = 1;
+    d.rank = rank[i];
+    d.ip = ranking.ips[i];
+    for &(_, j) in near.iter() {
+        d.hp.push(HpEntry {
+            agent: AgentId(j as u16),
+            resource: states[j].resource,
+            opt_s: specs[j].opt_at(states[j].resource).unwrap_or(0.0),
+        });
+    }
+    stats.max_hp = stats.max_hp.max(d.hp.len());
+}
+
+/// Conflict degree: 1 + the other agents in conflict at overlapping times,
+/// for each conflict of one candidate.
+fn conflict_degrees(group: &mut [Conflict]) {
+    for a in 0..group.len() {
+        let ia = Interval {
+            from_s: group[a].from_s,
+            to_s: group[a].to_s,
+        };
+        let mut others: Vec<AgentId> = Vec::new();
+        for c in group.iter() {
+            let ic = Interval {
+                from_s: c.from_s,
+                to_s: c.to_s,
+            };
+            if c.other != group[a].other && ia.overlaps(&ic) && !others.contains(&c.other) {
+                others.push(c.other);
+            }
+        }
+        group[a].degree = 1 + others.len() as u32;
     }
 }
 

@@ -39,27 +39,50 @@ use shared_types::MAX_AGENTS;
 /// plus prefix stay within `108 - 1 - 1 - 39 - 6`.
 pub const MAX_ROOT_AND_PREFIX_LEN: usize = 61;
 
-/// Why a service or port could not be set up.
+/// The error of the layer below (iceoryx2's own error types, kept whole).
+pub type Source = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// Why a service or port could not be set up, with iceoryx2's error as the
+/// source.
 #[derive(Debug, thiserror::Error)]
 pub enum IpcError {
-    #[error("invalid ipc name {name:?}: {reason}")]
-    Name { name: String, reason: String },
+    #[error("invalid ipc name {name:?}")]
+    Name {
+        name: String,
+        #[source]
+        source: Source,
+    },
     #[error("root {root:?} plus prefix {prefix:?} exceed {MAX_ROOT_AND_PREFIX_LEN} characters (unix socket path limit)")]
     TooLong { root: String, prefix: String },
     #[error("fleet of {0} agents exceeds MAX_AGENTS = {MAX_AGENTS}")]
     FleetTooLarge(usize),
-    #[error("{what} {name:?}: {reason}")]
+    #[error("{what} {name:?}")]
     Service {
         what: &'static str,
         name: String,
-        reason: String,
+        #[source]
+        source: Source,
     },
-    #[error("{what}: {reason}")]
-    Port { what: &'static str, reason: String },
+    #[error("{what}")]
+    Port {
+        what: &'static str,
+        #[source]
+        source: Source,
+    },
 }
 
-fn port_err(what: &'static str) -> impl FnOnce(String) -> IpcError {
-    move |reason| IpcError::Port { what, reason }
+fn port_err<E: Into<Source>>(what: &'static str) -> impl FnOnce(E) -> IpcError {
+    move |e| IpcError::Port {
+        what,
+        source: e.into(),
+    }
+}
+
+fn name_err<E: Into<Source>>(name: &str) -> impl FnOnce(E) -> IpcError + '_ {
+    move |e| IpcError::Name {
+        name: name.to_string(),
+        source: e.into(),
+    }
 }
 
 /// The iceoryx2 configuration of a run: its prefix and root, nothing read from
@@ -74,14 +97,9 @@ pub fn config(prefix: &str, root: &Path) -> Result<Config, IpcError> {
             prefix: prefix.to_string(),
         });
     }
-    let name_err = |name: &str, e: &dyn Debug| IpcError::Name {
-        name: name.to_string(),
-        reason: format!("{e:?}"),
-    };
     let mut cfg = Config::default();
-    cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| name_err(prefix, &e))?;
-    let path =
-        iceoryx2::prelude::Path::new(root_s.as_bytes()).map_err(|e| name_err(&root_s, &e))?;
+    cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(name_err(prefix))?;
+    let path = iceoryx2::prelude::Path::new(root_s.as_bytes()).map_err(name_err(&root_s))?;
     cfg.global.set_root_path(&path);
     // Dead-node cleanup on every service open and node creation scans every node
     // of the run: O(N) per open, O(N^3) for a fleet that opens O(N^2) services
@@ -96,19 +114,16 @@ pub fn config(prefix: &str, root: &Path) -> Result<Config, IpcError> {
 /// A node of the run, with iceoryx2's signal handling off: every binary handles
 /// SIGINT/SIGTERM itself (signal-hook) and leaves through its normal path.
 pub fn node(cfg: &Config, name: &str) -> Result<Node<ipc::Service>, IpcError> {
-    let node_name = NodeName::new(name).map_err(|e| IpcError::Name {
-        name: name.to_string(),
-        reason: format!("{e:?}"),
-    })?;
+    let node_name = NodeName::new(name).map_err(name_err(name))?;
     NodeBuilder::new()
         .name(&node_name)
         .config(cfg)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| IpcError::Service {
-            what: "node",
+            what: "creating node",
             name: name.to_string(),
-            reason: format!("{e:?}"),
+            source: e.into(),
         })
 }
 
@@ -117,10 +132,7 @@ pub fn waitset() -> Result<WaitSet<ipc::Service>, IpcError> {
     WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
-        .map_err(|e| IpcError::Port {
-            what: "waitset",
-            reason: format!("{e:?}"),
-        })
+        .map_err(port_err("creating waitset"))
 }
 
 /// A service of the runtime.
@@ -222,10 +234,7 @@ pub type Notifier = iceoryx2::port::notifier::Notifier<ipc::Service>;
 pub type Listener = iceoryx2::port::listener::Listener<ipc::Service>;
 
 fn service_name(spec: &ServiceSpec) -> Result<ServiceName, IpcError> {
-    ServiceName::new(&spec.name).map_err(|e| IpcError::Name {
-        name: spec.name.clone(),
-        reason: format!("{e:?}"),
-    })
+    ServiceName::new(&spec.name).map_err(name_err(&spec.name))
 }
 
 fn pubsub<T: Debug + ZeroCopySend>(
@@ -249,14 +258,14 @@ fn pubsub<T: Debug + ZeroCopySend>(
         .subscriber_max_buffer_size(spec.buffer)
         .subscriber_max_borrowed_samples(spec.borrowed)
         .enable_safe_overflow(true);
-    let r = match access {
-        Access::Create | Access::CreateWithSpare => b.create().map_err(|e| format!("{e:?}")),
-        Access::Open => b.open().map_err(|e| format!("{e:?}")),
+    let r: Result<_, Source> = match access {
+        Access::Create | Access::CreateWithSpare => b.create().map_err(Into::into),
+        Access::Open => b.open().map_err(Into::into),
     };
-    r.map_err(|reason| IpcError::Service {
+    r.map_err(|source| IpcError::Service {
         what: access.what("pubsub"),
         name: spec.name,
-        reason,
+        source,
     })
 }
 
@@ -312,14 +321,14 @@ pub fn event(
         .max_listeners(spec.receivers)
         .max_nodes(spec.nodes)
         .event_id_max_value(wake::MAX);
-    let r = match access {
-        Access::Create | Access::CreateWithSpare => b.create().map_err(|e| format!("{e:?}")),
-        Access::Open => b.open().map_err(|e| format!("{e:?}")),
+    let r: Result<_, Source> = match access {
+        Access::Create | Access::CreateWithSpare => b.create().map_err(Into::into),
+        Access::Open => b.open().map_err(Into::into),
     };
-    r.map_err(|reason| IpcError::Service {
+    r.map_err(|source| IpcError::Service {
         what: access.what("event"),
         name: spec.name,
-        reason,
+        source,
     })
 }
 
@@ -327,14 +336,12 @@ pub fn publisher<T: Debug + ZeroCopySend>(f: &PubSub<T>) -> Result<Publisher<T>,
     f.publisher_builder()
         .max_loaned_samples(1)
         .create()
-        .map_err(|e| format!("{e:?}"))
         .map_err(port_err("creating publisher"))
 }
 
 pub fn subscriber<T: Debug + ZeroCopySend>(f: &PubSub<T>) -> Result<Subscriber<T>, IpcError> {
     f.subscriber_builder()
         .create()
-        .map_err(|e| format!("{e:?}"))
         .map_err(port_err("creating subscriber"))
 }
 
@@ -342,22 +349,18 @@ pub fn notifier(f: &Event, id: usize) -> Result<Notifier, IpcError> {
     f.notifier_builder()
         .default_event_id(EventId::new(id))
         .create()
-        .map_err(|e| format!("{e:?}"))
         .map_err(port_err("creating notifier"))
 }
 
 pub fn listener(f: &Event) -> Result<Listener, IpcError> {
     f.listener_builder()
         .create()
-        .map_err(|e| format!("{e:?}"))
         .map_err(port_err("creating listener"))
 }
 
 /// Publishes a copy of `value` (small messages); returns the subscribers reached.
 pub fn send<T: Debug + ZeroCopySend + Copy>(p: &Publisher<T>, value: T) -> Result<usize, IpcError> {
-    p.send_copy(value)
-        .map_err(|e| format!("{e:?}"))
-        .map_err(port_err("sending"))
+    p.send_copy(value).map_err(port_err("sending"))
 }
 
 /// Publishes a large message written in place: the sample is zeroed in shared
@@ -366,10 +369,7 @@ pub fn send_in_place<T: Debug + ZeroCopySend + ZeroValid>(
     p: &Publisher<T>,
     fill: impl FnOnce(&mut T),
 ) -> Result<usize, IpcError> {
-    let mut s = p
-        .loan_uninit()
-        .map_err(|e| format!("{e:?}"))
-        .map_err(port_err("loaning"))?;
+    let mut s = p.loan_uninit().map_err(port_err("loaning"))?;
     // SAFETY: `T: ZeroValid` guarantees the all-zero pattern is a valid `T`, so
     // after `write_bytes(0, 1)` the payload is initialized.
     let mut s = unsafe {
@@ -377,17 +377,12 @@ pub fn send_in_place<T: Debug + ZeroCopySend + ZeroValid>(
         s.assume_init()
     };
     fill(s.payload_mut());
-    s.send()
-        .map_err(|e| format!("{e:?}"))
-        .map_err(port_err("sending"))
+    s.send().map_err(port_err("sending"))
 }
 
 /// Wakes the listener of an event service.
 pub fn notify(n: &Notifier) -> Result<(), IpcError> {
-    n.notify()
-        .map(|_| ())
-        .map_err(|e| format!("{e:?}"))
-        .map_err(port_err("notifying"))
+    n.notify().map(|_| ()).map_err(port_err("notifying"))
 }
 
 /// Drains a listener without blocking (a WaitSet wakes again at once otherwise).
@@ -407,9 +402,9 @@ pub fn run_prefix(base: &str, run_id: &str) -> String {
     format!("{base}{}_", run_id.replace('_', ""))
 }
 
-/// A run id: this process's id and the current time in microseconds modulo
-/// 36^6 (about 36 min), both base 36, no `_`: short (the socket path limit) and
-/// unique among the runs alive on a machine.
+/// A run id `<pid>t<time>`: this process's id in decimal and the current time
+/// in microseconds modulo 36^6 (about 36 min) in base 36, no `_`: short (the
+/// socket path limit) and unique among the runs alive on a machine.
 pub fn run_id() -> String {
     let micros = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
@@ -511,10 +506,7 @@ pub fn node_liveness(cfg: &Config) -> Result<(Vec<(String, bool)>, usize), IpcEr
         }
         CallbackProgression::Continue
     })
-    .map_err(|e| IpcError::Port {
-        what: "listing nodes",
-        reason: format!("{e:?}"),
-    })?;
+    .map_err(port_err("listing nodes"))?;
     Ok((out, unknown))
 }
 
@@ -532,7 +524,7 @@ fn pid_alive(pid: u32) -> bool {
     r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
 }
 
-/// The orchestrator pid encoded in a run id (`<pid base 36>t<time base 36>`).
+/// The orchestrator pid encoded in a run id (`<pid decimal>t<time base 36>`).
 fn run_id_pid(run_id: &str) -> Option<u32> {
     let (pid, time) = run_id.split_once('t')?;
     let digits = !pid.is_empty() && pid.bytes().all(|b| b.is_ascii_digit());

@@ -10,7 +10,10 @@
 //! Every payload is `#[repr(C)]`, holds fixed arrays plus counts (the core's own
 //! `Directive`, `Trajectory`, `JobSpec`, `AgentState`, ... travel unchanged, so floats
 //! cross bit-exactly), carries a versioned `type_name` and has its size pinned by a
-//! const assert: changing a layout without bumping the version fails to compile.
+//! const assert. The assert catches a change of size, not every change of layout
+//! (two fields swapped keep the size): whoever changes a payload bumps its
+//! `type_name` version, so that processes built from different layouts refuse
+//! each other's services (iceoryx2 compares the type names when a port opens).
 //! Enumerations travel as integers and are checked on receipt by the `validate`
 //! methods, which the receivers call on every message before using it; a
 //! [`CycleGate`] per sender then drops messages whose update number goes

@@ -17,7 +17,7 @@
 //! - [`Node`]: a child's context: config, node, waker, watch, the run's sizes.
 //! - [`Inboxes`] and [`Deliver`]: a child's inboxes, pumped into its protocol's
 //!   mailbox.
-//! - [`liveness`]: which agents iceoryx2's node list shows dead.
+//! - [`dead_agents`]: which agents iceoryx2's node list shows dead.
 
 use std::fmt::Debug;
 use std::path::Path;

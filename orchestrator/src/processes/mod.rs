@@ -3,8 +3,8 @@
 //! only module of the orchestrator that touches iceoryx2 or spawns processes.
 //!
 //! Life of a run: create every service of the run (`wire::ipc`, per-run prefix
-//! and root; [`ports`]) -> spawn `supervisor` and N `agent` processes
-//! ([`children`]) -> wait until each reports ready, against
+//! and root; `ports`) -> spawn `supervisor` and N `agent` processes
+//! (`children`) -> wait until each reports ready, against
 //! `runtime.startup_timeout_s`, polling `try_wait()` -> inject the setup (world,
 //! parameters, job specs) and wait until each is configured -> one tick per
 //! update -> stop -> wait for every child (then kill what is left) -> remove the
@@ -90,7 +90,6 @@ pub struct ProcessEngine {
     run_dir: PathBuf,
     iox_root: PathBuf,
     clock: Clock,
-    t_c_s: f64,
     step1_frac: f64,
     step2_frac: f64,
     stop: Arc<AtomicBool>,
@@ -118,6 +117,8 @@ struct Collected {
     finals: Vec<Option<AgentMsg>>,
     batch_seen: bool,
     tick_ns: u64,
+    /// The period `T_c`, ns.
+    t_c_ns: u64,
     last_rx_ns: u64,
     last_progress: Instant,
     /// The supervisor's cumulative drop count in this update's batches.
@@ -174,7 +175,6 @@ impl ProcessEngine {
             run_dir,
             iox_root,
             clock,
-            t_c_s: sc.params.t_c_s,
             step1_frac: sc.runtime.step1_deadline_frac,
             step2_frac: sc.runtime.step2_deadline_frac,
             stop,
@@ -475,16 +475,12 @@ impl ProcessEngine {
         }
     }
 
-    fn t_c_ns(&self) -> u64 {
-        (self.t_c_s * 1e9) as u64
-    }
-
     /// Realtime: waits for tick `cycle` at `t0 + cycle T_c` (at once when late),
     /// continuing stalled agents meanwhile; then the faults due.
-    fn pace(&mut self, cycle: u64) -> anyhow::Result<()> {
+    fn pace(&mut self, cycle: u64, t_c_ns: u64) -> anyhow::Result<()> {
         if self.clock == Clock::Realtime {
             let t0 = *self.t0_ns.get_or_insert_with(monotonic_ns);
-            let at = t0 + cycle * self.t_c_ns();
+            let at = t0 + cycle * t_c_ns;
             loop {
                 self.injector.resume(&mut self.children, false);
                 let now = monotonic_ns();
@@ -509,7 +505,7 @@ impl ProcessEngine {
             }
         }
         let tick_ns = monotonic_ns();
-        let t_c_ns = self.t_c_ns();
+        let t_c_ns = t_c_ns(input);
         let deadlines = match self.clock {
             Clock::Realtime => (
                 tick_ns + (t_c_ns as f64 * self.step1_frac) as u64,
@@ -539,7 +535,7 @@ impl ProcessEngine {
     /// exit. `Ok(false)`: the supervisor is gone, the update is over.
     fn collect(&mut self, cycle: u64, c: &mut Collected) -> anyhow::Result<bool> {
         let n = self.n;
-        let period_end = (self.clock == Clock::Realtime).then_some(c.tick_ns + self.t_c_ns());
+        let period_end = (self.clock == Clock::Realtime).then_some(c.tick_ns + c.t_c_ns);
         let mut last_reap = Instant::now();
         loop {
             self.injector.resume(&mut self.children, false);
@@ -666,7 +662,7 @@ impl ProcessEngine {
     /// The reports of an update from what was collected; an agent silent for
     /// the whole period (realtime) is recorded stopped where it was.
     fn assemble(&mut self, input: &CycleInput<'_>, mut c: Collected) -> CycleOutput {
-        let t_c_ns = self.t_c_ns();
+        let t_c_ns = c.t_c_ns;
         c.out.cycle_us = c.last_rx_ns.saturating_sub(c.tick_ns) / 1000;
         let period_over = monotonic_ns() >= c.tick_ns + t_c_ns;
         if self.clock == Clock::Realtime && period_over {
@@ -716,6 +712,11 @@ impl ProcessEngine {
         c.out.invalid_messages += std::mem::take(&mut self.invalid);
         c.out
     }
+}
+
+/// The update period of `input`, ns.
+fn t_c_ns(input: &CycleInput<'_>) -> u64 {
+    (input.t_c_s * 1e9) as u64
 }
 
 /// An agent's report as its final message carries it.
@@ -771,9 +772,10 @@ impl Engine for ProcessEngine {
     }
 
     fn cycle(&mut self, input: &CycleInput<'_>) -> anyhow::Result<CycleOutput> {
-        self.pace(input.cycle)?;
+        self.pace(input.cycle, t_c_ns(input))?;
         let tick_ns = self.tick(input)?;
         let mut c = Collected {
+            t_c_ns: t_c_ns(input),
             out: CycleOutput::default(),
             finals: vec![None; self.n],
             batch_seen: false,
