@@ -20,8 +20,8 @@ mod common;
 use std::time::Instant;
 
 use agent::budget::Unlimited;
-use agent::pso::{Score, FEASIBLE_TOL};
 use agent::record::{Inputs, Recorded};
+use agent::solver::{Score, FEASIBLE_TOL};
 use agent::solver::{SolverKind, Workspace};
 use agent::SolverConfig;
 

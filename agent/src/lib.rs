@@ -29,10 +29,10 @@ use shared_types::{
 use budget::Budget;
 use panoc::PanocConfig;
 use problem::{Layout, Opt1, Opt2, Sampling};
-use pso::{PsoConfig, Score, SolveStats, FEASIBLE_TOL};
+use pso::PsoConfig;
 use record::Recorded;
 use safety::{Breach, Gate};
-use solver::{SolverKind, Workspace};
+use solver::{Score, SolveStats, SolverKind, Workspace, FEASIBLE_TOL};
 
 /// Solver settings of an agent: which solver plans, the settings of each, and
 /// how the problems are sampled.
@@ -242,6 +242,20 @@ impl AgentCore {
         }
     }
 
+    /// What follows the arrival at candidate `k` = `b`, s: the published wait
+    /// `w_b`, the fictive wait `wp_ib` of (12) (the processing times of the
+    /// higher-priority neighbours heading to `b`), and the own processing time
+    /// (11).
+    fn tail_s(&self, d: &Directive, waits_s: &[f64], k: usize, b: ResourceId) -> f64 {
+        let wp: f64 =
+            d.hp.iter()
+                .filter(|h| h.resource == b)
+                .map(|h| h.opt_s)
+                .sum();
+        let w = waits_s.get(b.index()).copied().unwrap_or(0.0);
+        w + wp + self.spec.opt_s[k]
+    }
+
     fn rng(&self, cycle: u64, step: u64, k: u64) -> ChaCha8Rng {
         ChaCha8Rng::seed_from_u64(mix_seed(&[self.run_seed, self.id.0 as u64, cycle, step, k]))
     }
@@ -347,13 +361,7 @@ impl AgentCore {
             guess.duration_s = d.guess_duration_s[k];
         }
         self.gather_near(d, b, &guess);
-        let wp: f64 =
-            d.hp.iter()
-                .filter(|h| h.resource == b)
-                .map(|h| h.opt_s)
-                .sum();
-        let w = waits_s.get(b.index()).copied().unwrap_or(0.0);
-        let tail = w + wp + self.spec.opt_s[k];
+        let tail = self.tail_s(d, waits_s, k, b);
         let conflicts = std::mem::take(&mut self.conflicts);
         let obstacles = std::mem::take(&mut self.near_obstacles);
         let sampling = self.solver.sampling;
@@ -467,12 +475,7 @@ impl AgentCore {
             .iter()
             .position(|&c| c == b)
             .unwrap_or(0);
-        let wp: f64 =
-            d.hp.iter()
-                .filter(|h| h.resource == b)
-                .map(|h| h.opt_s)
-                .sum();
-        let w = waits_s.get(b.index()).copied().unwrap_or(0.0);
+        let tail_s = self.tail_s(d, waits_s, k, b);
         let layout = self.layout(tau, self.input_of(b));
         let sampling = self.solver.sampling;
         let problem = Opt2 {
@@ -483,7 +486,7 @@ impl AgentCore {
             neighbours,
             bodies: d.bodies.as_slice(),
             obstacles: &self.obstacles,
-            tail_s: w + wp + self.spec.opt_s[k],
+            tail_s,
             due_s: self.spec.due_s,
             arrive_after_s: problem::arrival_bound(layout.goal, neighbours, p.deadlock_gap_s()),
         };

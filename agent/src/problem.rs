@@ -13,7 +13,7 @@
 
 use shared_types::{Conflict, Obstacle, PlanningParams, StraightLine, Trajectory, Vec2};
 
-use crate::pso::Score;
+use crate::solver::Score;
 
 /// Where a decision vector's free and fixed control points go.
 #[derive(Debug, Clone, Copy, PartialEq)]
