@@ -21,7 +21,7 @@ use std::time::Instant;
 
 use agent::budget::Unlimited;
 use agent::record::{Inputs, Recorded};
-use agent::solver::{Score, FEASIBLE_TOL};
+use agent::score::{Score, FEASIBLE_TOL};
 use agent::solver::{SolverKind, Workspace};
 use agent::SolverConfig;
 

@@ -14,6 +14,7 @@ pub mod problem;
 pub mod pso;
 pub mod record;
 pub mod safety;
+pub mod score;
 pub mod smooth;
 pub mod solver;
 pub mod starts;
@@ -32,7 +33,8 @@ use problem::{Layout, Opt1, Opt2, Sampling};
 use pso::PsoConfig;
 use record::Recorded;
 use safety::{Breach, Gate};
-use solver::{Score, SolveStats, SolverKind, Workspace, FEASIBLE_TOL};
+use score::{Score, SolveStats, FEASIBLE_TOL};
+use solver::{SolverKind, Workspace};
 
 /// Solver settings of an agent: which solver plans, the settings of each, and
 /// how the problems are sampled.

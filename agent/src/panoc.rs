@@ -24,8 +24,8 @@ use optimization_engine::panoc::{PANOCCache, PANOCOptimizer};
 use optimization_engine::{Problem, SolverError};
 
 use crate::budget::Budget;
-use crate::smooth::{SmoothCache, Smoothing};
-use crate::solver::{Planning, Score, SolveStats, FEASIBLE_TOL};
+use crate::score::{Score, SolveStats, FEASIBLE_TOL};
+use crate::smooth::{Planning, SmoothCache, Smoothing};
 use crate::starts::{SearchBox, Starts};
 
 /// Settings of the gradient-based solver.

@@ -13,7 +13,7 @@
 
 use shared_types::{Conflict, Obstacle, PlanningParams, StraightLine, Trajectory, Vec2};
 
-use crate::solver::Score;
+use crate::score::Score;
 
 /// Where a decision vector's free and fixed control points go.
 #[derive(Debug, Clone, Copy, PartialEq)]

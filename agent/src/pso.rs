@@ -10,7 +10,7 @@ use rand::Rng;
 use rand_chacha::ChaCha8Rng;
 
 use crate::budget::Budget;
-use crate::solver::{Score, SolveStats};
+use crate::score::{Score, SolveStats};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PsoConfig {
@@ -129,7 +129,7 @@ impl Pso {
 mod tests {
     use super::*;
     use crate::budget::Unlimited;
-    use crate::solver::FEASIBLE_TOL;
+    use crate::score::FEASIBLE_TOL;
     use rand::SeedableRng;
 
     fn sphere(seed: u64) -> (Vec<f64>, Score) {

@@ -25,7 +25,7 @@ use shared_types::{Obstacle, PlanningParams, StraightLine, Trajectory, Vec2, MAX
 use crate::problem::{
     Layout, Opt1, Opt2, Sampling, INTENTION_HORIZON_S, INTENTION_STEP_S, YIELD_WEIGHT,
 };
-use crate::solver::{Planning, Score};
+use crate::score::Score;
 
 /// How a problem is smoothed.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -317,6 +317,26 @@ fn guess_velocity(g: &StraightLine, t: f64) -> Vec2 {
     } else {
         Vec2::ZERO
     }
+}
+
+/// A planning problem as the solvers see it: an exact score of a (projected)
+/// trajectory, and a smooth penalized cost of a decision vector with its gradient.
+pub trait Planning {
+    fn layout(&self) -> Layout;
+    fn v_max_mps(&self) -> f64;
+    /// Exact score (Deb's rules judge it); `tr` must respect the speed bound.
+    fn score(&self, tr: &Trajectory) -> Score;
+    /// Fills `cache` with what does not depend on `x` (once per solve).
+    fn prepare(&self, sm: &Smoothing, cache: &mut SmoothCache);
+    /// Smooth cost at `x`; writes `dC/dx` into `grad` when given. `cache` must
+    /// have been prepared for this problem with the same `sm.path_samples`.
+    fn smooth_cost(
+        &self,
+        x: &[f64],
+        sm: &Smoothing,
+        cache: &SmoothCache,
+        grad: Option<&mut [f64]>,
+    ) -> f64;
 }
 
 /// What the smooth cost of one problem needs at every evaluation but does not

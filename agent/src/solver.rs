@@ -13,71 +13,12 @@ use shared_types::Trajectory;
 
 use crate::budget::Budget;
 use crate::panoc::Panoc;
-use crate::problem::Layout;
 use crate::problem::{Opt1, Opt2};
 use crate::pso::Pso;
-use crate::smooth::{SmoothCache, Smoothing};
+use crate::score::{Score, SolveStats, FEASIBLE_TOL};
+use crate::smooth::Planning;
 use crate::starts::{SearchBox, Starts};
 use crate::{Plan, SolverConfig};
-
-/// Violations at or below this count as feasible.
-pub const FEASIBLE_TOL: f64 = 1e-9;
-
-/// A scored candidate.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Score {
-    pub objective: f64,
-    pub violation: f64,
-}
-
-impl Score {
-    pub const WORST: Score = Score {
-        objective: f64::INFINITY,
-        violation: f64::INFINITY,
-    };
-
-    /// Deb's rules; NaN scores never win.
-    pub fn better_than(&self, o: &Score) -> bool {
-        let fa = self.violation <= FEASIBLE_TOL;
-        let fb = o.violation <= FEASIBLE_TOL;
-        match (fa, fb) {
-            (true, true) => self.objective < o.objective,
-            (true, false) => true,
-            (false, true) => false,
-            (false, false) => self.violation < o.violation,
-        }
-    }
-}
-
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct SolveStats {
-    pub iterations: u32,
-    pub evaluations: u32,
-    /// The budget stopped the search before its iteration count.
-    pub cut_short: bool,
-    /// The gradient solver found nothing feasible and the swarm searched too.
-    pub rescued: bool,
-}
-
-/// A planning problem as the solvers see it: an exact score of a (projected)
-/// trajectory, and a smooth penalized cost of a decision vector with its gradient.
-pub trait Planning {
-    fn layout(&self) -> Layout;
-    fn v_max_mps(&self) -> f64;
-    /// Exact score (Deb's rules judge it); `tr` must respect the speed bound.
-    fn score(&self, tr: &Trajectory) -> Score;
-    /// Fills `cache` with what does not depend on `x` (once per solve).
-    fn prepare(&self, sm: &Smoothing, cache: &mut SmoothCache);
-    /// Smooth cost at `x`; writes `dC/dx` into `grad` when given. `cache` must
-    /// have been prepared for this problem with the same `sm.path_samples`.
-    fn smooth_cost(
-        &self,
-        x: &[f64],
-        sm: &Smoothing,
-        cache: &SmoothCache,
-        grad: Option<&mut [f64]>,
-    ) -> f64;
-}
 
 /// Which solver plans.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]

@@ -8,6 +8,7 @@ pub mod config;
 pub mod engine;
 pub mod inject;
 pub mod inprocess;
+pub mod launch;
 pub mod metrics;
 pub mod morm;
 pub mod plot;

@@ -23,9 +23,9 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::cli::{self, ClockKind, EngineKind};
 use crate::config::{self, Scenario};
 use crate::inject;
+use crate::launch::{self, ClockKind, EngineKind};
 use crate::report::{self, Summary};
 use crate::run::{self, Ending, Silent};
 use crate::specs;
@@ -509,7 +509,7 @@ pub fn play(case: Case, sc: &Scenario, stop: &Arc<AtomicBool>) -> Outcome {
             _ => (EngineKind::Inprocess, ClockKind::Lockstep),
         };
         let fleet = specs::fleet(sc, case.seed);
-        let mut eng = cli::make_engine(engine, clock, sc, &fleet, case.seed, stop, &faults)?;
+        let mut eng = launch::make_engine(engine, clock, sc, &fleet, case.seed, stop, &faults)?;
         let rec = run::play(sc, &fleet, eng.as_mut(), stop, &mut Silent)?;
         Ok(report::summarize(
             sc,
