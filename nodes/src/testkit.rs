@@ -66,7 +66,7 @@ impl Receive for &mut Script {
         if step.is_empty() {
             advance(timeout.as_nanos() as u64);
         }
-        let (size, inv) = (to.size(), &mut 0u64);
+        let (size, inv) = (to.intake().size, &mut 0u64);
         for m in step {
             match m {
                 In::Cmd(c) if self.cmd.admit(&c, size, inv) => to.command(&c, 1),
@@ -76,7 +76,7 @@ impl Receive for &mut Script {
                 _ => {}
             }
         }
-        *to.invalid() += *inv;
+        to.intake().invalid += *inv;
         Ok(())
     }
 

@@ -236,6 +236,14 @@ impl FleetCommand {
         CommandKind::from_u32(self.kind)
     }
 
+    /// Every agent the orchestrator knows to be dead, by index, with where it
+    /// rests.
+    pub fn lost_agents(&self) -> impl Iterator<Item = (usize, Vec2)> + '_ {
+        self.lost
+            .iter()
+            .map(|a| (a.index(), self.lost_at[a.index().min(MAX_AGENTS - 1)]))
+    }
+
     pub fn waits(&self) -> &[f64] {
         &self.waits_s[..(self.n_resources as usize).min(MAX_RESOURCES)]
     }

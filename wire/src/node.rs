@@ -379,12 +379,31 @@ impl Node {
     }
 }
 
+/// What every receiver keeps about what it admits: the sizes received
+/// messages are checked against, and how many it dropped so far.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Intake {
+    pub size: RunSize,
+    pub invalid: u64,
+}
+
+impl Intake {
+    /// A fleet of `agents`; resources unknown until the setup (1: no resource
+    /// id is accepted before).
+    pub fn new(agents: usize) -> Self {
+        Self {
+            size: RunSize {
+                agents,
+                resources: 1,
+            },
+            invalid: 0,
+        }
+    }
+}
+
 /// Where a child's protocol takes the messages its gatekeepers admitted.
 pub trait Deliver {
-    /// The sizes received messages are checked against.
-    fn size(&self) -> RunSize;
-    /// The count of messages dropped so far.
-    fn invalid(&mut self) -> &mut u64;
+    fn intake(&mut self) -> &mut Intake;
     fn command(&mut self, c: &FleetCommand, latency_ns: u64);
     fn setup(&mut self, s: &Setup);
     fn batch(&mut self, _b: &DirectiveBatch, _latency_ns: u64) {}
@@ -416,7 +435,7 @@ impl Inboxes {
 
     /// Delivers every plan service's messages now, without waiting.
     pub fn drain_plans(&mut self, ready_ns: u64, to: &mut impl Deliver) {
-        let size = to.size();
+        let size = to.intake().size;
         let mut invalid = 0;
         drain_plans(
             &mut self.plans,
@@ -426,11 +445,11 @@ impl Inboxes {
             &mut invalid,
             |j, m, l| to.plan(j, m, l),
         );
-        *to.invalid() += invalid;
+        to.intake().invalid += invalid;
     }
 
     fn deliver(&mut self, woken: Woken<'_>, ready: u64, to: &mut impl Deliver) {
-        let size = to.size();
+        let size = to.intake().size;
         let mut invalid = 0;
         self.cmd
             .drain(size, ready, &mut invalid, |c, l| to.command(c, l));
@@ -447,7 +466,7 @@ impl Inboxes {
             &mut invalid,
             |j, m, l| to.plan(j, m, l),
         );
-        *to.invalid() += invalid;
+        to.intake().invalid += invalid;
     }
 }
 

@@ -29,9 +29,9 @@ use shared_types::{AgentId, Directive, Obstacle, Trajectory};
 use wire::ipc::IpcError;
 use wire::msg::{
     AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FinalReport, FleetCommand,
-    LostAgent, RunSize, Setup,
+    LostAgent, Setup,
 };
-use wire::node::Deliver;
+use wire::node::{Deliver, Intake};
 use wire::process::Leave;
 
 use crate::budget::step_budget;
@@ -79,8 +79,9 @@ struct Presumed {
 /// messages its gatekeepers admitted.
 pub struct Mailbox {
     me: AgentId,
-    /// The sizes received messages are checked against (resources: from the setup).
-    pub size: RunSize,
+    /// The sizes received messages are checked against (resources: from the
+    /// setup), and the drops so far (reported in every final).
+    pub intake: Intake,
     tick: Option<FleetCommand>,
     tick_latency_ns: u64,
     stop: bool,
@@ -90,18 +91,13 @@ pub struct Mailbox {
     presumed: Vec<Option<Presumed>>,
     /// This agent was in the release list of a tick it never ran (a stall).
     released: bool,
-    /// Messages dropped as invalid so far (reported in every final).
-    pub invalid: u64,
 }
 
 impl Mailbox {
     pub fn new(me: AgentId, n: usize) -> Self {
         Self {
             me,
-            size: RunSize {
-                agents: n,
-                resources: 1,
-            },
+            intake: Intake::new(n),
             tick: None,
             tick_latency_ns: 0,
             stop: false,
@@ -110,7 +106,6 @@ impl Mailbox {
             directive: None,
             presumed: vec![None; n],
             released: false,
-            invalid: 0,
         }
     }
 
@@ -129,17 +124,13 @@ impl Mailbox {
 }
 
 impl Deliver for Mailbox {
-    fn size(&self) -> RunSize {
-        self.size
-    }
-
-    fn invalid(&mut self) -> &mut u64 {
-        &mut self.invalid
+    fn intake(&mut self) -> &mut Intake {
+        &mut self.intake
     }
 
     fn command(&mut self, c: &FleetCommand, latency_ns: u64) {
-        for a in &c.lost {
-            if let Some(l) = self.lost.get_mut(a.index()) {
+        for (i, _) in c.lost_agents() {
+            if let Some(l) = self.lost.get_mut(i) {
                 *l = true;
             }
         }
@@ -168,7 +159,7 @@ impl Deliver for Mailbox {
         let me = self.me;
         let ds = b.directives.as_slice();
         let Some(mine) = ds.get(me.index()) else {
-            self.invalid += 1;
+            self.intake.invalid += 1;
             return;
         };
         let dependents = ds
@@ -230,7 +221,7 @@ pub fn run<R: Receive, P: Publish>(
     };
     let spec = setup.specs.as_slice()[me.index()];
     let resources = setup.resources.as_slice();
-    mail.size.resources = resources.len().max(1);
+    mail.intake.size.resources = resources.len().max(1);
     let core = AgentCore::new(
         spec,
         setup.params,
@@ -514,7 +505,7 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
         trajectory: Option<Trajectory>,
         mut report: FinalReport,
     ) -> Result<(), Interrupt> {
-        report.invalid_messages = self.mail.invalid;
+        report.invalid_messages = self.mail.intake.invalid;
         let mut m = AgentMsg::new(AgentMsgKind::Final, self.mail.me, cycle);
         if let Some(t) = trajectory {
             m.has_trajectory = 1;

@@ -22,10 +22,9 @@ use shared_types::{AgentId, AgentState, Directive, JobSpec, Vec2, MAX_AGENTS};
 use supervisor::Supervisor;
 use wire::ipc::IpcError;
 use wire::msg::{
-    AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand, LostAgent,
-    RunSize, Setup,
+    AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand, LostAgent, Setup,
 };
-use wire::node::Deliver;
+use wire::node::{Deliver, Intake};
 
 use crate::receive::{next, Receive, POLL};
 use wire::process::Leave;
@@ -58,7 +57,9 @@ struct Received {
 
 /// Everything received and not yet used.
 pub struct Mailbox {
-    pub size: RunSize,
+    /// The sizes received messages are checked against (resources: from the
+    /// setup), and the drops so far (reported in every batch).
+    pub intake: Intake,
     tick: Option<FleetCommand>,
     stop: bool,
     lost: Vec<bool>,
@@ -69,17 +70,12 @@ pub struct Mailbox {
     /// The state each agent announced in its last final message (where it is at
     /// the next update): the last known position of an agent that then dies.
     final_states: Vec<Option<AgentState>>,
-    /// Messages dropped as invalid so far (reported in every batch).
-    pub invalid: u64,
 }
 
 impl Mailbox {
     pub fn new(n: usize) -> Self {
         Self {
-            size: RunSize {
-                agents: n,
-                resources: 1,
-            },
+            intake: Intake::new(n),
             tick: None,
             stop: false,
             lost: vec![false; n],
@@ -87,7 +83,6 @@ impl Mailbox {
             setup: None,
             states: vec![None; n],
             final_states: vec![None; n],
-            invalid: 0,
         }
     }
 
@@ -102,21 +97,15 @@ impl Mailbox {
 }
 
 impl Deliver for Mailbox {
-    fn size(&self) -> RunSize {
-        self.size
-    }
-
-    fn invalid(&mut self) -> &mut u64 {
-        &mut self.invalid
+    fn intake(&mut self) -> &mut Intake {
+        &mut self.intake
     }
 
     fn command(&mut self, c: &FleetCommand, _latency_ns: u64) {
-        for a in &c.lost {
-            let i = a.index();
-            if i < self.lost.len() {
-                self.lost[i] = true;
-                self.lost_at[i] = Some(c.lost_at[i]);
-            }
+        let n = self.lost.len();
+        for (i, at) in c.lost_agents().filter(|&(i, _)| i < n) {
+            self.lost[i] = true;
+            self.lost_at[i] = Some(at);
         }
         match c.command() {
             Ok(CommandKind::Tick) => self.tick = Some(*c),
@@ -220,7 +209,7 @@ pub fn run<R: Receive, P: PublishBatch>(mut rx: R, mut tx: P, n: usize) -> anyho
         Ok(s) => s,
         Err(l) => return Ok(l),
     };
-    mail.size.resources = setup.resources.len().max(1);
+    mail.intake.size.resources = setup.resources.len().max(1);
     let specs: Vec<JobSpec> = setup.specs.as_slice().to_vec();
     let mut node = SupervisorNode {
         supervisor: Supervisor::new(setup.params, setup.resources.as_slice(), n),
@@ -339,7 +328,7 @@ impl<R: Receive, P: PublishBatch> SupervisorNode<R, P> {
             &mut self.directives,
         );
         let supervisor_us = t.elapsed().as_micros() as u64;
-        let invalid = self.mail.invalid;
+        let invalid = self.mail.intake.invalid;
         let n = self.known.len();
         let directives = &self.directives;
         self.tx.publish(
