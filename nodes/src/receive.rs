@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use shared_types::AgentId;
 use wire::ipc::{self, Access, IpcError};
-use wire::node::{dead_agents, Deliver, Inbox, Inboxes, Node};
+use wire::node::{dead_agents, supervisor_dead, Deliver, Inbox, Inboxes, Node};
 use wire::process::Leave;
 
 /// How long a wait lasts at most before a child checks its parent, signals
@@ -43,12 +43,21 @@ pub trait Receive {
     fn dead_agents(&self) -> Option<Vec<AgentId>>;
     /// The monotonic clock the deadlines are on.
     fn clock(&self) -> fn() -> u64;
+    /// The setup is in: every process of the run exists from now on, so one
+    /// that is gone is dead.
+    fn configured(&mut self) {}
 }
+
+/// How often an agent asks iceoryx2's node list whether the supervisor lives
+/// (an agent that nobody tells of its death stops by itself).
+pub const SUPERVISOR_CHECK_EVERY: Duration = Duration::from_secs(1);
 
 /// A child's receive side over iceoryx2.
 pub struct ShmReceiver {
     pub node: Node,
     inboxes: Inboxes,
+    /// Agents, once configured: when the supervisor was last checked, ns.
+    supervisor_checked_ns: Option<u64>,
 }
 
 impl ShmReceiver {
@@ -84,13 +93,37 @@ impl ShmReceiver {
             directives,
             plans,
         };
-        Ok(Self { node, inboxes })
+        Ok(Self {
+            node,
+            inboxes,
+            supervisor_checked_ns: None,
+        })
     }
 }
 
 impl Receive for ShmReceiver {
     fn pump<D: Deliver>(&mut self, timeout: Duration, to: &mut D) -> Result<(), Leave> {
-        self.inboxes.pump(&mut self.node, timeout, to)
+        self.inboxes.pump(&mut self.node, timeout, to)?;
+        if let Some(at) = self.supervisor_checked_ns {
+            let now = wire::monotonic_ns();
+            if now.saturating_sub(at) >= SUPERVISOR_CHECK_EVERY.as_nanos() as u64 {
+                self.supervisor_checked_ns = Some(now);
+                if supervisor_dead(&self.node.cfg) {
+                    eprintln!(
+                        "{}: the supervisor is dead (node list): stopping",
+                        self.node.role.node_name()
+                    );
+                    return Err(Leave::SupervisorGone);
+                }
+            }
+        }
+        Ok(())
+    }
+
+    fn configured(&mut self) {
+        if matches!(self.node.role, wire::node::Role::Agent(_)) {
+            self.supervisor_checked_ns = Some(wire::monotonic_ns());
+        }
     }
 
     fn drain_plans<D: Deliver>(&mut self, to: &mut D) {

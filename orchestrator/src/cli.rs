@@ -147,6 +147,18 @@ fn batch_exit(stop: &AtomicBool, bad: bool) -> ExitCode {
     })
 }
 
+/// Creates the output directory and proves it writable before anything runs,
+/// so a run's results are never lost at its end (a file in the way, a
+/// read-only place, `/proc`).
+fn prepare_out(out: &Path) -> Result<(), String> {
+    let bad = |e: std::io::Error| format!("--out {}: {e}\n", out.display());
+    std::fs::create_dir_all(out).map_err(bad)?;
+    let probe = out.join(".agv-write-probe");
+    std::fs::write(&probe, b"").map_err(bad)?;
+    std::fs::remove_file(&probe).map_err(bad)?;
+    Ok(())
+}
+
 fn bad_input(e: impl std::fmt::Display) -> anyhow::Result<ExitCode> {
     eprint!("{e}");
     Ok(ExitCode::from(exit::BAD_INPUT))
@@ -300,6 +312,9 @@ fn stress_cmd(plan: &crate::stress::Plan) -> anyhow::Result<ExitCode> {
         return bad_input(format!("{e}\n"));
     }
     let out = plan.out_dir();
+    if let Err(e) = prepare_out(&out) {
+        return bad_input(e);
+    }
     let runs = plan.runs;
     let stop = stop_flag()?;
     let bar = progress_bar(
@@ -418,6 +433,9 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     }
     let stop = stop_flag()?;
     let fleet = specs::fleet(&sc, seed);
+    if let Err(e) = prepare_out(&out) {
+        return bad_input(e);
+    }
     let mut eng = match make_engine(engine, clock, &sc, &fleet, seed, &stop, &faults) {
         Ok(e) => e,
         Err(e) if stop.load(std::sync::atomic::Ordering::Relaxed) => {
@@ -437,7 +455,13 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     let rec = run::play(&sc, &fleet, eng.as_mut(), &stop, &mut bar)?;
     drop(bar);
     let mut summary = report::summarize(&sc, &rec, eng.name(), clock.name(), seed, 0);
-    summary.injected = faults.iter().map(|f| f.to_string()).collect();
+    let done = eng.injected();
+    summary.injected = done.iter().map(|f| f.to_string()).collect();
+    summary.injected_not_done = faults
+        .iter()
+        .filter(|f| !done.contains(f))
+        .map(|f| f.to_string())
+        .collect();
     report::write_all(&out, &summary, &rec)?;
     plot::trajectories(&out.join("trajectories.svg"), &sc, &rec, seed)?;
     plot::step_times(&out.join("step_times.svg"), &sc, &rec)?;
@@ -506,6 +530,9 @@ fn sweep_cmd(opts: SweepOpts) -> anyhow::Result<ExitCode> {
     let out = out.unwrap_or_else(|| {
         PathBuf::from("results").join(format!("sweep-{}-{}", sc.name, engine.name()))
     });
+    if let Err(e) = prepare_out(&out) {
+        return bad_input(e);
+    }
     let stop = stop_flag()?;
     let total = agents.len() * seeds.len() * if compare_anticipation { 2 } else { 1 };
     let bar = progress_bar(

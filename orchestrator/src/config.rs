@@ -22,6 +22,19 @@ use shared_types::{
 /// listener socket paths must fit 108 bytes.
 pub const MAX_PREFIX_LEN: usize = 10;
 
+/// Largest config file read, bytes.
+pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
+/// Longest simulated time, and longest duration of any kind, s (about 11.6 days).
+pub const MAX_TIME_S: f64 = 1e6;
+/// Largest coordinate or length, m.
+pub const MAX_LENGTH_M: f64 = 1e5;
+/// Shortest update period `T_c`, s.
+pub const MIN_T_C_S: f64 = 0.01;
+/// Most updates a run may have (`time_limit_s / T_c`).
+pub const MAX_UPDATES: f64 = 1e6;
+/// Most PSO evaluations per solve (`particles x iterations`).
+pub const MAX_EVALUATIONS: u64 = 4_000_000;
+
 /// The default scenario, compiled in: what `orchestrator run` plays without a file.
 pub const DEFAULT_CONFIG: &str = include_str!("../../configs/performance.toml");
 pub const DEFAULT_CONFIG_NAME: &str = "configs/performance.toml (embedded)";
@@ -119,6 +132,22 @@ pub struct RawPlanning {
     pub switch_margin_s: f64,
 }
 
+/// A point or range: exactly two numbers (serde would drop a third silently).
+fn pair<'de, D: serde::Deserializer<'de>>(d: D) -> Result<[f64; 2], D::Error> {
+    let v: Vec<f64> = Deserialize::deserialize(d)?;
+    match v[..] {
+        [a, b] => Ok([a, b]),
+        _ => Err(serde::de::Error::invalid_length(
+            v.len(),
+            &"exactly 2 numbers, [x, y] or [lo, hi]",
+        )),
+    }
+}
+
+fn pair_opt<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<[f64; 2]>, D::Error> {
+    pair(d).map(Some)
+}
+
 fn default_hysteresis() -> f64 {
     PlanningParams::default().priority_hysteresis
 }
@@ -126,7 +155,9 @@ fn default_hysteresis() -> f64 {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawFloor {
+    #[serde(deserialize_with = "pair")]
     pub min: [f64; 2],
+    #[serde(deserialize_with = "pair")]
     pub max: [f64; 2],
 }
 
@@ -197,7 +228,9 @@ impl Default for RawQueue {
 #[serde(deny_unknown_fields)]
 pub struct RawResource {
     pub name: String,
+    #[serde(deserialize_with = "pair")]
     pub input: [f64; 2],
+    #[serde(default, deserialize_with = "pair_opt")]
     pub output: Option<[f64; 2]>,
     /// Initial waiting time (fifo) or fixed waiting time (fixed), s.
     #[serde(default)]
@@ -209,6 +242,7 @@ pub struct RawResource {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawObstacle {
+    #[serde(deserialize_with = "pair")]
     pub center: [f64; 2],
     pub radius_m: f64,
 }
@@ -216,6 +250,7 @@ pub struct RawObstacle {
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawAgent {
+    #[serde(deserialize_with = "pair")]
     pub start: [f64; 2],
     #[serde(default)]
     pub t_init_s: f64,
@@ -233,8 +268,11 @@ pub struct RawRandom {
     pub release_gap_s: f64,
     pub candidates_min: u32,
     pub candidates_max: u32,
+    #[serde(deserialize_with = "pair")]
     pub opt_s: [f64; 2],
+    #[serde(deserialize_with = "pair")]
     pub initial_wait_s: [f64; 2],
+    #[serde(deserialize_with = "pair")]
     pub due_slack_s: [f64; 2],
 }
 
@@ -262,8 +300,6 @@ pub struct RawRuntime {
     pub step1_deadline_frac: f64,
     /// Realtime clock: share of `T_c` by which step 2 must be done.
     pub step2_deadline_frac: f64,
-    /// A process silent for this many periods counts as failed.
-    pub heartbeat_periods: u32,
 }
 
 impl Default for RawRuntime {
@@ -272,7 +308,6 @@ impl Default for RawRuntime {
             startup_timeout_s: 20.0,
             step1_deadline_frac: 0.45,
             step2_deadline_frac: 0.9,
-            heartbeat_periods: 4,
         }
     }
 }
@@ -316,7 +351,6 @@ pub struct RuntimeSettings {
     pub startup_timeout_s: f64,
     pub step1_deadline_frac: f64,
     pub step2_deadline_frac: f64,
-    pub heartbeat_periods: u32,
 }
 
 /// A validated scenario: everything a run needs.
@@ -393,13 +427,40 @@ impl Scenario {
 /// Reads and validates a config file.
 pub fn load(path: &Path) -> Result<Scenario, ConfigErrors> {
     let name = path.display().to_string();
-    let text = std::fs::read_to_string(path).map_err(|e| ConfigErrors {
+    let fail = |message: String| ConfigErrors {
         source_name: name.clone(),
         errors: vec![ConfigError {
             path: String::new(),
-            message: format!("cannot read file: {e}"),
+            message,
         }],
-    })?;
+    };
+    // A FIFO or a device would block or never end: only regular files are read.
+    let meta = std::fs::metadata(path).map_err(|e| fail(format!("cannot read file: {e}")))?;
+    if !meta.is_file() {
+        use std::os::unix::fs::FileTypeExt;
+        let t = meta.file_type();
+        let kind = if t.is_dir() {
+            "a directory"
+        } else if t.is_fifo() {
+            "a FIFO"
+        } else if t.is_socket() {
+            "a socket"
+        } else if t.is_char_device() || t.is_block_device() {
+            "a device"
+        } else {
+            "not a regular file"
+        };
+        return Err(fail(format!(
+            "{kind}: a config is read from a regular file"
+        )));
+    }
+    if meta.len() > MAX_CONFIG_BYTES {
+        return Err(fail(format!(
+            "{} bytes, more than {MAX_CONFIG_BYTES}: not a config",
+            meta.len()
+        )));
+    }
+    let text = std::fs::read_to_string(path).map_err(|e| fail(format!("cannot read file: {e}")))?;
     parse(&text, &name)
 }
 
@@ -421,12 +482,49 @@ pub fn parse(text: &str, source_name: &str) -> Result<Scenario, ConfigErrors> {
                 format!(" (line {line})")
             })
             .unwrap_or_default();
+        // A value the TOML parser itself refuses (an integer beyond 64 bits)
+        // has no serde path: the key is read off its line.
+        let path = match path.as_str() {
+            "." => inner
+                .span()
+                .and_then(|s| key_at(text, s.start))
+                .unwrap_or_default(),
+            _ => path,
+        };
         fail(vec![ConfigError {
-            path: if path == "." { String::new() } else { path },
+            path,
             message: format!("{msg}{at}"),
         }])
     })?;
     validate(raw).map_err(fail)
+}
+
+/// The dotted key whose value stands at byte `at` of a TOML text: the key on
+/// that line under the nearest table header (`[planning]`, `[[agents]]` with
+/// its index).
+fn key_at(text: &str, at: usize) -> Option<String> {
+    let before = text.get(..at.min(text.len()))?;
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    let line = text[line_start..].lines().next()?;
+    let key = line.split_once('=')?.0.trim().trim_matches('"');
+    let mut table = String::new();
+    for l in before[..line_start].lines().map(str::trim) {
+        if let Some(name) = l.strip_prefix("[[").and_then(|r| r.split_once("]]")) {
+            let name = name.0.trim();
+            let k = before[..line_start]
+                .lines()
+                .filter(|x| x.trim().starts_with(&format!("[[{name}]]")))
+                .count();
+            table = format!("{name}[{}]", k.saturating_sub(1));
+        } else if let Some(name) = l.strip_prefix('[').and_then(|r| r.split_once(']')) {
+            table = name.0.trim().to_string();
+        }
+    }
+    Some(if table.is_empty() {
+        key.to_string()
+    } else {
+        format!("{table}.{key}")
+    })
 }
 
 /// Collects every problem (and every warning) found while validating.
@@ -457,6 +555,20 @@ impl Check {
     fn non_negative(&mut self, path: &str, v: f64) {
         if !(v.is_finite() && v >= 0.0) {
             self.err(path, format!("must be a non-negative number, got {v}"));
+        }
+    }
+
+    /// An upper bound (with why): a finite value above `max` is refused.
+    fn at_most(&mut self, path: &str, v: f64, max: f64, why: &str) {
+        if v.is_finite() && v > max {
+            self.err(path, format!("must be at most {max} ({why}), got {v}"));
+        }
+    }
+
+    /// An upper bound on a count (with why).
+    fn count_at_most(&mut self, path: &str, v: u32, max: u32, why: &str) {
+        if v > max {
+            self.err(path, format!("must be at most {max} ({why}), got {v}"));
         }
     }
 
@@ -499,11 +611,19 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
     };
     check_scenario(&raw.scenario, &mut c);
     check_planning(&raw.planning, &mut c);
+    check_updates(&raw.scenario, &raw.planning, &mut c);
     let (floor_min, floor_max) = floor(&raw.floor, &mut c);
     let params = planning_params(&raw.planning, floor_min, floor_max, &mut c);
     let res = resources(&raw.resources, &params, &mut c);
     let obstacles = obstacles(&raw.obstacles, &res.sites, &params, &mut c);
-    let agents = agents_spec(raw.random.as_ref(), &raw.agents, &res, &params, &mut c);
+    let agents = agents_spec(
+        raw.random.as_ref(),
+        &raw.agents,
+        &res,
+        &obstacles,
+        &params,
+        &mut c,
+    );
     let (solver, wall_budget_ms) = solver(&raw.solver, &mut c);
     let queue = queue_mode(&raw.queue, &mut c);
     let prefix = global_prefix(&raw.global, &mut c);
@@ -539,6 +659,26 @@ fn check_scenario(s: &RawScenario, c: &mut Check) {
         c.err("scenario.name", "must not be empty");
     }
     c.positive("scenario.time_limit_s", s.time_limit_s);
+    c.at_most(
+        "scenario.time_limit_s",
+        s.time_limit_s,
+        MAX_TIME_S,
+        "11.6 days",
+    );
+}
+
+/// Checks that the run has at most [`MAX_UPDATES`] updates (`time_limit_s / T_c`).
+fn check_updates(s: &RawScenario, pl: &RawPlanning, c: &mut Check) {
+    let updates = s.time_limit_s / pl.t_c_s;
+    if updates.is_finite() && pl.t_c_s > 0.0 && updates > MAX_UPDATES {
+        c.err(
+            "scenario.time_limit_s",
+            format!(
+                "{} s at planning.t_c_s = {} s is {updates:.0} updates, more than {MAX_UPDATES}",
+                s.time_limit_s, pl.t_c_s
+            ),
+        );
+    }
 }
 
 /// Checks each `[planning]` value on its own and `T_p > T_c`; the checks that need
@@ -549,9 +689,46 @@ fn check_planning(pl: &RawPlanning, c: &mut Check) {
     c.positive("planning.v_max_mps", pl.v_max_mps);
     c.positive("planning.d_safe_m", pl.d_safe_m);
     c.non_negative("planning.xi_m", pl.xi_m);
+    if pl.xi_m == 0.0 {
+        c.err(
+            "planning.xi_m",
+            "must be above 0: the tracking tube (OPT2's starts are drawn inside it), got 0",
+        );
+    }
     c.positive("planning.r_com_m", pl.r_com_m);
     c.non_negative("planning.priority_hysteresis", pl.priority_hysteresis);
     c.non_negative("planning.switch_margin_s", pl.switch_margin_s);
+    if pl.t_c_s.is_finite() && pl.t_c_s > 0.0 && pl.t_c_s < MIN_T_C_S {
+        c.err(
+            "planning.t_c_s",
+            format!(
+                "must be at least {MIN_T_C_S} s (no process ticks faster), got {}",
+                pl.t_c_s
+            ),
+        );
+    }
+    for (path, v, max, why) in [
+        ("planning.t_c_s", pl.t_c_s, 60.0, "s"),
+        ("planning.t_p_s", pl.t_p_s, 600.0, "s"),
+        ("planning.v_max_mps", pl.v_max_mps, 50.0, "m/s"),
+        ("planning.d_safe_m", pl.d_safe_m, 100.0, "m"),
+        ("planning.xi_m", pl.xi_m, 10.0, "m"),
+        ("planning.r_com_m", pl.r_com_m, MAX_LENGTH_M, "m"),
+        (
+            "planning.priority_hysteresis",
+            pl.priority_hysteresis,
+            100.0,
+            "IP units",
+        ),
+        (
+            "planning.switch_margin_s",
+            pl.switch_margin_s,
+            MAX_TIME_S,
+            "s",
+        ),
+    ] {
+        c.at_most(path, v, max, why);
+    }
     if pl.t_p_s.is_finite() && pl.t_c_s.is_finite() && pl.t_p_s <= pl.t_c_s {
         c.err(
             "planning.t_p_s",
@@ -584,6 +761,17 @@ fn floor(f: &RawFloor, c: &mut Check) -> (Vec2, Vec2) {
                 lo.x, lo.y, hi.x, hi.y
             ),
         );
+    }
+    for (path, v) in [("floor.min", lo), ("floor.max", hi)] {
+        if v.x.abs().max(v.y.abs()) > MAX_LENGTH_M {
+            c.err(
+                path,
+                format!(
+                    "coordinates must be within ±{MAX_LENGTH_M} m, got [{}, {}]",
+                    v.x, v.y
+                ),
+            );
+        }
     }
     (lo, hi)
 }
@@ -686,8 +874,10 @@ fn resources(raw: &[RawResource], params: &PlanningParams, c: &mut Check) -> Res
             None => input,
         };
         c.non_negative(&format!("{path}.wait_s"), r.wait_s);
+        c.at_most(&format!("{path}.wait_s"), r.wait_s, MAX_TIME_S, "s");
         if let Some(o) = r.opt_s {
             c.positive(&format!("{path}.opt_s"), o);
+            c.at_most(&format!("{path}.opt_s"), o, MAX_TIME_S, "s");
         }
         res.sites.push(ResourceSite {
             id: ResourceId(k as u8),
@@ -727,6 +917,7 @@ fn obstacles(
             params.floor_max,
         );
         c.positive(&format!("{path}.radius_m"), o.radius_m);
+        c.at_most(&format!("{path}.radius_m"), o.radius_m, MAX_LENGTH_M, "m");
         for (ri, r) in sites.iter().enumerate() {
             for (what, p) in [("input", r.input), ("output", r.output)] {
                 if p.dist(center) < o.radius_m + params.d_safe_m / 2.0 + params.xi_m {
@@ -753,6 +944,7 @@ fn agents_spec(
     random: Option<&RawRandom>,
     explicit: &[RawAgent],
     res: &Resources,
+    obstacles: &[Obstacle],
     params: &PlanningParams,
     c: &mut Check,
 ) -> AgentsSpec {
@@ -769,7 +961,7 @@ fn agents_spec(
             AgentsSpec::Explicit(Vec::new())
         }
         (Some(r), true) => AgentsSpec::Random(random_rules(r, res.sites.len(), params, c)),
-        (None, false) => AgentsSpec::Explicit(explicit_agents(explicit, res, params, c)),
+        (None, false) => AgentsSpec::Explicit(explicit_agents(explicit, res, obstacles, params, c)),
     }
 }
 
@@ -791,6 +983,14 @@ fn random_rules(
         );
     }
     c.positive("random.release_gap_s", r.release_gap_s);
+    c.at_most("random.release_gap_s", r.release_gap_s, MAX_TIME_S, "s");
+    for (path, v) in [
+        ("random.opt_s", r.opt_s),
+        ("random.initial_wait_s", r.initial_wait_s),
+        ("random.due_slack_s", r.due_slack_s),
+    ] {
+        c.at_most(path, v[1], MAX_TIME_S, "s");
+    }
     if r.release_gap_s.is_finite()
         && params.v_max_mps > 0.0
         && r.release_gap_s < params.d_safe_m / params.v_max_mps
@@ -840,6 +1040,7 @@ fn random_rules(
 fn explicit_agents(
     raw: &[RawAgent],
     res: &Resources,
+    obstacles: &[Obstacle],
     params: &PlanningParams,
     c: &mut Check,
 ) -> Vec<ExplicitAgent> {
@@ -855,7 +1056,7 @@ fn explicit_agents(
     let list: Vec<ExplicitAgent> = raw
         .iter()
         .enumerate()
-        .map(|(k, a)| explicit_agent(&format!("agents[{k}]"), a, res, params, c))
+        .map(|(k, a)| explicit_agent(&format!("agents[{k}]"), a, res, obstacles, params, c))
         .collect();
     check_release_gaps(&list, params, c);
     list
@@ -867,6 +1068,7 @@ fn explicit_agent(
     path: &str,
     a: &RawAgent,
     res: &Resources,
+    obstacles: &[Obstacle],
     params: &PlanningParams,
     c: &mut Check,
 ) -> ExplicitAgent {
@@ -876,7 +1078,25 @@ fn explicit_agent(
         params.floor_min,
         params.floor_max,
     );
+    for (k, o) in obstacles.iter().enumerate() {
+        // The margin the safety gate keeps from obstacles (docs/safety.md), and
+        // the tube: a start closer than that violates it from the first instant.
+        let keep = o.radius_m + params.d_safe_m / 2.0 + params.xi_m;
+        if start.dist(o.center) < keep {
+            c.err(
+                format!("{path}.start"),
+                format!(
+                    "[{}, {}] is {:.3} m from obstacles[{k}]'s centre, within its radius plus d_safe/2 + xi = {keep:.3} m",
+                    start.x,
+                    start.y,
+                    start.dist(o.center)
+                ),
+            );
+        }
+    }
     c.non_negative(&format!("{path}.t_init_s"), a.t_init_s);
+    c.at_most(&format!("{path}.t_init_s"), a.t_init_s, MAX_TIME_S, "s");
+    c.at_most(&format!("{path}.due_s"), a.due_s, MAX_TIME_S, "s");
     if !(a.due_s.is_finite() && a.due_s > a.t_init_s) {
         c.err(
             format!("{path}.due_s"),
@@ -962,6 +1182,7 @@ fn agent_opt_s(
             }
             for (j, &o) in v.iter().enumerate() {
                 c.positive(&format!("{path}.opt_s[{j}]"), o);
+                c.at_most(&format!("{path}.opt_s[{j}]"), o, MAX_TIME_S, "s");
             }
             v.clone()
         }
@@ -986,19 +1207,21 @@ fn agent_opt_s(
 }
 
 /// Checks that no two agents released within `d_safe / v_max` of each other start
-/// closer than `d_safe`, m.
+/// closer than `d_safe + xi`, m: M.O.R.M. releases an agent only where no other
+/// stands within `d_safe + xi` (`run::Player::release`), so a closer start
+/// would hold it back silently.
 fn check_release_gaps(list: &[ExplicitAgent], params: &PlanningParams, c: &mut Check) {
+    let clear = params.d_safe_m + params.xi_m;
     for i in 0..list.len() {
         for j in i + 1..list.len() {
             let (a, b) = (&list[i], &list[j]);
             let gap = a.start.dist(b.start);
             let together = (a.t_init_s - b.t_init_s).abs() * params.v_max_mps < params.d_safe_m;
-            if together && gap < params.d_safe_m {
+            if together && gap < clear {
                 c.err(
                     format!("agents[{j}].start"),
                     format!(
-                        "{gap:.3} m from agents[{i}].start, closer than d_safe = {} m at release",
-                        params.d_safe_m
+                        "{gap:.3} m from agents[{i}].start, closer than d_safe + xi = {clear} m at release",
                     ),
                 );
             }
@@ -1026,7 +1249,20 @@ fn solver(s: &RawSolver, c: &mut Check) -> (SolverConfig, Option<f64>) {
     if s.iterations == 0 {
         c.err("solver.iterations", "must be at least 1, got 0");
     }
+    c.count_at_most("solver.particles", s.particles, 4096, "memory per agent");
+    c.count_at_most("solver.iterations", s.iterations, 100_000, "time per solve");
+    let evaluations = s.particles as u64 * s.iterations as u64;
+    if s.particles <= 4096 && s.iterations <= 100_000 && evaluations > MAX_EVALUATIONS {
+        c.err(
+            "solver.iterations",
+            format!(
+                "particles x iterations = {evaluations} evaluations per solve, more than {MAX_EVALUATIONS}"
+            ),
+        );
+    }
     c.non_negative("solver.wall_budget_ms", s.wall_budget_ms);
+    c.at_most("solver.wall_budget_ms", s.wall_budget_ms, 60_000.0, "ms");
+    c.at_most("solver.due_weight", s.due_weight, 1e6, "weight");
     for (name, v) in [
         ("solver.path_samples", s.path_samples),
         ("solver.conflict_samples", s.conflict_samples),
@@ -1109,14 +1345,25 @@ fn global_prefix(g: &RawGlobal, c: &mut Check) -> String {
                 "must be 1..={MAX_PREFIX_LEN} characters of [A-Za-z0-9_-] (a longer one overflows the 108-byte socket path of the run's event listeners), got {prefix:?}"
             ),
         );
+    } else if !prefix.starts_with(|ch: char| ch.is_ascii_alphabetic()) {
+        c.err(
+            "global.prefix",
+            format!("must start with a letter (the children's command line would read {prefix:?} as a flag)"),
+        );
     }
     prefix
 }
 
 /// Checks `[runtime]`: startup timeout, s, step deadlines as shares of `T_c` (step 1
-/// before step 2), heartbeat periods.
+/// before step 2).
 fn runtime_settings(rt: &RawRuntime, c: &mut Check) -> RuntimeSettings {
     c.positive("runtime.startup_timeout_s", rt.startup_timeout_s);
+    c.at_most(
+        "runtime.startup_timeout_s",
+        rt.startup_timeout_s,
+        600.0,
+        "s",
+    );
     for (name, v) in [
         ("runtime.step1_deadline_frac", rt.step1_deadline_frac),
         ("runtime.step2_deadline_frac", rt.step2_deadline_frac),
@@ -1134,16 +1381,9 @@ fn runtime_settings(rt: &RawRuntime, c: &mut Check) -> RuntimeSettings {
             ),
         );
     }
-    if rt.heartbeat_periods < 2 {
-        c.err(
-            "runtime.heartbeat_periods",
-            format!("must be at least 2, got {}", rt.heartbeat_periods),
-        );
-    }
     RuntimeSettings {
         startup_timeout_s: rt.startup_timeout_s,
         step1_deadline_frac: rt.step1_deadline_frac,
         step2_deadline_frac: rt.step2_deadline_frac,
-        heartbeat_periods: rt.heartbeat_periods,
     }
 }

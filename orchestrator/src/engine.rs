@@ -69,6 +69,8 @@ pub struct CycleOutput {
     pub invalid_messages: u64,
     /// The supervisor is gone: no agent can plan any more, the run ends.
     pub supervisor_lost: bool,
+    /// The run's shared memory is gone: no process can reach another, the run ends.
+    pub shared_memory_lost: bool,
     /// What did not fit in this update's directives (docs/safety.md).
     pub dropped: Dropped,
 }
@@ -103,6 +105,10 @@ impl Dropped {
 pub trait Engine {
     fn name(&self) -> &'static str;
     fn cycle(&mut self, input: &CycleInput<'_>) -> anyhow::Result<CycleOutput>;
+    /// The injected faults carried out so far.
+    fn injected(&self) -> Vec<crate::inject::Fault> {
+        Vec::new()
+    }
     /// Stops every part of the fleet; idempotent.
     fn shutdown(&mut self) -> anyhow::Result<()>;
 }

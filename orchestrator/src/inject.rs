@@ -35,6 +35,8 @@ pub struct Injector {
     stalled: Vec<(AgentId, Instant)>,
     /// When the last `kill` was carried out (to report the detection time).
     killed_at: Option<Instant>,
+    /// The faults carried out so far, as given.
+    done: Vec<Fault>,
 }
 
 impl Injector {
@@ -63,6 +65,7 @@ impl Injector {
                     if let Some(name) = p.signal(target, libc::SIGKILL) {
                         eprintln!("inject: {f}: SIGKILL to {name}");
                         self.killed_at = Some(Instant::now());
+                        self.done.push(f);
                     }
                 }
                 Fault::Stall {
@@ -74,10 +77,14 @@ impl Injector {
                         eprintln!("inject: {f}: SIGSTOP to {name} for {ms} ms");
                         let until = Instant::now() + Duration::from_millis(ms);
                         self.stalled.push((agent, until));
+                        self.done.push(f);
                     }
                 }
                 Fault::Garbage { cycle: c } if (c..c + GARBAGE_UPDATES).contains(&cycle) => {
                     garbage = Some(cycle - c);
+                    if !self.done.contains(&f) {
+                        self.done.push(f);
+                    }
                 }
                 _ => {}
             }
@@ -96,6 +103,12 @@ impl Injector {
             p.signal(Target::Agent(a), libc::SIGCONT);
             false
         });
+    }
+
+    /// The faults carried out so far (a fault whose update never came, or whose
+    /// target had already exited, is not among them).
+    pub fn done(&self) -> &[Fault] {
+        &self.done
     }
 
     /// `", 23ms after the injected kill"`, when a kill was injected.

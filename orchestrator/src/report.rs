@@ -86,8 +86,11 @@ pub struct Summary {
     pub max_violation_m: f64,
     pub invalid_messages: u64,
     pub failed_agents: Vec<FailedAgent>,
-    /// Faults injected with `--inject` (docs/reliability.md), as given.
+    /// Faults injected with `--inject` (docs/reliability.md) and carried out.
     pub injected: Vec<String>,
+    /// Faults given with `--inject` that did not happen (their update never
+    /// came, or their target had already exited).
+    pub injected_not_done: Vec<String>,
     pub trajectory_digest: String,
     pub chosen_resource_per_agent: Vec<Option<String>>,
     pub per_agent: Vec<AgentSummary>,
@@ -240,6 +243,7 @@ pub fn summarize(
             })
             .collect(),
         injected: Vec::new(),
+        injected_not_done: Vec::new(),
         trajectory_digest: rec.digest.hex(),
         chosen_resource_per_agent: rec.final_resource.iter().map(|r| r.map(name)).collect(),
         per_agent,
@@ -275,6 +279,9 @@ fn human_outcome(o: &mut String, s: &Summary) {
             Ending::TimeLimit => "time limit reached",
             Ending::Interrupted => "interrupted",
             Ending::SupervisorLost => "the supervisor died, every agent stopped where it was",
+            Ending::SharedMemoryLost => {
+                "the run's shared memory vanished, every agent stopped where it was"
+            }
         }
     );
     let _ = writeln!(
@@ -397,6 +404,13 @@ fn human_notes(o: &mut String, s: &Summary) {
             s.injected.join(" "),
             s.invalid_messages,
             s.step_deadline_misses
+        );
+    }
+    if !s.injected_not_done.is_empty() {
+        let _ = writeln!(
+            o,
+            "not carried out (the run ended first, or the target had already exited): {}",
+            s.injected_not_done.join(" ")
         );
     }
     for w in &s.warnings {

@@ -68,6 +68,8 @@ pub enum Ending {
     Interrupted,
     /// The supervisor died: every agent stopped where it was.
     SupervisorLost,
+    /// The run's shared memory vanished: every agent stopped where it was.
+    SharedMemoryLost,
 }
 
 /// Everything observed in a run.
@@ -199,11 +201,17 @@ pub fn play(
             release: &release,
         };
         let out = engine.cycle(&input)?;
-        let supervisor_lost = out.supervisor_lost;
+        let lost = if out.supervisor_lost {
+            Some(Ending::SupervisorLost)
+        } else if out.shared_memory_lost {
+            Some(Ending::SharedMemoryLost)
+        } else {
+            None
+        };
         pl.record_cycle(&input, out);
         cycle += 1;
-        if supervisor_lost {
-            pl.rec.ending = Ending::SupervisorLost;
+        if let Some(e) = lost {
+            pl.rec.ending = e;
             break;
         }
     }
@@ -316,10 +324,16 @@ impl<'a> Player<'a> {
         self.rec.invalid_messages += out.invalid_messages;
         self.rec.dropped.add(out.dropped);
         for &f in &out.failed {
-            if !self.finished[f.index()] {
-                self.finished[f.index()] = true;
-                self.dead_at[f.index()] = self.on_floor[f.index()];
-                self.rec.failed.push((f, cycle));
+            let i = f.index();
+            if i >= self.finished.len() || self.rec.failed.iter().any(|&(a, _)| a == f) {
+                continue;
+            }
+            // A process that dies is a failure even after its agent arrived;
+            // only one on the floor stays there as a body.
+            self.rec.failed.push((f, cycle));
+            if !self.finished[i] {
+                self.finished[i] = true;
+                self.dead_at[i] = self.on_floor[i];
             }
         }
         let mut reports = out.agents;

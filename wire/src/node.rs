@@ -20,7 +20,7 @@
 //! - [`dead_agents`]: which agents iceoryx2's node list shows dead.
 
 use std::fmt::Debug;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -261,6 +261,8 @@ impl Waker {
 pub struct Watch {
     signal: Arc<AtomicBool>,
     parent_pid: u32,
+    /// The run's iceoryx2 root: when it is gone, so is the run.
+    root: PathBuf,
 }
 
 /// Why a child could not start.
@@ -283,13 +285,17 @@ pub enum StartError {
 impl Watch {
     /// SIGINT/SIGTERM set a flag (the process leaves through its normal path),
     /// and the kernel sends SIGTERM when the parent dies.
-    pub fn start(parent_pid: u32) -> Result<Self, StartError> {
+    pub fn start(parent_pid: u32, root: &Path) -> Result<Self, StartError> {
         let signal = Arc::new(AtomicBool::new(false));
         for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
             signal_hook::flag::register(sig, Arc::clone(&signal)).map_err(StartError::Signal)?;
         }
         follow_parent(parent_pid).map_err(StartError::Parent)?;
-        Ok(Self { signal, parent_pid })
+        Ok(Self {
+            signal,
+            parent_pid,
+            root: root.to_path_buf(),
+        })
     }
 
     /// Why the process must leave now, if it must.
@@ -298,6 +304,8 @@ impl Watch {
             Some(Leave::Signal)
         } else if !parent_alive(self.parent_pid) {
             Some(Leave::Orphaned)
+        } else if !self.root.is_dir() {
+            Some(Leave::RunGone)
         } else {
             None
         }
@@ -334,7 +342,7 @@ impl Node {
         role: Role,
         parent_pid: u32,
     ) -> Result<Self, StartError> {
-        let watch = Watch::start(parent_pid)?;
+        let watch = Watch::start(parent_pid, root)?;
         let agent = match role {
             Role::Agent(a) => Some(a),
             _ => None,
@@ -467,6 +475,19 @@ impl Inboxes {
             |j, m, l| to.plan(j, m, l),
         );
         to.intake().invalid += invalid;
+    }
+}
+
+/// Whether iceoryx2's node list shows the supervisor dead, or gone while every
+/// node of the list could be read (`false` when the list cannot be read).
+pub fn supervisor_dead(cfg: &Config) -> bool {
+    let Ok((nodes, unknown)) = ipc::node_liveness(cfg) else {
+        return false;
+    };
+    let name = Role::Supervisor.node_name();
+    match nodes.iter().find(|(n, _)| *n == name) {
+        Some((_, alive)) => !alive,
+        None => unknown == 0,
     }
 }
 

@@ -11,6 +11,10 @@ pub enum Leave {
     Signal,
     /// The orchestrator is gone.
     Orphaned,
+    /// The run's shared memory is gone (deleted by someone else).
+    RunGone,
+    /// The supervisor is dead and nobody said so: no plan is possible.
+    SupervisorGone,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]

@@ -222,6 +222,7 @@ pub fn run<R: Receive, P: Publish>(
     let spec = setup.specs.as_slice()[me.index()];
     let resources = setup.resources.as_slice();
     mail.intake.size.resources = resources.len().max(1);
+    rx.configured();
     let core = AgentCore::new(
         spec,
         setup.params,

@@ -82,7 +82,16 @@ impl Proc {
         use std::os::unix::process::CommandExt;
         let name = role.node_name();
         let log = run_dir.join("logs").join(format!("{name}.log"));
-        let err = File::create(&log).with_context(|| format!("creating {}", log.display()))?;
+        let err = {
+            use std::os::unix::fs::OpenOptionsExt;
+            File::options()
+                .write(true)
+                .create(true)
+                .truncate(true)
+                .mode(0o600)
+                .open(&log)
+        }
+        .with_context(|| format!("creating {}", log.display()))?;
         let mut c = Command::new(&program.0);
         c.args(&program.1).args(common);
         if let Role::Agent(a) = role {

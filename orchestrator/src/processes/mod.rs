@@ -75,6 +75,14 @@ const POLL: Duration = Duration::from_millis(20);
 /// agents as failed (a hang guard, far above any planning time).
 const LOCKSTEP_STALL: Duration = Duration::from_secs(120);
 
+/// A failure below the fleet that ends the run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum RunFault {
+    SupervisorLost,
+    /// The run's `/dev/shm` files are gone (deleted by someone else).
+    SharedMemoryLost,
+}
+
 /// What the engine knows of each agent across updates: the one record of
 /// where an agent is, also once it is lost (where it rests).
 #[derive(Clone, Copy)]
@@ -106,6 +114,10 @@ pub struct ProcessEngine {
     invalid_supervisor: u64,
     invalid_agents: Vec<u64>,
     injector: Injector,
+    /// Agents found dead and not yet reported in a `CycleOutput`.
+    pending_failed: Vec<AgentId>,
+    /// What ended the run from below, once found.
+    fault: Option<RunFault>,
     shut_down: bool,
     /// Startup time: spawn to every process configured.
     pub startup: Duration,
@@ -167,7 +179,7 @@ impl ProcessEngine {
         let prefix = ipc::run_prefix(&sc.prefix, &ipc::run_id());
         let run_dir = ipc::run_dir(&prefix);
         let iox_root = run_dir.join("x");
-        std::fs::create_dir_all(run_dir.join("logs"))
+        private_dirs(&[&run_dir, &run_dir.join("logs")])
             .with_context(|| format!("creating {}", run_dir.display()))?;
         let mut eng = Self {
             n,
@@ -195,6 +207,8 @@ impl ProcessEngine {
             invalid_supervisor: 0,
             invalid_agents: vec![0; n],
             injector: Injector::new(faults),
+            pending_failed: Vec::new(),
+            fault: None,
             shut_down: false,
             startup: Duration::ZERO,
         };
@@ -483,8 +497,9 @@ impl ProcessEngine {
             let at = t0 + cycle * t_c_ns;
             loop {
                 self.injector.resume(&mut self.children, false);
+                self.detect(cycle)?;
                 let now = monotonic_ns();
-                if now >= at || self.stop.load(Ordering::Relaxed) {
+                if now >= at || self.stop.load(Ordering::Relaxed) || self.fault.is_some() {
                     break;
                 }
                 std::thread::sleep(Duration::from_nanos(at - now).min(POLL));
@@ -554,7 +569,8 @@ impl ProcessEngine {
             let woken = self.receive(cycle, timeout, c)?;
             if last_reap.elapsed() >= POLL || !woken {
                 last_reap = Instant::now();
-                if !self.reap_and_announce(cycle, &mut c.out)? {
+                self.detect(cycle)?;
+                if !self.account(&mut c.out) {
                     return Ok(false);
                 }
             }
@@ -620,11 +636,35 @@ impl ProcessEngine {
         Ok(any)
     }
 
-    /// Reaps exited children: dead agents are announced (`Lost`); `Ok(false)`
-    /// when the supervisor died (every agent is then lost).
-    fn reap_and_announce(&mut self, cycle: u64, out: &mut CycleOutput) -> anyhow::Result<bool> {
+    /// Finds what failed since the last look: children that exited (dead
+    /// agents are announced at once, `Lost`) and the run's shared memory gone.
+    /// Called every poll, also between updates, so a death is seen within one
+    /// poll (20 ms); [`ProcessEngine::account`] then reports it.
+    fn detect(&mut self, cycle: u64) -> anyhow::Result<()> {
+        if self.fault.is_some() {
+            return Ok(());
+        }
+        if !self.iox_root.is_dir() {
+            eprintln!(
+                "error: the run's shared memory vanished during update {cycle} ({} is gone): \
+                 no process can reach another, so every agent stops where it is and the run ends here",
+                self.iox_root.display()
+            );
+            self.fault = Some(RunFault::SharedMemoryLost);
+            return Ok(());
+        }
         let (died, sup_died) = self.reap();
         let since = self.injector.since_kill();
+        for a in &died {
+            if let Some(p) = self.children.agents.get(a.index()) {
+                eprintln!(
+                    "error: {} died during update {cycle} ({}{since}): lost, it stops where it is",
+                    p.name,
+                    p.why(),
+                );
+            }
+        }
+        self.pending_failed.extend_from_slice(&died);
         if sup_died {
             let why = self
                 .children
@@ -636,27 +676,32 @@ impl ProcessEngine {
                 "error: the supervisor died during update {cycle} ({why}): no agent can plan \
                  without it, so every agent stops where it is and the run ends here"
             );
-            self.lost_all(out);
-            return Ok(false);
+            self.fault = Some(RunFault::SupervisorLost);
+            return Ok(());
         }
-        if died.is_empty() {
-            return Ok(true);
+        if !died.is_empty() {
+            if let Some(node) = &self.node {
+                let _ = node.try_cleanup_dead_nodes();
+            }
+            self.send_command(CommandKind::Lost, |c| c.cycle = cycle)?;
         }
-        for a in &died {
-            if let Some(p) = self.children.agents.get(a.index()) {
-                eprintln!(
-                    "error: {} died during update {cycle} ({}{since}): lost, it stops where it is",
-                    p.name,
-                    p.why(),
-                );
+        Ok(())
+    }
+
+    /// Reports what [`ProcessEngine::detect`] found in `out`; `false` when the
+    /// run cannot go on (the supervisor or the shared memory is gone: every
+    /// agent is then lost).
+    fn account(&mut self, out: &mut CycleOutput) -> bool {
+        out.failed.append(&mut self.pending_failed);
+        match self.fault {
+            None => true,
+            Some(f) => {
+                self.lost_all(out);
+                out.supervisor_lost = f == RunFault::SupervisorLost;
+                out.shared_memory_lost = f == RunFault::SharedMemoryLost;
+                false
             }
         }
-        if let Some(node) = &self.node {
-            let _ = node.try_cleanup_dead_nodes();
-        }
-        out.failed.extend_from_slice(&died);
-        self.send_command(CommandKind::Lost, |c| c.cycle = cycle)?;
-        Ok(true)
     }
 
     /// The reports of an update from what was collected; an agent silent for
@@ -712,6 +757,20 @@ impl ProcessEngine {
         c.out.invalid_messages += std::mem::take(&mut self.invalid);
         c.out
     }
+}
+
+/// Creates each directory owner-only (0700): the run's files and its
+/// children's stderr are nobody else's to read.
+fn private_dirs(dirs: &[&std::path::Path]) -> std::io::Result<()> {
+    use std::os::unix::fs::{DirBuilderExt, PermissionsExt};
+    for d in dirs {
+        std::fs::DirBuilder::new()
+            .recursive(true)
+            .mode(0o700)
+            .create(d)?;
+        std::fs::set_permissions(d, std::fs::Permissions::from_mode(0o700))?;
+    }
+    Ok(())
 }
 
 /// The update period of `input`, ns.
@@ -771,12 +830,23 @@ impl Engine for ProcessEngine {
         "processes"
     }
 
+    fn injected(&self) -> Vec<Fault> {
+        self.injector.done().to_vec()
+    }
+
     fn cycle(&mut self, input: &CycleInput<'_>) -> anyhow::Result<CycleOutput> {
         self.pace(input.cycle, t_c_ns(input))?;
+        self.detect(input.cycle)?;
+        let mut early = CycleOutput::default();
+        if !self.account(&mut early) {
+            // Failed between updates: this update does not start.
+            early.invalid_messages += std::mem::take(&mut self.invalid);
+            return Ok(early);
+        }
         let tick_ns = self.tick(input)?;
         let mut c = Collected {
             t_c_ns: t_c_ns(input),
-            out: CycleOutput::default(),
+            out: early,
             finals: vec![None; self.n],
             batch_seen: false,
             tick_ns,
@@ -798,8 +868,12 @@ impl Engine for ProcessEngine {
             return Ok(());
         }
         self.shut_down = true;
-        // A stopped (stalled) process would not see the stop nor SIGTERM.
+        // A stopped process (our stall, or someone else's SIGSTOP) would see
+        // neither the stop nor SIGTERM.
         self.injector.resume(&mut self.children, true);
+        for p in self.children.all() {
+            p.signal(libc::SIGCONT);
+        }
         if self.ports.is_some() {
             let _ = self.send_command(CommandKind::Stop, |_| {});
         }
@@ -840,6 +914,7 @@ impl ProcessEngine {
             if !termed && start.elapsed() >= TERM_AFTER {
                 termed = true;
                 for p in self.children.all() {
+                    p.signal(libc::SIGCONT);
                     p.signal(libc::SIGTERM);
                 }
             }
