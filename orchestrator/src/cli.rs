@@ -436,6 +436,11 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     if let Err(e) = prepare_out(&out) {
         return bad_input(e);
     }
+    if engine == EngineKind::Processes {
+        if let Err(e) = crate::launch::check_room(fleet.specs.len()) {
+            return bad_input(e);
+        }
+    }
     let mut eng = match make_engine(engine, clock, &sc, &fleet, seed, &stop, &faults) {
         Ok(e) => e,
         Err(e) if stop.load(std::sync::atomic::Ordering::Relaxed) => {

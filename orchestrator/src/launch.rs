@@ -77,3 +77,44 @@ pub fn make_engine(
         }
     })
 }
+
+/// Refuses a process fleet of `n_agents` that `/dev/shm` cannot hold, before
+/// anything is created (a full tmpfs kills a process with SIGBUS later).
+pub fn check_room(n_agents: usize) -> Result<(), String> {
+    match wire::ipc::shm_available() {
+        Some(free) => room(free, n_agents),
+        None => Ok(()),
+    }
+}
+
+/// The decision of [`check_room`] for `free` bytes: the estimate of
+/// `wire::ipc::shm_estimate` with a quarter to spare.
+pub fn room(free: u64, n_agents: usize) -> Result<(), String> {
+    let need = wire::ipc::shm_estimate(n_agents) / 4 * 5;
+    if free >= need {
+        return Ok(());
+    }
+    let mb = |b: u64| b as f64 / 1e6;
+    Err(format!(
+        "/dev/shm has {:.1} MB free; a fleet of {n_agents} agents needs up to {:.1} MB \
+         (every message queue of the run, a quarter to spare): free some, enlarge it, or run \
+         fewer agents\n",
+        mb(free),
+        mb(need)
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_small_dev_shm_is_refused_with_the_numbers() {
+        assert!(room(u64::MAX, 128).is_ok());
+        let e = room(64 * 1024, 10).expect_err("64 KiB cannot hold 10 agents");
+        assert!(e.contains("0.1 MB free") && e.contains("10 agents"), "{e}");
+        // The estimate grows with the fleet (directive batches dominate).
+        let (a, b) = (wire::ipc::shm_estimate(10), wire::ipc::shm_estimate(50));
+        assert!(b > 4 * a && a > 10_000_000, "{a} {b}");
+    }
+}
