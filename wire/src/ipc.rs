@@ -670,6 +670,31 @@ mod tests {
         );
     }
 
+    /// The stale-run cleanup removes a run only when its orchestrator's pid is
+    /// gone: a run that is starting (its directory made, no node yet) or whose
+    /// orchestrator is stopped (SIGSTOP: the pid exists) is never touched.
+    #[test]
+    fn the_stale_run_cleanup_never_removes_a_live_run() {
+        let base = format!("agvst{}_", std::process::id() % 10_000);
+        let dead_pid = {
+            let mut c = std::process::Command::new("true").spawn().expect("spawn true");
+            let pid = c.id();
+            let _ = c.wait();
+            pid
+        };
+        let live = run_prefix(&base, &format!("{}t1a", std::process::id()));
+        let dead = run_prefix(&base, &format!("{dead_pid}t1b"));
+        for p in [&live, &dead] {
+            std::fs::create_dir_all(run_dir(p).join("logs")).expect("run dir");
+        }
+        let removed = clean_stale_runs(&base);
+        assert_eq!(removed, vec![dead.clone()], "only the dead run goes");
+        assert!(run_dir(&live).is_dir(), "the live (starting) run stays");
+        assert!(!run_dir(&dead).exists());
+        assert!(purge(&live, &run_dir(&live).join("x")).is_ok());
+        assert!(leftovers(&live).is_empty());
+    }
+
     #[test]
     fn purge_refuses_a_short_prefix() {
         assert!(purge("a_", Path::new("/nonexistent")).is_err());
