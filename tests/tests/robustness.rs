@@ -122,7 +122,8 @@ fn agents_stop_by_themselves_when_the_supervisor_dies_unannounced() {
 
 /// A child SIGSTOPped by someone else, then Ctrl-C: the orchestrator continues
 /// it (SIGCONT) before asking it to stop, so every process leaves by itself (no
-/// SIGKILL), exit 130, nothing left.
+/// SIGKILL), exit 130, nothing left. Meanwhile the run's `/dev/shm` files, its
+/// directory and the children's logs are owner-only.
 #[test]
 fn a_foreign_sigstop_does_not_hold_up_the_shutdown() {
     let prefix = "agvrf_";
@@ -153,6 +154,27 @@ fn a_foreign_sigstop_does_not_hold_up_the_shutdown() {
             })
         })
         .expect("agent 2 runs");
+    // The run's files, its directory and its logs are the owner's only.
+    for f in shm_leftovers(prefix) {
+        use std::os::unix::fs::PermissionsExt;
+        let p = std::path::Path::new("/dev/shm").join(&f);
+        let mode = std::fs::metadata(&p)
+            .map(|m| m.permissions().mode())
+            .unwrap_or(0);
+        assert_eq!(mode & 0o077, 0, "{} is {mode:o}", p.display());
+        if p.is_dir() {
+            let logs = std::fs::read_dir(p.join("logs")).map(|rd| rd.flatten().count());
+            assert!(logs.is_ok_and(|n| n > 0), "{} has its logs", p.display());
+            for e in std::fs::read_dir(p.join("logs"))
+                .into_iter()
+                .flatten()
+                .flatten()
+            {
+                let m = e.metadata().map(|m| m.permissions().mode()).unwrap_or(0);
+                assert_eq!(m & 0o077, 0, "{} is {m:o}", e.path().display());
+            }
+        }
+    }
     signal(agent, "STOP");
     std::thread::sleep(Duration::from_millis(300));
     signal(child.id(), "INT");

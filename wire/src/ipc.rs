@@ -677,7 +677,9 @@ mod tests {
     fn the_stale_run_cleanup_never_removes_a_live_run() {
         let base = format!("agvst{}_", std::process::id() % 10_000);
         let dead_pid = {
-            let mut c = std::process::Command::new("true").spawn().expect("spawn true");
+            let mut c = std::process::Command::new("true")
+                .spawn()
+                .expect("spawn true");
             let pid = c.id();
             let _ = c.wait();
             pid

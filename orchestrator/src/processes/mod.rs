@@ -215,6 +215,16 @@ impl ProcessEngine {
         let t = Instant::now();
         eng.start(sc, fleet, run_seed, &bins)?;
         eng.startup = t.elapsed();
+        // iceoryx2 creates one management file world-writable (0666): the
+        // run's files are nobody else's (every process of the run is ours).
+        for p in ipc::leftovers(&eng.prefix) {
+            use std::os::unix::fs::PermissionsExt;
+            if let Ok(m) = std::fs::metadata(&p) {
+                if m.is_file() && m.permissions().mode() & 0o077 != 0 {
+                    let _ = std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o600));
+                }
+            }
+        }
         Ok(eng)
     }
 
