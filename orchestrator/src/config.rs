@@ -1364,12 +1364,24 @@ fn runtime_settings(rt: &RawRuntime, c: &mut Check) -> RuntimeSettings {
         600.0,
         "s",
     );
+    let t = rt.startup_timeout_s;
+    if t.is_finite() && t > 0.0 && t < 0.5 {
+        c.err(
+            "runtime.startup_timeout_s",
+            format!("must be at least 0.5 s (a fleet cannot start faster), got {t}"),
+        );
+    }
     for (name, v) in [
         ("runtime.step1_deadline_frac", rt.step1_deadline_frac),
         ("runtime.step2_deadline_frac", rt.step2_deadline_frac),
     ] {
         if !(v.is_finite() && v > 0.0 && v <= 1.0) {
             c.err(name, format!("must be in (0, 1], got {v}"));
+        } else if v < 0.05 {
+            c.err(
+                name,
+                format!("must be at least 0.05 (a step needs time to run), got {v}"),
+            );
         }
     }
     if rt.step1_deadline_frac >= rt.step2_deadline_frac {
