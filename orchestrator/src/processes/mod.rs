@@ -271,15 +271,15 @@ impl ProcessEngine {
             let p = Proc::spawn(role, &bins.agent, &common, &self.run_dir)?;
             self.children.agents.push(p);
         }
-        let deadline = Instant::now() + Duration::from_secs_f64(sc.runtime.startup_timeout_s);
-        self.await_all(BatchKind::Ready, AgentMsgKind::Ready, deadline, "ready")?;
+        let timeout = Duration::from_secs_f64(sc.runtime.startup_timeout_s);
+        self.await_all(BatchKind::Ready, AgentMsgKind::Ready, timeout, "ready")?;
         let setup = self.setup(sc, fleet, run_seed)?;
         ipc::send(&self.ports()?.setup, setup)?;
         self.wake_all();
         self.await_all(
             BatchKind::Configured,
             AgentMsgKind::Configured,
-            deadline,
+            timeout,
             "configured",
         )
     }
@@ -324,18 +324,23 @@ impl ProcessEngine {
         }
     }
 
-    /// Startup: waits until the supervisor and every agent said `what`, against
-    /// the deadline, watching for children that exit.
+    /// Startup: waits until the supervisor and every agent said `what`,
+    /// watching for children that exit. The timeout bounds a wait without
+    /// progress: each process that reports gives the others `timeout` more,
+    /// so a busy machine that starts a large fleet slowly is not taken for a
+    /// hang, and a process that never reports still ends the wait.
     fn await_all(
         &mut self,
         sup_kind: BatchKind,
         agent_kind: AgentMsgKind,
-        deadline: Instant,
+        timeout: Duration,
         what: &str,
     ) -> anyhow::Result<()> {
         let mut sup_ok = false;
         let mut ok = vec![false; self.n];
         let size = self.size();
+        let mut deadline = Instant::now() + timeout;
+        let mut reported = 0;
         loop {
             let ports = self.ports.as_mut().context("the fleet is stopped")?;
             let ready = monotonic_ns();
@@ -358,6 +363,11 @@ impl ProcessEngine {
             );
             if sup_ok && ok.iter().all(|&b| b) {
                 return Ok(());
+            }
+            let now_reported = sup_ok as usize + ok.iter().filter(|&&b| b).count();
+            if now_reported > reported {
+                reported = now_reported;
+                deadline = Instant::now() + timeout;
             }
             for p in self.children.all() {
                 if let Some(st) = p.poll_exit() {
@@ -399,7 +409,7 @@ impl ProcessEngine {
             .map(|p| format!("; stderr of {}: {}", p.name, p.stderr_tail()))
             .unwrap_or_default();
         format!(
-            "startup timeout: {} of {} processes not {what} after runtime.startup_timeout_s ({}){tail}",
+            "startup timeout: {} of {} processes not {what}, none for runtime.startup_timeout_s ({}){tail}",
             late.len(),
             self.n + 1,
             late.iter().take(8).cloned().collect::<Vec<_>>().join(", "),
