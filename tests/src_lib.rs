@@ -242,6 +242,25 @@ pub fn await_children(prefix: &str, n: usize) {
     }
 }
 
+/// The pid of a live process of `prefix` whose command line contains `needle`.
+pub fn pid_of(prefix: &str, needle: &str) -> Option<u32> {
+    std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
+        let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
+        let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
+        let ours = cmd.contains("--prefix") && cmd.contains(prefix) && cmd.contains(needle);
+        ours.then(|| e.file_name().to_string_lossy().parse::<u32>().ok())?
+    })
+}
+
+/// Starts an orchestrator with these arguments, stderr piped (for `wait_child`).
+pub fn spawn_orchestrator(args: &[&str]) -> std::process::Child {
+    orchestrator(args)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("spawn orchestrator: {e}"))
+}
+
 /// Sends `sig` (a `kill` signal name) to `pid`.
 pub fn signal(pid: u32, sig: &str) {
     let st = std::process::Command::new("kill")

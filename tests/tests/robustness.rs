@@ -4,7 +4,6 @@
 //! non-regular config files. Each test has its own prefix and checks that
 //! nothing is left. No test asserts a timing (docs/reliability.md has them).
 
-use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use tests::*;
@@ -31,11 +30,7 @@ fn a_run_whose_shared_memory_vanishes_ends_with_exit_4() {
     let cfg = with_prefix(&dir, "performance.toml", prefix);
     let out = dir.path("vanish");
     let args = run_args(&cfg, &out, "processes", &["--agents", "12"]);
-    let mut child = orchestrator(&args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("spawn: {e}"));
+    let mut child = spawn_orchestrator(&args);
     await_children(prefix, 13);
     std::thread::sleep(Duration::from_millis(500));
     // Only this run's files: the prefix its children were given.
@@ -86,26 +81,11 @@ fn agents_stop_by_themselves_when_the_supervisor_dies_unannounced() {
         "processes",
         &["--agents", "6", "--clock", "realtime"],
     );
-    let mut child = orchestrator(&args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("spawn: {e}"));
+    let mut child = spawn_orchestrator(&args);
     await_children(prefix, 7);
     std::thread::sleep(Duration::from_millis(1500));
     signal(child.id(), "STOP");
-    let sup = live_children(prefix)
-        .into_iter()
-        .find(|c| !c.contains("--agent "))
-        .and_then(|c| {
-            // The supervisor's pid: the process whose command line this is.
-            std::fs::read_dir("/proc").ok()?.flatten().find_map(|e| {
-                let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
-                let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
-                (cmd == c).then(|| e.file_name().to_string_lossy().parse::<u32>().ok())?
-            })
-        })
-        .expect("the supervisor runs");
+    let sup = pid_of(prefix, "supervisor --prefix").expect("the supervisor runs");
     signal(sup, "KILL");
     let agents = || {
         live_children(prefix)
@@ -136,24 +116,10 @@ fn a_foreign_sigstop_does_not_hold_up_the_shutdown() {
         "processes",
         &["--agents", "6", "--clock", "realtime"],
     );
-    let mut child = orchestrator(&args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap_or_else(|e| panic!("spawn: {e}"));
+    let mut child = spawn_orchestrator(&args);
     await_children(prefix, 7);
     std::thread::sleep(Duration::from_millis(1000));
-    let agent = std::fs::read_dir("/proc")
-        .ok()
-        .and_then(|rd| {
-            rd.flatten().find_map(|e| {
-                let cmd = std::fs::read(e.path().join("cmdline")).ok()?;
-                let cmd = String::from_utf8_lossy(&cmd).replace('\0', " ");
-                (cmd.contains(prefix) && cmd.contains("--agent 2"))
-                    .then(|| e.file_name().to_string_lossy().parse::<u32>().ok())?
-            })
-        })
-        .expect("agent 2 runs");
+    let agent = pid_of(prefix, "--agent 2").expect("agent 2 runs");
     // The run's files, its directory and its logs are the owner's only.
     for f in shm_leftovers(prefix) {
         use std::os::unix::fs::PermissionsExt;
