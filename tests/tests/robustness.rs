@@ -12,6 +12,24 @@ fn code(o: &std::process::Output) -> Option<i32> {
     o.status.code()
 }
 
+/// A realtime fleet of 6 agents on `performance.toml` with its own prefix, up
+/// and running: the scratch directory (kept alive by the caller) and the
+/// orchestrator.
+fn realtime_fleet(prefix: &str, tag: &str) -> (Scratch, std::process::Child) {
+    let dir = Scratch::new(prefix);
+    let cfg = with_prefix(&dir, "performance.toml", prefix);
+    let out = dir.path(tag);
+    let args = run_args(
+        &cfg,
+        &out,
+        "processes",
+        &["--agents", "6", "--clock", "realtime"],
+    );
+    let child = spawn_orchestrator(&args);
+    await_children(prefix, 7);
+    (dir, child)
+}
+
 /// Waits until `done()` (watchdog 60 s).
 fn until(what: &str, done: impl Fn() -> bool) {
     let start = Instant::now();
@@ -72,17 +90,7 @@ fn a_run_whose_shared_memory_vanishes_ends_with_exit_4() {
 #[test]
 fn agents_stop_by_themselves_when_the_supervisor_dies_unannounced() {
     let prefix = "agvrs_";
-    let dir = Scratch::new(prefix);
-    let cfg = with_prefix(&dir, "performance.toml", prefix);
-    let out = dir.path("sup");
-    let args = run_args(
-        &cfg,
-        &out,
-        "processes",
-        &["--agents", "6", "--clock", "realtime"],
-    );
-    let mut child = spawn_orchestrator(&args);
-    await_children(prefix, 7);
+    let (_dir, mut child) = realtime_fleet(prefix, "sup");
     std::thread::sleep(Duration::from_millis(1500));
     signal(child.id(), "STOP");
     let sup = pid_of(prefix, "supervisor --prefix").expect("the supervisor runs");
@@ -107,17 +115,7 @@ fn agents_stop_by_themselves_when_the_supervisor_dies_unannounced() {
 #[test]
 fn a_foreign_sigstop_does_not_hold_up_the_shutdown() {
     let prefix = "agvrf_";
-    let dir = Scratch::new(prefix);
-    let cfg = with_prefix(&dir, "performance.toml", prefix);
-    let out = dir.path("stop");
-    let args = run_args(
-        &cfg,
-        &out,
-        "processes",
-        &["--agents", "6", "--clock", "realtime"],
-    );
-    let mut child = spawn_orchestrator(&args);
-    await_children(prefix, 7);
+    let (_dir, mut child) = realtime_fleet(prefix, "stop");
     std::thread::sleep(Duration::from_millis(1000));
     let agent = pid_of(prefix, "--agent 2").expect("agent 2 runs");
     // The run's files, its directory and its logs are the owner's only.

@@ -152,7 +152,7 @@ impl Proc {
         let _ = self.child.wait();
     }
 
-    /// `"exit status: 1; stderr: ..."` of an exited child.
+    /// How an exited child ended (`"exit status: 1"`, `"signal: 9 (SIGKILL)"`).
     pub fn why(&self) -> String {
         self.exited.map(|s| s.to_string()).unwrap_or_default()
     }

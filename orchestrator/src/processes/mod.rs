@@ -499,8 +499,8 @@ impl ProcessEngine {
         }
     }
 
+    /// Every agent not lost yet is lost now (the run cannot go on).
     fn lost_all(&mut self, out: &mut CycleOutput) {
-        out.supervisor_lost = true;
         for i in 0..self.n {
             if !self.known[i].lost {
                 self.lose(i);
@@ -606,7 +606,9 @@ impl ProcessEngine {
                     }
                 }
                 if !c.batch_seen {
+                    // No batch at all: the supervisor is as good as gone.
                     self.lost_all(&mut c.out);
+                    c.out.supervisor_lost = true;
                     return Ok(false);
                 }
                 self.send_command(CommandKind::Lost, |m| m.cycle = cycle)?;
