@@ -103,6 +103,35 @@ pub struct Checkpoint {
     resource: ResourceId,
 }
 
+/// The resource an agent released now heads to first: the one of least
+/// straight-line completion time with the waits published now (the same choice
+/// `ct_bar` of (25) is measured against). One function for the agent and for
+/// the orchestrator's record of the release.
+pub fn first_resource(
+    spec: &JobSpec,
+    resources: &[ResourceSite],
+    v_max_mps: f64,
+    waits_s: &[f64],
+) -> ResourceId {
+    let mut best = (
+        f64::INFINITY,
+        spec.candidates
+            .as_slice()
+            .first()
+            .copied()
+            .unwrap_or_default(),
+    );
+    for (k, &b) in spec.candidates.iter().enumerate() {
+        let input = resources.get(b.index()).map_or(spec.start, |s| s.input);
+        let w = waits_s.get(b.index()).copied().unwrap_or(0.0);
+        let ct = spec.start.dist(input) / v_max_mps + w + spec.opt_s[k];
+        if ct < best.0 {
+            best = (ct, b);
+        }
+    }
+    best.1
+}
+
 /// One agent: its spec, its state, its last plans and reusable solver buffers.
 #[derive(Debug, Clone)]
 pub struct AgentCore {
@@ -178,21 +207,40 @@ impl AgentCore {
             .unwrap_or(self.position)
     }
 
-    /// Release onto the floor: the first resource is the one of least straight-line
-    /// completion time with the waits published now (the same choice `ct_bar` of
-    /// (25) is measured against).
+    /// Release onto the floor, heading to [`first_resource`].
     pub fn activate(&mut self, waits_s: &[f64]) {
         self.active = true;
-        let v = self.params.v_max_mps;
-        let mut best = f64::INFINITY;
-        for (k, &b) in self.spec.candidates.iter().enumerate() {
-            let w = waits_s.get(b.index()).copied().unwrap_or(0.0);
-            let ct = self.spec.start.dist(self.input_of(b)) / v + w + self.spec.opt_s[k];
-            if ct < best {
-                best = ct;
-                self.resource = b;
-            }
+        self.resource = first_resource(&self.spec, &self.resources, self.params.v_max_mps, waits_s);
+    }
+
+    /// The update starts where the orchestrator, which plays the vehicles,
+    /// recorded this agent at `tau_k` (a release included: active, heading to
+    /// its first resource). The agent's own account differs from the record
+    /// only when a final trajectory of it was not executed (published after
+    /// its period, realtime) or a release came while it was stalled: the
+    /// record is the truth, and a plan it no longer stands on is void.
+    /// Returns whether anything changed.
+    pub fn adopt(&mut self, s: &AgentState) -> bool {
+        let moved = self.position != s.position || self.velocity != s.velocity;
+        let same = !moved
+            && self.resource == s.resource
+            && self.active == (s.active != 0)
+            && self.arrived == (s.arrived != 0);
+        if same {
+            return false;
         }
+        if moved {
+            self.last_final = None;
+        }
+        self.position = s.position;
+        self.velocity = s.velocity;
+        self.resource = s.resource;
+        self.active = s.active != 0;
+        self.arrived = s.arrived != 0;
+        if !self.arrived {
+            self.arrival_s = None;
+        }
+        true
     }
 
     /// Removes the agent from the floor (failed or stopped).

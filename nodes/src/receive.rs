@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use shared_types::AgentId;
 use wire::ipc::{self, Access, IpcError};
-use wire::node::{dead_agents, supervisor_dead, Deliver, Inbox, Inboxes, Node};
+use wire::node::{supervisor_dead, Deliver, Inbox, Inboxes, Node};
 use wire::process::Leave;
 
 /// How long a wait lasts at most before a child checks its parent, signals
@@ -39,8 +39,6 @@ pub trait Receive {
     fn pump<D: Deliver>(&mut self, timeout: Duration, to: &mut D) -> Result<(), Leave>;
     /// Delivers whatever every plan service holds now, without waiting.
     fn drain_plans<D: Deliver>(&mut self, to: &mut D);
-    /// The agents whose processes are dead (`None`: cannot tell now).
-    fn dead_agents(&self) -> Option<Vec<AgentId>>;
     /// The monotonic clock the deadlines are on.
     fn clock(&self) -> fn() -> u64;
     /// The setup is in: every process of the run exists from now on, so one
@@ -61,32 +59,32 @@ pub struct ShmReceiver {
 }
 
 impl ShmReceiver {
-    /// Opens the command, setup and (`directives`) batch services and the
-    /// plan service of every agent but `me`.
-    pub fn open(node: Node, directives: bool, me: Option<AgentId>) -> Result<Self, IpcError> {
+    /// Opens the command and setup services and, for agent `me`, the batch
+    /// service and the plan service of every other agent (the supervisor,
+    /// `None`, needs neither: the tick carries every state).
+    pub fn open(node: Node, me: Option<AgentId>) -> Result<Self, IpcError> {
         let n = node.size.agents;
         let o = Access::Open;
         let nd = &node.node;
         let mut plans = Vec::with_capacity(n);
-        for j in 0..n {
-            let a = AgentId(j as u16);
-            plans.push(if Some(a) == me {
-                None
-            } else {
-                Some(Inbox::new(
-                    ipc::subscriber(&ipc::plan(nd, a, n, o)?)?,
-                    Some(a),
-                ))
-            });
-        }
-        let directives = if directives {
-            Some(Inbox::new(
+        let mut directives = None;
+        if let Some(me) = me {
+            for j in 0..n {
+                let a = AgentId(j as u16);
+                plans.push(if a == me {
+                    None
+                } else {
+                    Some(Inbox::new(
+                        ipc::subscriber(&ipc::plan(nd, a, n, o)?)?,
+                        Some(a),
+                    ))
+                });
+            }
+            directives = Some(Inbox::new(
                 ipc::subscriber(&ipc::directives(nd, n, o)?)?,
                 None,
-            ))
-        } else {
-            None
-        };
+            ));
+        }
         let inboxes = Inboxes {
             cmd: Inbox::new(ipc::subscriber(&ipc::command(nd, n, o)?)?, None),
             setup: Inbox::new(ipc::subscriber(&ipc::setup(nd, n, o)?)?, None),
@@ -128,10 +126,6 @@ impl Receive for ShmReceiver {
 
     fn drain_plans<D: Deliver>(&mut self, to: &mut D) {
         self.inboxes.drain_plans(self.node.ready_ns, to);
-    }
-
-    fn dead_agents(&self) -> Option<Vec<AgentId>> {
-        dead_agents(&self.node.cfg, self.node.size.agents)
     }
 
     fn clock(&self) -> fn() -> u64 {

@@ -10,8 +10,8 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 use shared_types::{
-    AgentId, Directive, FixedVec, JobSpec, PlanningParams, ResourceId, ResourceSite, Vec2,
-    MAX_CANDIDATES,
+    AgentId, AgentState, Directive, FixedVec, JobSpec, PlanningParams, ResourceId, ResourceSite,
+    Vec2, MAX_CANDIDATES,
 };
 use wire::msg::{
     boxed_zeroed, AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand,
@@ -35,8 +35,6 @@ pub enum In {
 /// A scripted receive side.
 pub struct Script {
     pub steps: VecDeque<Vec<In>>,
-    /// What the liveness check reports.
-    pub dead: Vec<AgentId>,
     cmd: Gatekeeper,
     setup: Gatekeeper,
     batch: Gatekeeper,
@@ -47,7 +45,6 @@ impl Script {
     pub fn new(n: usize, steps: Vec<Vec<In>>) -> Self {
         Self {
             steps: steps.into(),
-            dead: Vec::new(),
             cmd: Gatekeeper::new(None),
             setup: Gatekeeper::new(None),
             batch: Gatekeeper::new(None),
@@ -81,10 +78,6 @@ impl Receive for &mut Script {
     }
 
     fn drain_plans<D: Deliver>(&mut self, _: &mut D) {}
-
-    fn dead_agents(&self) -> Option<Vec<AgentId>> {
-        Some(self.dead.clone())
-    }
 
     fn clock(&self) -> fn() -> u64 {
         now
@@ -136,9 +129,22 @@ pub fn setup(n: usize) -> Box<Setup> {
     s
 }
 
-/// A tick of update `cycle` releasing `release`; with `deadlines_ns`, realtime
-/// (step-1 and step-2 deadlines that far from now).
-pub fn tick(cycle: u64, release: &[u16], deadlines_ns: Option<(u64, u64)>) -> FleetCommand {
+/// Agent `a` of [`setup`]'s world where its spec starts it, at update `cycle`,
+/// heading to resource 0.
+pub fn state(a: u16, cycle: u64, active: bool) -> AgentState {
+    AgentState {
+        agent: AgentId(a),
+        active: active as u8,
+        cycle,
+        position: Vec2::new(2.0 + 3.0 * a as f64, 10.0),
+        ..Default::default()
+    }
+}
+
+/// A tick of update `cycle` with the agents of `navigating` on the floor where
+/// their specs start them (every other agent off it); with `deadlines_ns`,
+/// realtime (step-1 and step-2 deadlines that far from now).
+pub fn tick(cycle: u64, navigating: &[u16], deadlines_ns: Option<(u64, u64)>) -> FleetCommand {
     let mut c = FleetCommand {
         kind: CommandKind::Tick as u32,
         cycle,
@@ -147,8 +153,8 @@ pub fn tick(cycle: u64, release: &[u16], deadlines_ns: Option<(u64, u64)>) -> Fl
         stamp_ns: now(),
         ..Default::default()
     };
-    for &a in release {
-        c.release.push(AgentId(a));
+    for (i, s) in c.states.iter_mut().enumerate() {
+        *s = state(i as u16, cycle, navigating.contains(&(i as u16)));
     }
     if let Some((d1, d2)) = deadlines_ns {
         c.step1_deadline_ns = now() + d1;
@@ -165,7 +171,7 @@ pub fn command(kind: CommandKind, lost: &[(u16, Vec2)]) -> FleetCommand {
     };
     for &(a, at) in lost {
         c.lost.push(AgentId(a));
-        c.lost_at[a as usize] = at;
+        c.states[a as usize].position = at;
     }
     c
 }

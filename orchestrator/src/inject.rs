@@ -280,8 +280,8 @@ pub fn bad_command(k: u64, cycle: u64, n_agents: usize) -> FleetCommand {
     };
     match k {
         0 => c.kind = 99,
-        1 => overfill(&mut c.release, MAX_AGENTS as u32 + 7),
-        2 => c.tau_s = f64::NAN,
+        1 => overfill(&mut c.lost, MAX_AGENTS as u32 + 7),
+        2 => c.states[0].position = Vec2::new(f64::NAN, 1.0),
         3 => {
             c.lost.push(AgentId(n_agents as u16 + 40));
         }
@@ -322,7 +322,10 @@ pub fn bad_batch(k: u64, cycle: u64, n_agents: usize, b: &mut DirectiveBatch) {
 /// The bad message of garbage update `k` on the plan service of agent 1.
 pub fn bad_plan(k: u64, cycle: u64, n_agents: usize) -> AgentMsg {
     let me = AgentId(0);
-    let mut m = AgentMsg::new(AgentMsgKind::State, me, cycle);
+    let mut m = AgentMsg::new(AgentMsgKind::Final, me, cycle);
+    m.report.has_report = 1;
+    m.has_trajectory = 1;
+    m.trajectory = Trajectory::hold(Vec2::new(1.0, 1.0), 0.0);
     m.state.agent = me;
     m.state.cycle = cycle;
     match k {
@@ -348,6 +351,7 @@ pub fn bad_plan(k: u64, cycle: u64, n_agents: usize) -> AgentMsg {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use wire::msg::RunSize;
 
     #[test]
     fn faults_parse_and_print_back() {
@@ -382,7 +386,13 @@ mod tests {
     fn every_bad_message_is_rejected() {
         for k in 0..GARBAGE_UPDATES {
             assert!(
-                bad_command(k, 6, 4).validate(4).is_err() || k == 4,
+                bad_command(k, 6, 4)
+                    .validate(RunSize {
+                        agents: 4,
+                        resources: 3
+                    })
+                    .is_err()
+                    || k == 4,
                 "command {k}"
             );
             let m = bad_plan(k, 6, 4);

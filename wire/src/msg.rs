@@ -184,10 +184,10 @@ impl CommandKind {
 }
 
 /// Orchestrator -> supervisor and agents: the update tick (with M.O.R.M.'s
-/// published waiting times and the agents released now), lost agents, stop.
+/// published waiting times and where every agent is), lost agents, stop.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::FleetCommand.v2")]
+#[type_name("agv::FleetCommand.v3")]
 pub struct FleetCommand {
     /// A [`CommandKind`] as an integer.
     pub kind: u32,
@@ -203,15 +203,16 @@ pub struct FleetCommand {
     pub step2_deadline_ns: u64,
     /// Waiting time `w_b` of every resource published at `tau_k`, s.
     pub waits_s: [f64; MAX_RESOURCES],
-    /// Agents M.O.R.M. releases onto the floor at this update.
-    pub release: FixedVec<AgentId, MAX_AGENTS>,
     /// Every agent the orchestrator knows to be dead.
     pub lost: FixedVec<AgentId, MAX_AGENTS>,
-    /// Where each agent of `lost` rests (indexed by agent id): where the
-    /// orchestrator recorded it at the start of the update it died in.
-    pub lost_at: [Vec2; MAX_AGENTS],
+    /// Every agent at `tau_k` as the orchestrator, which plays the vehicles,
+    /// recorded it (indexed by agent id): where it is, its resource, whether
+    /// it navigates (an agent released now does, heading to its first
+    /// resource). Every plan of the update starts from here; a lost agent
+    /// rests at its `position` (docs/safety.md, A3).
+    pub states: [AgentState; MAX_AGENTS],
 }
-const _: () = assert!(core::mem::size_of::<FleetCommand>() == 2744);
+const _: () = assert!(core::mem::size_of::<FleetCommand>() == 6584);
 
 impl Default for FleetCommand {
     fn default() -> Self {
@@ -224,9 +225,11 @@ impl Default for FleetCommand {
             step1_deadline_ns: 0,
             step2_deadline_ns: 0,
             waits_s: [0.0; MAX_RESOURCES],
-            release: FixedVec::default(),
             lost: FixedVec::default(),
-            lost_at: [Vec2::ZERO; MAX_AGENTS],
+            states: core::array::from_fn(|i| AgentState {
+                agent: AgentId(i as u16),
+                ..Default::default()
+            }),
         }
     }
 }
@@ -239,16 +242,25 @@ impl FleetCommand {
     /// Every agent the orchestrator knows to be dead, by index, with where it
     /// rests.
     pub fn lost_agents(&self) -> impl Iterator<Item = (usize, Vec2)> + '_ {
-        self.lost
-            .iter()
-            .map(|a| (a.index(), self.lost_at[a.index().min(MAX_AGENTS - 1)]))
+        self.lost.iter().map(|a| {
+            (
+                a.index(),
+                self.states[a.index().min(MAX_AGENTS - 1)].position,
+            )
+        })
     }
 
     pub fn waits(&self) -> &[f64] {
         &self.waits_s[..(self.n_resources as usize).min(MAX_RESOURCES)]
     }
 
-    pub fn validate(&self, n_agents: usize) -> Result<(), MsgError> {
+    /// The recorded states of the run's `n_agents` agents.
+    pub fn states(&self, n_agents: usize) -> &[AgentState] {
+        &self.states[..n_agents.min(MAX_AGENTS)]
+    }
+
+    pub fn validate(&self, size: RunSize) -> Result<(), MsgError> {
+        let n_agents = size.agents;
         self.command()?;
         if self.n_resources as usize > MAX_RESOURCES {
             return Err(MsgError::Count {
@@ -261,14 +273,17 @@ impl FleetCommand {
         for &w in self.waits() {
             finite(w, "waits_s")?;
         }
-        count_ok(&self.release, "release", n_agents)?;
         count_ok(&self.lost, "lost", n_agents)?;
-        for &a in self.release.iter().chain(self.lost.iter()) {
+        for &a in self.lost.iter() {
             agent_ok(a, n_agents)?;
         }
-        for &a in self.lost.iter() {
-            if !self.lost_at[a.index()].is_finite() {
-                return Err(MsgError::NotFinite("lost_at"));
+        for (i, st) in self.states(n_agents).iter().enumerate() {
+            state_ok(st, n_agents, size.resources)?;
+            if st.agent.index() != i {
+                return Err(MsgError::Sender {
+                    got: st.agent.0,
+                    expected: i as u16,
+                });
             }
         }
         Ok(())
@@ -450,7 +465,7 @@ const _: () = assert!(core::mem::size_of::<LostAgent>() == 24);
 /// zero-copy sample (one publication per update).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::DirectiveBatch.v3")]
+#[type_name("agv::DirectiveBatch.v4")]
 pub struct DirectiveBatch {
     /// A [`BatchKind`] as an integer.
     pub kind: u32,
@@ -461,8 +476,6 @@ pub struct DirectiveBatch {
     pub supervisor_us: u64,
     /// Messages the supervisor dropped as invalid so far.
     pub invalid_messages: u64,
-    /// Publish-to-receive latency of each agent's state message, ns (0: none).
-    pub state_latency_ns: [u64; MAX_AGENTS],
     /// One directive per agent, indexed by agent id.
     pub directives: FixedVec<Directive, MAX_AGENTS>,
     /// Every agent the supervisor knows to be dead (it gets no more directives:
@@ -470,7 +483,7 @@ pub struct DirectiveBatch {
     pub lost: FixedVec<LostAgent, MAX_AGENTS>,
 }
 const _: () = assert!(core::mem::size_of::<Directive>() == 3488);
-const _: () = assert!(core::mem::size_of::<DirectiveBatch>() == 450616);
+const _: () = assert!(core::mem::size_of::<DirectiveBatch>() == 449592);
 
 impl DirectiveBatch {
     pub fn batch(&self) -> Result<BatchKind, MsgError> {
@@ -573,8 +586,8 @@ pub enum AgentMsgKind {
     Ready = 1,
     /// The agent built its planner from the setup.
     Configured = 2,
-    /// Its state at update `cycle` (after release), for the supervisor.
-    State = 3,
+    // 3 was the agent's state for the supervisor: the tick carries every
+    // state now (`FleetCommand::states`).
     /// Its presumed trajectory (step 1), for its lower-priority neighbours;
     /// `has_trajectory = 0`: it has none at this update.
     Presumed = 4,
@@ -588,7 +601,6 @@ impl AgentMsgKind {
         match k {
             1 => Ok(Self::Ready),
             2 => Ok(Self::Configured),
-            3 => Ok(Self::State),
             4 => Ok(Self::Presumed),
             5 => Ok(Self::Final),
             _ => Err(MsgError::Kind(k)),
@@ -690,21 +702,6 @@ impl AgentMsg {
         }
         match kind {
             AgentMsgKind::Ready | AgentMsgKind::Configured | AgentMsgKind::Presumed => {}
-            AgentMsgKind::State => {
-                state_ok(&self.state, n_agents, n_resources)?;
-                if self.state.agent != sender {
-                    return Err(MsgError::Sender {
-                        got: self.state.agent.0,
-                        expected: sender.0,
-                    });
-                }
-                if self.state.cycle != self.cycle {
-                    return Err(MsgError::Cycle {
-                        got: self.state.cycle,
-                        expected: self.cycle,
-                    });
-                }
-            }
             AgentMsgKind::Final => {
                 let r = &self.report;
                 for (f, name) in [
@@ -771,7 +768,7 @@ pub trait Message {
 
 impl Message for FleetCommand {
     fn check(&self, size: RunSize, _: Option<AgentId>) -> Result<(), MsgError> {
-        self.validate(size.agents)
+        self.validate(size)
     }
     fn order(&self) -> Order {
         match self.command() {
@@ -890,7 +887,7 @@ mod tests {
     #[test]
     fn a_zeroed_command_is_rejected_for_its_kind() {
         let c = FleetCommand::default();
-        assert_eq!(c.validate(4), Err(MsgError::Kind(0)));
+        assert_eq!(c.validate(size(4)), Err(MsgError::Kind(0)));
     }
 
     #[test]
@@ -899,12 +896,41 @@ mod tests {
             kind: CommandKind::Tick as u32,
             ..Default::default()
         };
-        c.release.push(AgentId(3));
-        assert!(c.validate(4).is_ok());
-        assert!(matches!(c.validate(3), Err(MsgError::AgentId { .. })));
+        c.lost.push(AgentId(3));
+        assert!(c.validate(size(4)).is_ok());
+        assert!(matches!(c.validate(size(3)), Err(MsgError::AgentId { .. })));
         c.waits_s[0] = f64::NAN;
         c.n_resources = 1;
-        assert_eq!(c.validate(4), Err(MsgError::NotFinite("waits_s")));
+        assert_eq!(c.validate(size(4)), Err(MsgError::NotFinite("waits_s")));
+    }
+
+    fn size(agents: usize) -> RunSize {
+        RunSize {
+            agents,
+            resources: 2,
+        }
+    }
+
+    #[test]
+    fn recorded_states_must_be_whole_and_in_order() {
+        let ok = FleetCommand {
+            kind: CommandKind::Tick as u32,
+            ..Default::default()
+        };
+        assert!(ok.validate(size(4)).is_ok());
+        let mut c = ok;
+        c.states[2].position.y = f64::INFINITY;
+        assert_eq!(
+            c.validate(size(4)),
+            Err(MsgError::NotFinite("state.position"))
+        );
+        let mut c = ok;
+        c.states[1].agent = AgentId(2);
+        assert!(matches!(c.validate(size(4)), Err(MsgError::Sender { .. })));
+        let mut c = ok;
+        c.states[3].resource = ResourceId(9);
+        assert!(c.validate(size(4)).is_err(), "a resource of another floor");
+        assert!(c.validate(size(3)).is_ok(), "beyond the fleet: unread");
     }
 
     #[test]

@@ -17,7 +17,6 @@
 //! - [`Node`]: a child's context: config, node, waker, watch, the run's sizes.
 //! - [`Inboxes`] and [`Deliver`]: a child's inboxes, pumped into its protocol's
 //!   mailbox.
-//! - [`dead_agents`]: which agents iceoryx2's node list shows dead.
 
 use std::fmt::Debug;
 use std::path::{Path, PathBuf};
@@ -489,32 +488,6 @@ pub fn supervisor_dead(cfg: &Config) -> bool {
         Some((_, alive)) => !alive,
         None => unknown == 0,
     }
-}
-
-/// The agents of a fleet of `n` that iceoryx2's node list shows dead, or gone
-/// while every node of the list could be read (the orchestrator cleans up the
-/// dead nodes it saw). One scan of the run's node directory; `None` when the
-/// list cannot be read.
-pub fn dead_agents(cfg: &Config, n: usize) -> Option<Vec<AgentId>> {
-    let (nodes, unknown) = ipc::node_liveness(cfg).ok()?;
-    let mut seen = vec![None; n];
-    for (name, alive) in &nodes {
-        if let Some(Role::Agent(a)) = Role::of_node_name(name) {
-            if let Some(s) = seen.get_mut(a.index()) {
-                *s = Some(*alive);
-            }
-        }
-    }
-    Some(
-        seen.iter()
-            .enumerate()
-            .filter(|(_, s)| match s {
-                Some(alive) => !alive,
-                None => unknown == 0,
-            })
-            .map(|(i, _)| AgentId(i as u16))
-            .collect(),
-    )
 }
 
 #[cfg(test)]

@@ -3,7 +3,7 @@
 //!
 //! Per update it does exactly what the in-process engine does with the same
 //! library calls, so a lockstep run gives the same trajectories:
-//! tick (released now: `activate`) -> state to the supervisor -> directive batch ->
+//! tick (its state as recorded: `adopt`; released now: active) -> directive batch ->
 //! `step1` -> presumed trajectory to the agents that have this one in their
 //! higher-priority list -> presumed trajectories of its own `hp` list (in `hp`
 //! order) -> `step2` -> `advance` -> final trajectory and report to the
@@ -43,7 +43,7 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
         .with_context(|| format!("agent {me}: starting"))?;
     let ports = |node| {
         let tx = link::ShmPublisher::open(&node, me)?;
-        Ok::<_, wire::ipc::IpcError>((ShmReceiver::open(node, true, Some(me))?, tx))
+        Ok::<_, wire::ipc::IpcError>((ShmReceiver::open(node, Some(me))?, tx))
     };
     let (rx, tx) = ports(node).with_context(|| format!("agent {me}: opening ports"))?;
     protocol::run(rx, tx, me, r.agents)

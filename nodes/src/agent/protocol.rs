@@ -10,10 +10,14 @@
 //! presumed trajectory has not come by the step-1 deadline stops too: it is one
 //! of the bodies every plan keeps `d_safe` from.
 //!
+//! The tick says where this agent is (the orchestrator's record: it plays the
+//! vehicles), and every update starts from there: a final trajectory published
+//! after its period was not executed, and the agent takes it back.
+//!
 //! Faults: an agent that was stalled (stopped, swapped out) past whole updates
-//! takes the newest tick and any release it missed; it stood still meanwhile (an
-//! agent without a plan stops), which is what the orchestrator recorded, so it
-//! rejoins at the right update and place. Agents the supervisor lists as dead
+//! takes the newest tick; it stood still meanwhile (an agent without a plan
+//! stops), which is what the orchestrator recorded, so it rejoins at the right
+//! update and place. Agents the supervisor lists as dead
 //! become fixed obstacles at their last known position. Every message is
 //! validated, and a message of an older update than one already received from
 //! its sender (a stale or replayed one) is dropped and counted like an invalid
@@ -89,8 +93,6 @@ pub struct Mailbox {
     setup: Option<Box<Setup>>,
     directive: Option<MyDirective>,
     presumed: Vec<Option<Presumed>>,
-    /// This agent was in the release list of a tick it never ran (a stall).
-    released: bool,
 }
 
 impl Mailbox {
@@ -105,7 +107,6 @@ impl Mailbox {
             setup: None,
             directive: None,
             presumed: vec![None; n],
-            released: false,
         }
     }
 
@@ -136,10 +137,8 @@ impl Deliver for Mailbox {
         }
         match c.command() {
             Ok(CommandKind::Tick) => {
-                // A newer tick replaces one not yet run (a stall): keep its release.
-                if let Some(old) = self.tick {
-                    self.released |= old.release.iter().any(|&a| a == self.me);
-                }
+                // A newer tick replaces one not yet run (a stall): it says
+                // where this agent is now.
                 self.tick = Some(*c);
                 self.tick_latency_ns = latency_ns;
             }
@@ -358,24 +357,18 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
         u.realtime && self.now_ns() > deadline_ns
     }
 
-    /// The start of an update: a release (also one missed while stalled), then
-    /// this agent's state to the supervisor.
+    /// The start of an update: this agent as the orchestrator recorded it
+    /// (`AgentCore::adopt`: a release, also one missed while stalled; a final
+    /// trajectory published too late to be executed is void).
     fn begin(&mut self, tick: &FleetCommand) -> Result<Update, Interrupt> {
         let cycle = tick.cycle;
         self.cycle = cycle;
         let me = self.mail.me;
         let waits: Vec<f64> = tick.waits().to_vec();
-        let released = std::mem::take(&mut self.mail.released);
-        if (released || tick.release.iter().any(|&a| a == me))
-            && !self.core.active
-            && !self.core.arrived
-        {
-            self.core.activate(&waits);
+        if let Some(s) = tick.states.get(me.index()) {
+            self.core.adopt(s);
         }
         let state = self.core.state(cycle);
-        let mut m = AgentMsg::new(AgentMsgKind::State, me, cycle);
-        m.state = state;
-        self.send(m, Wake::Supervisor)?;
         Ok(Update {
             cycle,
             tick: *tick,

@@ -1,8 +1,8 @@
 //! The supervisor process: `supervisor::Supervisor` driven by the supervisor
 //! protocol ([`protocol`]) over iceoryx2 ([`link`]).
 //!
-//! Per update: tick -> the state of every agent at this update (navigating or not,
-//! exactly the `AgentCore::state` the in-process engine passes) -> `update` -> one
+//! Per update: tick (the state of every agent at this update as the orchestrator
+//! recorded it: exactly the `AgentCore::state` the in-process engine passes) -> `update` -> one
 //! directive batch for everybody (a single zero-copy sample) -> wake every agent
 //! and the orchestrator. It sleeps on its wake-up event between messages.
 
@@ -35,7 +35,7 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
         .context("supervisor: starting")?;
     let ports = |node| {
         let tx = link::ShmPublisher::open(&node)?;
-        Ok::<_, wire::ipc::IpcError>((ShmReceiver::open(node, false, None)?, tx))
+        Ok::<_, wire::ipc::IpcError>((ShmReceiver::open(node, None)?, tx))
     };
     let (rx, tx) = ports(node).context("supervisor: opening ports")?;
     protocol::run(rx, tx, r.agents)

@@ -41,7 +41,10 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use iceoryx2::prelude::{ipc::Service as Ipc, Node};
 
-use shared_types::{AgentId, AgentState, FixedVec, Trajectory, Vec2, MAX_AGENTS, MAX_RESOURCES};
+use shared_types::{
+    AgentId, AgentState, FixedVec, JobSpec, ResourceSite, Trajectory, Vec2, MAX_AGENTS,
+    MAX_RESOURCES,
+};
 use wire::ipc;
 use wire::monotonic_ns;
 use wire::msg::{AgentMsg, AgentMsgKind, BatchKind, CommandKind, FleetCommand, RunSize, Setup};
@@ -92,6 +95,13 @@ struct Known {
     state: AgentState,
 }
 
+/// What the record of a release needs: where each agent heads first.
+struct World {
+    specs: Vec<JobSpec>,
+    resources: Vec<ResourceSite>,
+    v_max_mps: f64,
+}
+
 pub struct ProcessEngine {
     n: usize,
     prefix: String,
@@ -106,6 +116,7 @@ pub struct ProcessEngine {
     node: Option<Node<Ipc>>,
     children: Children,
     known: Vec<Known>,
+    world: World,
     /// Realtime: monotonic time of update 0's tick.
     t0_ns: Option<u64>,
     /// Messages this process dropped, not yet reported.
@@ -202,6 +213,11 @@ impl ProcessEngine {
                     state: AgentState::initial(s),
                 })
                 .collect(),
+            world: World {
+                specs: fleet.specs.clone(),
+                resources: sc.resources.clone(),
+                v_max_mps: sc.params.v_max_mps,
+            },
             t0_ns: None,
             invalid: 0,
             invalid_supervisor: 0,
@@ -416,8 +432,8 @@ impl ProcessEngine {
         )
     }
 
-    /// Publishes a command (with every lost agent and where it rests) and
-    /// wakes everybody.
+    /// Publishes a command (with every agent's recorded state and every lost
+    /// agent) and wakes everybody.
     fn send_command(
         &self,
         kind: CommandKind,
@@ -430,10 +446,14 @@ impl ProcessEngine {
         for (i, k) in self.known.iter().enumerate() {
             if k.lost {
                 c.lost.push(AgentId(i as u16));
-                c.lost_at[i] = k.state.position;
             }
+            c.states[i] = k.state;
+            c.states[i].active = k.navigating as u8;
         }
         fill(&mut c);
+        for s in &mut c.states[..self.n] {
+            s.cycle = c.cycle;
+        }
         c.stamp_ns = monotonic_ns();
         ipc::send(&self.ports()?.cmd, c)?;
         self.wake_all();
@@ -535,8 +555,20 @@ impl ProcessEngine {
     /// The tick of this update: releases, waits, deadlines (realtime).
     fn tick(&mut self, input: &CycleInput<'_>) -> anyhow::Result<u64> {
         for a in input.release {
-            if let Some(k) = self.known.get_mut(a.index()) {
-                k.navigating = !k.lost;
+            let i = a.index();
+            let Some(k) = self.known.get_mut(i) else {
+                continue;
+            };
+            k.navigating = !k.lost;
+            if k.navigating {
+                // The agent heads where its own `activate` would send it.
+                k.state.active = 1;
+                k.state.resource = agent::first_resource(
+                    &self.world.specs[i],
+                    &self.world.resources,
+                    self.world.v_max_mps,
+                    input.waits_s,
+                );
             }
         }
         let tick_ns = monotonic_ns();
@@ -557,9 +589,6 @@ impl ProcessEngine {
             c.n_resources = waits.len().min(MAX_RESOURCES) as u32;
             for (w, &v) in c.waits_s.iter_mut().zip(waits) {
                 *w = v;
-            }
-            for &a in input.release {
-                c.release.push(a);
             }
         })?;
         Ok(tick_ns)
@@ -625,7 +654,6 @@ impl ProcessEngine {
         c: &mut Collected,
     ) -> anyhow::Result<bool> {
         let size = self.size();
-        let n = self.n;
         let ports = self.ports.as_mut().context("the fleet is stopped")?;
         // Latencies count from when this process was ready to receive.
         let ready = monotonic_ns();
@@ -643,8 +671,6 @@ impl ProcessEngine {
                 c.out.supervisor_us = b.supervisor_us;
                 c.out.dropped = Dropped::of(b.directives.as_slice());
                 c.out.latencies_us.push(l / 1000);
-                let states = b.state_latency_ns[..n].iter().filter(|&&l| l > 0);
-                c.out.latencies_us.extend(states.map(|&l| l / 1000));
             }
         });
         drain_plans(&mut ports.plans, woken, size, ready, invalid, |j, m, l| {
@@ -748,6 +774,20 @@ impl ProcessEngine {
                 continue;
             }
             let report = match *f {
+                // A navigating agent's final must start where it was recorded
+                // (the agent took back any final not executed) and carry a
+                // report; otherwise it is refused and the agent stands still.
+                Some(m) if k.navigating && !starts_at(&m, k.state.position, input.tau_s) => {
+                    eprintln!(
+                        "warning: agent {i}'s final trajectory of update {} does not start \
+                         where it was recorded: refused, it stops where it is",
+                        input.cycle
+                    );
+                    self.invalid += 1;
+                    let r = silent_stop(AgentId(i as u16), k.state, input);
+                    k.state = r.state_after;
+                    r
+                }
                 Some(m) => {
                     let r = &m.report;
                     let ls = [
@@ -820,6 +860,14 @@ fn report_of(agent: AgentId, m: &AgentMsg) -> AgentReport {
         arrival_s: (r.has_arrival != 0).then_some(r.arrival_s),
         state_after: m.state,
     }
+}
+
+/// Whether final message `m` of a navigating agent carries a report and a
+/// trajectory starting at `at` at `tau_s` (1 um: the spline's own rounding).
+fn starts_at(m: &AgentMsg, at: Vec2, tau_s: f64) -> bool {
+    m.report.has_report != 0
+        && m.has_trajectory != 0
+        && m.trajectory.position(tau_s).dist(at) <= 1e-6
 }
 
 /// Realtime, silent for the whole period: an agent without a plan for the

@@ -38,10 +38,10 @@ fn finals(sent: &[(AgentMsg, String)]) -> Vec<AgentMsg> {
         .collect()
 }
 
-use AgentMsgKind::{Configured, Final, Presumed, Ready, State};
+use AgentMsgKind::{Configured, Final, Presumed, Ready};
 
 #[test]
-fn a_lockstep_update_sends_state_presumed_then_final() {
+fn a_lockstep_update_sends_presumed_then_final() {
     let (leave, sent) = drive(
         0,
         2,
@@ -54,17 +54,11 @@ fn a_lockstep_update_sends_state_presumed_then_final() {
     assert_eq!(leave, Leave::Stop);
     assert_eq!(
         kinds(&sent),
-        vec![
-            (Ready, 0),
-            (Configured, 0),
-            (State, 0),
-            (Presumed, 0),
-            (Final, 0)
-        ]
+        vec![(Ready, 0), (Configured, 0), (Presumed, 0), (Final, 0)]
     );
     // The presumed trajectory wakes agent 1, whose hp list holds agent 0.
-    assert_eq!(sent[3].1, "Agents([AgentId(1)])");
-    assert_eq!(sent[4].1, "Orchestrator");
+    assert_eq!(sent[2].1, "Agents([AgentId(1)])");
+    assert_eq!(sent[3].1, "Orchestrator");
     let f = finals(&sent)[0];
     assert_eq!((f.has_trajectory, f.report.has_report), (1, 1));
     assert_eq!(f.report.stopped, 0, "a free path passes the safety gate");
@@ -140,7 +134,7 @@ fn a_newer_tick_supersedes_the_update_and_the_agent_stops_for_it() {
             vec![In::Setup(testkit::setup(2))],
             vec![In::Cmd(tick(0, &[0], far))],
             // No batch for update 0: update 1's tick comes first.
-            vec![In::Cmd(tick(1, &[], far))],
+            vec![In::Cmd(tick(1, &[0], far))],
             vec![In::Batch(batch(1, &[&[], &[]]))],
         ],
     );
@@ -193,7 +187,7 @@ fn garbage_and_replays_are_dropped_counted_and_never_run() {
         ],
     );
     assert_eq!(
-        kinds(&sent).iter().filter(|(k, _)| *k == State).count(),
+        kinds(&sent).iter().filter(|(k, _)| *k == Presumed).count(),
         1,
         "the replayed tick did not run update 0 twice"
     );
@@ -207,4 +201,52 @@ fn a_stop_before_the_setup_leaves_at_once() {
     let (leave, sent) = drive(0, 2, vec![vec![In::Cmd(command(CommandKind::Stop, &[]))]]);
     assert_eq!(leave, Leave::Stop);
     assert_eq!(kinds(&sent), vec![(Ready, 0)]);
+}
+
+#[test]
+fn a_final_not_executed_is_taken_back() {
+    // Update 0: agent 0 moves off its start. The orchestrator did not execute
+    // that final (it came after the period): update 1's tick records the agent
+    // where it was, and it plans from there, not from where it believed.
+    let start = Vec2::new(2.0, 10.0);
+    let (_, sent) = drive(
+        0,
+        1,
+        vec![
+            vec![In::Setup(testkit::setup(1))],
+            vec![In::Cmd(tick(0, &[0], None))],
+            vec![In::Batch(batch(0, &[&[]]))],
+            vec![In::Cmd(tick(1, &[0], None))],
+            vec![In::Batch(batch(1, &[&[]]))],
+        ],
+    );
+    let f = finals(&sent);
+    assert_eq!(f.len(), 2);
+    assert!(
+        f[0].state.position.dist(start) > 0.1,
+        "it believed it moved"
+    );
+    assert!(f[1].trajectory.position(0.5).dist(start) < 1e-9);
+    assert_eq!(f[1].report.stopped, 0, "and plans on from there");
+}
+
+#[test]
+fn a_release_comes_with_the_tick_that_says_so() {
+    // Off the floor at update 0 (no plan, no report); navigating at update 1
+    // although it never saw a release list: the recorded state says so.
+    let (_, sent) = drive(
+        0,
+        1,
+        vec![
+            vec![In::Setup(testkit::setup(1))],
+            vec![In::Cmd(tick(0, &[], None))],
+            vec![In::Batch(batch(0, &[&[]]))],
+            vec![In::Cmd(tick(1, &[0], None))],
+            vec![In::Batch(batch(1, &[&[]]))],
+        ],
+    );
+    let f = finals(&sent);
+    assert_eq!(f.len(), 2);
+    assert_eq!((f[0].has_trajectory, f[0].report.has_report), (0, 0));
+    assert_eq!((f[1].has_trajectory, f[1].report.has_report), (1, 1));
 }

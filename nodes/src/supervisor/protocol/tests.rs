@@ -1,10 +1,12 @@
 //! The supervisor protocol on scripted message sequences, without processes
 //! (`testkit::Script`).
 
-use wire::msg::{boxed_zeroed, CommandKind};
+use wire::msg::boxed_zeroed;
 
 use super::*;
-use crate::testkit::{self, command, plan, tick, In, Script};
+use shared_types::Vec2;
+
+use crate::testkit::{self, tick, In, Script};
 
 /// Every batch published, and whether it woke the agents.
 #[derive(Default)]
@@ -38,25 +40,14 @@ fn batches(sent: &[(Box<DirectiveBatch>, bool)]) -> Vec<&DirectiveBatch> {
         .collect()
 }
 
-/// The state of agent `a` at update `cycle`, where its spec starts it.
-fn state(a: u16, cycle: u64, active: bool) -> AgentMsg {
-    let setup = testkit::setup(2);
-    let mut m = plan(AgentMsgKind::State, a, cycle);
-    m.state = AgentState::initial(&setup.specs.as_slice()[a as usize]);
-    m.state.cycle = cycle;
-    m.state.active = active as u8;
-    m
-}
-
 #[test]
-fn every_state_in_one_batch_out_to_everybody() {
+fn a_tick_gives_one_batch_out_to_everybody_at_once() {
+    // No agent says anything: the tick carries every state.
     let sent = drive(
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
             vec![In::Cmd(tick(0, &[0, 1], None))],
-            vec![In::Plan(0, state(0, 0, true))],
-            vec![In::Plan(1, state(1, 0, true))],
         ],
     );
     let kinds: Vec<_> = sent.iter().map(|(b, w)| (b.batch(), *w)).collect();
@@ -71,7 +62,22 @@ fn every_state_in_one_batch_out_to_everybody() {
     let b = batches(&sent)[0];
     assert_eq!((b.cycle, b.directives.len()), (0, 2));
     assert!(b.directives.iter().all(|d| d.active == 1));
-    assert!(b.state_latency_ns[..2].iter().all(|&l| l > 0));
+}
+
+#[test]
+fn a_just_released_agent_is_a_body_at_once() {
+    // Agent 1 enters 1.5 m from agent 0 (within stopping reach): agent 0 keeps
+    // d_safe from where it stands from this very update, whatever agent 1
+    // itself has said or not (the case of a collision under load).
+    let mut t = tick(0, &[0, 1], None);
+    t.states[1].position = Vec2::new(3.5, 10.0);
+    let sent = drive(
+        2,
+        vec![vec![In::Setup(testkit::setup(2))], vec![In::Cmd(t)]],
+    );
+    let b = batches(&sent)[0];
+    let d0 = &b.directives.as_slice()[0];
+    assert_eq!(d0.bodies.as_slice(), &[Vec2::new(3.5, 10.0)]);
 }
 
 #[test]
@@ -80,12 +86,9 @@ fn a_superseded_update_is_skipped() {
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
-            vec![In::Cmd(tick(0, &[0, 1], None))],
-            vec![In::Plan(0, state(0, 0, true))],
-            vec![In::Cmd(tick(1, &[], None))],
             vec![
-                In::Plan(0, state(0, 1, true)),
-                In::Plan(1, state(1, 1, true)),
+                In::Cmd(tick(0, &[0, 1], None)),
+                In::Cmd(tick(1, &[0, 1], None)),
             ],
         ],
     );
@@ -96,18 +99,13 @@ fn a_superseded_update_is_skipped() {
 
 #[test]
 fn a_lost_agent_rests_where_the_orchestrator_says() {
-    let at = shared_types::Vec2::new(7.0, 7.0);
+    let at = Vec2::new(7.0, 7.0);
     let mut t = tick(0, &[0, 1], None);
     t.lost.push(AgentId(1));
-    t.lost_at[1] = at;
+    t.states[1].position = at;
     let sent = drive(
         2,
-        vec![
-            vec![In::Setup(testkit::setup(2))],
-            vec![In::Cmd(t)],
-            // Only agent 0 reports: the lost one is not waited for.
-            vec![In::Plan(0, state(0, 0, true))],
-        ],
+        vec![vec![In::Setup(testkit::setup(2))], vec![In::Cmd(t)]],
     );
     let b = batches(&sent)[0];
     assert_eq!(b.lost.len(), 1);
@@ -123,79 +121,48 @@ fn a_lost_agent_rests_where_the_orchestrator_says() {
 }
 
 #[test]
-fn a_dead_node_is_found_while_waiting_and_stops_the_wait() {
-    let mut s = Script::new(
-        2,
-        vec![
-            vec![In::Setup(testkit::setup(2))],
-            vec![In::Cmd(tick(0, &[0, 1], None))],
-            vec![In::Plan(0, state(0, 0, true))],
-        ],
-    );
-    s.dead = vec![AgentId(1)];
-    // Lockstep waits for agent 1's state until the liveness check (every
-    // LIVENESS_EVERY on the link's clock) finds its node dead; each empty step
-    // is one wait that times out.
-    for _ in 0..3 {
-        s.steps.push_back(Vec::new());
-    }
-    let mut tx = Batches::default();
-    let leave = run(&mut s, &mut tx, 2).expect("the scripted link never fails");
-    assert_eq!(leave, Leave::Stop);
-    let b = batches(&tx.0);
-    assert_eq!(b.len(), 1, "the update went on without the dead agent");
-    assert_eq!(b[0].lost.len(), 1);
-}
-
-#[test]
 fn garbage_is_counted_in_the_next_batch() {
-    let mut wrong_cycle = state(1, 0, true);
-    wrong_cycle.state.cycle = 5;
+    let mut not_finite = tick(0, &[0, 1], None);
+    not_finite.states[1].position = Vec2::new(f64::NAN, 0.0);
+    let mut misplaced = tick(0, &[0, 1], None);
+    misplaced.states[1].agent = AgentId(0);
     let sent = drive(
         2,
         vec![
             vec![In::Setup(testkit::setup(2))],
             vec![
-                In::Cmd(tick(0, &[0, 1], None)),
                 In::Cmd(FleetCommand {
                     kind: 42,
                     ..Default::default()
                 }),
+                In::Cmd(not_finite),
+                In::Cmd(misplaced),
+                In::Cmd(tick(0, &[0, 1], None)),
             ],
-            vec![In::Plan(0, state(0, 0, true)), In::Plan(1, wrong_cycle)],
-            // Agent 0's state on agent 1's service: a forgery.
-            vec![In::Plan(1, state(0, 0, true))],
-            vec![In::Plan(1, state(1, 0, true))],
         ],
     );
-    let b = batches(&sent)[0];
-    assert_eq!(b.invalid_messages, 3);
+    let b = batches(&sent);
+    assert_eq!(b.len(), 1);
+    assert_eq!(b[0].invalid_messages, 3);
 }
 
 #[test]
-fn a_silent_agent_stands_where_its_last_final_put_it() {
-    let setup = testkit::setup(2);
-    let mut known: Vec<AgentState> = setup.specs.iter().map(AgentState::initial).collect();
-    let mut mail = Mailbox::new(2);
-    let mut f = plan(AgentMsgKind::Final, 1, 0);
-    f.report.has_report = 1;
-    f.state = known[1];
-    f.state.cycle = 1;
-    f.state.position = shared_types::Vec2::new(9.0, 9.0);
-    f.state.velocity = shared_types::Vec2::new(1.0, 0.0);
-    mail.plan(1, &f, 1);
-    mail.plan(0, &state(0, 1, true), 1);
-    let p = place(&mut known, &mail, 1);
-    assert_eq!(p.states[1].position, shared_types::Vec2::new(9.0, 9.0));
-    assert_eq!(p.states[1].velocity, shared_types::Vec2::ZERO, "it stopped");
-    assert_eq!((p.latency_ns[0] > 0, p.latency_ns[1]), (true, 0));
+fn place_takes_the_record_and_rests_the_lost() {
+    let mut t = tick(1, &[0, 1, 2], None);
+    t.states[1].velocity = Vec2::new(1.0, 0.0);
+    t.states[2].arrived = 1;
+    t.states[2].active = 0;
+    let p = place(&t, &[false, false, false]);
+    assert_eq!(p.states.len(), 3);
+    assert_eq!(p.states[1], t.states[1], "where it was recorded, as it was");
     assert!(p.lost.is_empty());
-    // Lost: it rests where the orchestrator says, and is listed.
-    let mut lost = command(CommandKind::Lost, &[(1, shared_types::Vec2::new(3.0, 3.0))]);
-    lost.cycle = 1;
-    mail.command(&lost, 1);
-    let p = place(&mut known, &mail, 1);
+    // Lost: at rest where recorded, out of the plans; an arrived one is off
+    // the floor and not listed.
+    let p = place(&t, &[false, true, true]);
+    assert_eq!((p.states[1].active, p.states[1].velocity), (0, Vec2::ZERO));
     assert_eq!(p.lost.len(), 1);
-    assert_eq!(p.states[1].position, shared_types::Vec2::new(3.0, 3.0));
-    assert_eq!(p.states[1].active, 0);
+    assert_eq!(
+        (p.lost[0].agent, p.lost[0].position),
+        (AgentId(1), t.states[1].position)
+    );
 }
