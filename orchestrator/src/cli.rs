@@ -286,7 +286,7 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
 /// `orchestrator agent`: one agent process.
 fn agent_cmd(args: &nodes::agent::Args) -> ExitCode {
     match nodes::agent::run(args) {
-        Ok(_) => ExitCode::SUCCESS,
+        Ok(leave) => ExitCode::from(leave.exit_code()),
         Err(e) => {
             eprintln!("agent {}: error: {e:#}", args.agent);
             ExitCode::FAILURE
@@ -297,7 +297,7 @@ fn agent_cmd(args: &nodes::agent::Args) -> ExitCode {
 /// `orchestrator supervisor`: the supervisor process.
 fn supervisor_cmd(args: &nodes::supervisor::Args) -> ExitCode {
     match nodes::supervisor::run(args) {
-        Ok(_) => ExitCode::SUCCESS,
+        Ok(leave) => ExitCode::from(leave.exit_code()),
         Err(e) => {
             eprintln!("supervisor: error: {e:#}");
             ExitCode::FAILURE

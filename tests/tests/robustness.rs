@@ -85,8 +85,9 @@ fn a_run_whose_shared_memory_vanishes_ends_with_exit_4() {
 }
 
 /// The orchestrator frozen (SIGSTOP) and the supervisor killed: nobody tells the
-/// agents, and they stop by themselves (iceoryx2's node list). When the
-/// orchestrator continues, the run ends with exit 4 and nothing left.
+/// agents, and they stop by themselves (iceoryx2's node list, exit code 4 for
+/// that reason). When the orchestrator continues, the run ends with exit 4, says
+/// why the agents left, and leaves nothing.
 #[test]
 fn agents_stop_by_themselves_when_the_supervisor_dies_unannounced() {
     let prefix = "agvrs_";
@@ -105,6 +106,9 @@ fn agents_stop_by_themselves_when_the_supervisor_dies_unannounced() {
     signal(child.id(), "CONT");
     let (code, err) = wait_child(&mut child, LIMIT);
     assert_eq!(code, Some(4), "stderr: {err}");
+    // Their exits say why: no agent "died".
+    assert!(err.contains("stopped by themselves"), "stderr: {err}");
+    assert!(!err.contains("exit status"), "stderr: {err}");
     assert_clean(prefix);
 }
 

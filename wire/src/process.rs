@@ -17,6 +17,39 @@ pub enum Leave {
     SupervisorGone,
 }
 
+impl Leave {
+    /// The child's exit code: 0 when it was told to leave (a stop, a signal, no
+    /// parent), else a code the orchestrator names ([`Leave::of_exit_code`]);
+    /// an error exits 1.
+    pub fn exit_code(self) -> u8 {
+        match self {
+            Self::Stop | Self::Signal | Self::Orphaned => 0,
+            Self::RunGone => 3,
+            Self::SupervisorGone => 4,
+        }
+    }
+
+    /// The way of leaving a child's exit code says, when it says one.
+    pub fn of_exit_code(code: i32) -> Option<Self> {
+        match code {
+            3 => Some(Self::RunGone),
+            4 => Some(Self::SupervisorGone),
+            _ => None,
+        }
+    }
+
+    /// What the child found, in words.
+    pub fn reason(self) -> &'static str {
+        match self {
+            Self::Stop => "told to stop",
+            Self::Signal => "signalled",
+            Self::Orphaned => "its orchestrator is gone",
+            Self::RunGone => "the run's shared memory is gone",
+            Self::SupervisorGone => "the supervisor is dead",
+        }
+    }
+}
+
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum ParentError {
     #[error("prctl(PR_SET_PDEATHSIG) failed")]

@@ -8,7 +8,7 @@ use clap::Parser;
 fn main() -> ExitCode {
     let args = nodes::agent::Args::parse();
     match nodes::agent::run(&args) {
-        Ok(_) => ExitCode::SUCCESS,
+        Ok(leave) => ExitCode::from(leave.exit_code()),
         Err(e) => {
             eprintln!("agent {}: error: {e:#}", args.agent);
             ExitCode::FAILURE

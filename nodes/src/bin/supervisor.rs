@@ -8,7 +8,7 @@ use clap::Parser;
 fn main() -> ExitCode {
     let args = nodes::supervisor::Args::parse();
     match nodes::supervisor::run(&args) {
-        Ok(_) => ExitCode::SUCCESS,
+        Ok(leave) => ExitCode::from(leave.exit_code()),
         Err(e) => {
             eprintln!("supervisor: error: {e:#}");
             ExitCode::FAILURE

@@ -9,6 +9,7 @@ use anyhow::{bail, Context};
 
 use shared_types::AgentId;
 use wire::node::Role;
+use wire::process::Leave;
 
 use crate::inject::{self, Target};
 
@@ -152,9 +153,20 @@ impl Proc {
         let _ = self.child.wait();
     }
 
-    /// How an exited child ended (`"exit status: 1"`, `"signal: 9 (SIGKILL)"`).
+    /// How an exited child ended (`"exit status: 1"`, `"signal: 9 (SIGKILL)"`,
+    /// `"left by itself: the supervisor is dead"`).
     pub fn why(&self) -> String {
-        self.exited.map(|s| s.to_string()).unwrap_or_default()
+        match self.left() {
+            Some(l) => format!("left by itself: {}", l.reason()),
+            None => self.exited.map(|s| s.to_string()).unwrap_or_default(),
+        }
+    }
+
+    /// Why the child left by itself, when its exit code says.
+    pub fn left(&self) -> Option<Leave> {
+        self.exited
+            .and_then(|s| s.code())
+            .and_then(Leave::of_exit_code)
     }
 }
 

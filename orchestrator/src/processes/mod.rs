@@ -49,6 +49,7 @@ use wire::ipc;
 use wire::monotonic_ns;
 use wire::msg::{AgentMsg, AgentMsgKind, BatchKind, CommandKind, FleetCommand, RunSize, Setup};
 use wire::node::{drain_plans, Role, Woken};
+use wire::process::Leave;
 
 use crate::config::Scenario;
 use crate::engine::{AgentReport, CycleInput, CycleOutput, Dropped, Engine};
@@ -703,8 +704,14 @@ impl ProcessEngine {
         }
         let (died, sup_died) = self.reap();
         let since = self.injector.since_kill();
+        let mut left_for_it = 0;
         for a in &died {
             if let Some(p) = self.children.agents.get(a.index()) {
+                if sup_died && p.left() == Some(Leave::SupervisorGone) {
+                    // Said once, with the supervisor's death below.
+                    left_for_it += 1;
+                    continue;
+                }
                 eprintln!(
                     "error: {} died during update {cycle} ({}{since}): lost, it stops where it is",
                     p.name,
@@ -720,9 +727,13 @@ impl ProcessEngine {
                 .as_ref()
                 .map(|p| format!("{}{since}; stderr: {}", p.why(), p.stderr_tail()))
                 .unwrap_or_default();
+            let left = match left_for_it {
+                0 => String::new(),
+                k => format!(" ({k} agents had found it dead and stopped by themselves)"),
+            };
             eprintln!(
                 "error: the supervisor died during update {cycle} ({why}): no agent can plan \
-                 without it, so every agent stops where it is and the run ends here"
+                 without it, so every agent stops where it is and the run ends here{left}"
             );
             self.fault = Some(RunFault::SupervisorLost);
             return Ok(());
