@@ -98,12 +98,19 @@ fn one_hundred_twenty_eight_agents_keep_apart() {
     assert_eq!(summary(&out)["completed"], 128);
 }
 
-/// 100 agent processes on the realtime clock with PANOC (seed 1).
+/// 100 agent processes on the realtime clock with PANOC (seed 1), over at most
+/// 150 s of simulated time: the whole run here (65-130 s, busy or not), and a
+/// bound on the test's wall time on a machine so busy that agents keep
+/// stopping (each update takes `T_c` of wall time whatever the load).
 #[test]
 fn one_hundred_agents_realtime_with_panoc_keep_apart() {
     let prefix = "agvsr_";
     let dir = Scratch::new(prefix);
     let cfg = with_prefix(&dir, "performance.toml", prefix);
+    let text = std::fs::read_to_string(&cfg).unwrap_or_default();
+    let capped = text.replace("time_limit_s = 300.0", "time_limit_s = 150.0");
+    assert_ne!(capped, text, "performance.toml sets time_limit_s = 300.0");
+    std::fs::write(&cfg, capped).unwrap_or_else(|e| panic!("write {}: {e}", cfg.display()));
     let out = dir.path("run");
     let o = run_with_watchdog(
         orchestrator(&run_args(
@@ -144,6 +151,8 @@ fn a_stress_slice_is_safe() {
             "0.5",
             "--realtime-max-agents",
             "8",
+            "--time-limit",
+            "90",
             "--out",
             out.to_str().unwrap_or_default(),
         ]),
