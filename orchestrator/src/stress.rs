@@ -203,7 +203,7 @@ impl Plan {
             }
         }
         let t = self.time_limit_s;
-        if !(t.is_finite() && t >= 1.0 && t <= crate::config::MAX_TIME_S) {
+        if !(1.0..=crate::config::MAX_TIME_S).contains(&t) {
             return Err(format!(
                 "--time-limit: {t} s is not in [1, {}] s",
                 crate::config::MAX_TIME_S
