@@ -99,9 +99,9 @@ fn one_hundred_twenty_eight_agents_keep_apart() {
 }
 
 /// 100 agent processes on the realtime clock with PANOC (seed 1), over at most
-/// 150 s of simulated time: the whole run here (65-130 s, busy or not), and a
-/// bound on the test's wall time on a machine so busy that agents keep
-/// stopping (each update takes `T_c` of wall time whatever the load).
+/// 150 s of simulated time: the whole run here (65-130 s, busy or not), and no
+/// more when agents keep stopping on a busy machine (a realtime update lasts at
+/// least `T_c` of wall time).
 #[test]
 fn one_hundred_agents_realtime_with_panoc_keep_apart() {
     let prefix = "agvsr_";
