@@ -63,8 +63,9 @@ impl Drop for Scratch {
     }
 }
 
-/// Runs `cmd` to completion, killing it after `limit` (a watchdog against hangs,
-/// not a timing assertion).
+/// Runs `cmd` to completion, stopping it after `limit` (a watchdog against
+/// hangs, not a timing assertion): SIGINT first, so an orchestrator stops its
+/// fleet, cleans up and says how far it got; SIGKILL 10 s later.
 pub fn run_with_watchdog(mut cmd: Command, limit: Duration) -> Output {
     cmd.stdout(Stdio::piped()).stderr(Stdio::piped());
     let mut child = cmd.spawn().unwrap_or_else(|e| panic!("spawn {cmd:?}: {e}"));
@@ -73,12 +74,24 @@ pub fn run_with_watchdog(mut cmd: Command, limit: Duration) -> Output {
         match child.try_wait() {
             Ok(Some(_)) => break,
             Ok(None) if start.elapsed() > limit => {
+                let _ = Command::new("kill")
+                    .args(["-INT", &child.id().to_string()])
+                    .status();
+                let asked = Instant::now();
+                while matches!(child.try_wait(), Ok(None)) && asked.elapsed() < GRACE {
+                    std::thread::sleep(Duration::from_millis(50));
+                }
                 let _ = child.kill();
                 let out = child.wait_with_output().ok();
-                panic!(
-                    "watchdog: {cmd:?} still running after {limit:?}; stderr: {}",
-                    out.map(|o| String::from_utf8_lossy(&o.stderr).to_string())
+                let text = |f: fn(&Output) -> &Vec<u8>| {
+                    out.as_ref()
+                        .map(|o| String::from_utf8_lossy(f(o)).to_string())
                         .unwrap_or_default()
+                };
+                panic!(
+                    "watchdog: {cmd:?} still running after {limit:?}; stdout after SIGINT: {}\nstderr: {}",
+                    text(|o| &o.stdout),
+                    text(|o| &o.stderr)
                 );
             }
             Ok(None) => std::thread::sleep(Duration::from_millis(20)),
@@ -89,6 +102,9 @@ pub fn run_with_watchdog(mut cmd: Command, limit: Duration) -> Output {
         .wait_with_output()
         .unwrap_or_else(|e| panic!("output of {cmd:?}: {e}"))
 }
+
+/// How long the watchdog waits after its SIGINT before SIGKILL.
+const GRACE: Duration = Duration::from_secs(10);
 
 /// `orchestrator` with arguments.
 pub fn orchestrator(args: &[&str]) -> Command {
@@ -267,4 +283,17 @@ pub fn signal(pid: u32, sig: &str) {
         .args([&format!("-{sig}"), &pid.to_string()])
         .status();
     assert!(st.is_ok_and(|s| s.success()), "kill -{sig} {pid} failed");
+}
+
+#[cfg(test)]
+mod watchdog_tests {
+    use super::*;
+
+    #[test]
+    #[should_panic(expected = "watchdog")]
+    fn the_watchdog_stops_what_overruns() {
+        let mut c = Command::new("sleep");
+        c.arg("30");
+        run_with_watchdog(c, Duration::from_millis(300));
+    }
 }
