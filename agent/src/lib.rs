@@ -219,17 +219,8 @@ impl AgentCore {
     /// only when a final trajectory of it was not executed (published after
     /// its period, realtime) or a release came while it was stalled: the
     /// record is the truth, and a plan it no longer stands on is void.
-    /// Returns whether anything changed.
-    pub fn adopt(&mut self, s: &AgentState) -> bool {
-        let moved = self.position != s.position || self.velocity != s.velocity;
-        let same = !moved
-            && self.resource == s.resource
-            && self.active == (s.active != 0)
-            && self.arrived == (s.arrived != 0);
-        if same {
-            return false;
-        }
-        if moved {
+    pub fn adopt(&mut self, s: &AgentState) {
+        if self.position != s.position || self.velocity != s.velocity {
             self.last_final = None;
         }
         self.position = s.position;
@@ -240,7 +231,6 @@ impl AgentCore {
         if !self.arrived {
             self.arrival_s = None;
         }
-        true
     }
 
     /// Removes the agent from the floor (failed or stopped).

@@ -10,7 +10,6 @@ use super::protocol::{Publish, Wake};
 pub struct ShmPublisher {
     plan: Publisher<AgentMsg>,
     to_orchestrator: Notifier,
-    to_supervisor: Notifier,
     /// Indexed by agent (None: this agent).
     to_agents: Vec<Option<Notifier>>,
 }
@@ -37,7 +36,6 @@ impl ShmPublisher {
         Ok(Self {
             plan: ipc::publisher(&ipc::plan(nd, me, n, o)?)?,
             to_orchestrator: event(Endpoint::WakeOrchestrator)?,
-            to_supervisor: event(Endpoint::WakeSupervisor)?,
             to_agents,
         })
     }
@@ -53,7 +51,6 @@ impl Publish for ShmPublisher {
         };
         match wake {
             Wake::Orchestrator => notify(&self.to_orchestrator),
-            Wake::Supervisor => notify(&self.to_supervisor),
             Wake::Agents(list) => list
                 .iter()
                 .filter_map(|j| self.to_agents.get(j.index()).and_then(Option::as_ref))

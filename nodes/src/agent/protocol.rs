@@ -51,7 +51,6 @@ pub const BUDGET_MARGIN_FRAC: f64 = 0.1;
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Wake<'a> {
     Orchestrator,
-    Supervisor,
     Agents(&'a [AgentId]),
 }
 
