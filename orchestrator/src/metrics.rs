@@ -2,7 +2,7 @@
 //! every executed segment, not only at update instants), percentiles, the
 //! trajectory digest.
 
-use shared_types::distance::min_distance;
+use shared_types::distance::{box_gap, min_distance};
 use shared_types::Trajectory;
 
 /// Sampling step of the collision check, s. With relative speed at most
@@ -27,14 +27,28 @@ pub struct Encounter {
     pub distance_m: f64,
 }
 
-/// The closest approach of every pair of segments that could come within
-/// `reach_m` of each other, calling `f` for each.
+/// The closest approach of every pair of segments that could matter, calling
+/// `f` for each: every pair measured unless it provably stays farther apart
+/// than both `near_m` and the least distance measured so far (starting from
+/// `least_m`). A pair skipped can therefore change neither the least distance
+/// nor the list of pairs within `near_m`: the answers are those of measuring
+/// every pair, at a fraction of the cost (docs/performance.md).
+///
+/// The proof that a pair stays apart is a lower bound of its distance over
+/// the overlap of the two segments: the larger of the gap between their
+/// control-point boxes (the convex-hull property) and the start distance less
+/// what `v_max` lets them close.
 pub fn closest_approaches(
     segs: &[Segment],
     v_max: f64,
-    reach_m: f64,
+    near_m: f64,
+    mut least_m: f64,
     mut f: impl FnMut(Encounter),
 ) {
+    let boxes: Vec<_> = segs
+        .iter()
+        .map(|s| s.trajectory.bounds(s.from_s, s.to_s))
+        .collect();
     for i in 0..segs.len() {
         for j in i + 1..segs.len() {
             let (a, b) = (&segs[i], &segs[j]);
@@ -43,14 +57,19 @@ pub fn closest_approaches(
             if to < from {
                 continue;
             }
+            let reach = near_m.max(least_m);
+            if box_gap(boxes[i], boxes[j]) > reach {
+                continue;
+            }
             let d0 = a
                 .trajectory
                 .position(from)
                 .dist(b.trajectory.position(from));
-            if d0 - 2.0 * v_max * (to - from) > reach_m {
+            if d0 - 2.0 * v_max * (to - from) > reach {
                 continue;
             }
             let (t, d) = min_distance(&a.trajectory, &b.trajectory, from, to, COLLISION_DT_S);
+            least_m = least_m.min(d);
             f(Encounter {
                 a: a.agent.min(b.agent),
                 b: a.agent.max(b.agent),
@@ -132,6 +151,7 @@ impl Digest {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::Strategy;
     use shared_types::Vec2;
 
     #[test]
@@ -185,9 +205,63 @@ mod tests {
             },
         ];
         let mut seen = Vec::new();
-        closest_approaches(&segs, 1.5, 1.0, |e| seen.push(e));
+        closest_approaches(&segs, 1.5, 1.0, f64::INFINITY, |e| seen.push(e));
         assert_eq!(seen.len(), 1);
         assert!(seen[0].distance_m < 1e-3, "{:?}", seen[0]);
+    }
+
+    fn segment_strategy() -> impl Strategy<Value = Segment> {
+        (
+            proptest::collection::vec((0.0f64..12.0, 0.0f64..12.0), 4..10),
+            0.5f64..8.0,
+            0.0f64..2.0,
+            0.0f64..1.0,
+        )
+            .prop_map(|(pts, dur, from, len)| {
+                let pts: Vec<Vec2> = pts.into_iter().map(|(x, y)| Vec2::new(x, y)).collect();
+                Segment {
+                    agent: 0,
+                    trajectory: Trajectory::from_points(0.0, dur, &pts).unwrap_or_default(),
+                    from_s: from,
+                    to_s: from + len,
+                }
+            })
+    }
+
+    proptest::proptest! {
+        /// Pruning changes nothing: the least distance and every pair within
+        /// `near_m` are those of measuring every pair (brute force).
+        #[test]
+        fn pruned_pairs_give_what_every_pair_gives(
+            mut segs in proptest::collection::vec(segment_strategy(), 2..24),
+            near_m in 0.2f64..2.0,
+        ) {
+            for (k, s) in segs.iter_mut().enumerate() {
+                s.agent = k as u16;
+            }
+            let mut every = Vec::new();
+            for i in 0..segs.len() {
+                for j in i + 1..segs.len() {
+                    let (a, b) = (&segs[i], &segs[j]);
+                    let (from, to) = (a.from_s.max(b.from_s), a.to_s.min(b.to_s));
+                    if to >= from {
+                        let (_, d) = min_distance(&a.trajectory, &b.trajectory, from, to, COLLISION_DT_S);
+                        every.push((a.agent, b.agent, d));
+                    }
+                }
+            }
+            // Speeds are not bounded here: the start-distance bound must not prune.
+            let mut seen = Vec::new();
+            closest_approaches(&segs, 1e9, near_m, f64::INFINITY, |e| seen.push(e));
+            let least = |v: &mut dyn Iterator<Item = f64>| v.fold(f64::INFINITY, f64::min);
+            proptest::prop_assert_eq!(
+                least(&mut every.iter().map(|e| e.2)),
+                least(&mut seen.iter().map(|e| e.distance_m))
+            );
+            let near: Vec<_> = every.iter().filter(|e| e.2 < near_m).map(|e| (e.0, e.1)).collect();
+            let seen_near: Vec<_> = seen.iter().filter(|e| e.distance_m < near_m).map(|e| (e.a, e.b)).collect();
+            proptest::prop_assert_eq!(near, seen_near);
+        }
     }
 
     #[test]

@@ -4,7 +4,7 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use shared_types::distance::min_distance;
+use shared_types::distance::{box_gap, min_distance};
 use shared_types::{AgentId, ResourceId, StraightLine, Trajectory, Vec2};
 
 /// How far ahead M.O.R.M. checks that no navigating agent's plan passes the start
@@ -281,15 +281,22 @@ impl<'a> Player<'a> {
                 continue;
             }
             let still = StraightLine::fastest(s.start, s.start, tau, p.v_max_mps);
+            let until = tau + RELEASE_LOOKAHEAD_S;
+            let room = p.d_safe_m + p.xi_m;
+            // Sampled every 0.05 s, the true minimum may be lower by this much.
+            let sampled_room = room + p.v_max_mps * 0.05;
             let clear = self
                 .on_floor
                 .iter()
                 .zip(&self.following)
                 .all(|(q, tr)| match (q, tr) {
-                    (Some(q), _) if q.dist(s.start) < p.d_safe_m + p.xi_m => false,
+                    (Some(q), _) if q.dist(s.start) < room => false,
+                    // A plan whose control-point box stays that far is clear
+                    // without sampling (the convex-hull property): the same
+                    // answer as the samples would give, at a fraction of the cost.
                     (Some(_), Some(tr)) => {
-                        min_distance(tr, &still, tau, tau + RELEASE_LOOKAHEAD_S, 0.05).1
-                            >= p.d_safe_m + p.xi_m + p.v_max_mps * 0.05
+                        box_gap(tr.bounds(tau, until), (s.start, s.start)) >= sampled_room
+                            || min_distance(tr, &still, tau, until, 0.05).1 >= sampled_room
                     }
                     _ => true,
                 });
@@ -458,10 +465,17 @@ impl<'a> Player<'a> {
     fn check_separation(&mut self, segments: &[Segment]) {
         let p = self.sc.params;
         let rec = &mut self.rec;
+        // The least separation counts pairs within reach of each other (as
+        // far as the communication radius); farther ones are not an encounter.
+        let reach = p.r_com_m.max(2.0 * p.d_safe_m);
+        let least = rec
+            .min_separation
+            .map_or(reach, |m| m.distance_m.min(reach));
         closest_approaches(
             segments,
             p.v_max_mps,
-            p.r_com_m.max(2.0 * p.d_safe_m),
+            p.d_safe_m + NEAR_MISS_M,
+            least,
             |e| {
                 if rec
                     .min_separation

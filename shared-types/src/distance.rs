@@ -118,6 +118,15 @@ pub fn close_intervals(
     }
 }
 
+/// The least distance between two boxes given by their lower and upper
+/// corners (0 when they overlap): a lower bound of the distance between
+/// anything inside one and anything inside the other.
+pub fn box_gap(a: (Vec2, Vec2), b: (Vec2, Vec2)) -> f64 {
+    let dx = (a.0.x - b.1.x).max(b.0.x - a.1.x).max(0.0);
+    let dy = (a.0.y - b.1.y).max(b.0.y - a.1.y).max(0.0);
+    dx.hypot(dy)
+}
+
 /// The time and value of the minimum distance between `a` and `b` over
 /// `[t_from, t_to]`, sampled every `dt` at most and refined by golden-section search
 /// around every sampled local minimum. For paths whose relative speed is at most
@@ -134,7 +143,8 @@ pub fn min_distance<A: TimedPath, B: TimedPath>(
     }
     let steps = (((t_to - t_from) / dt).ceil() as usize).max(1);
     let h = (t_to - t_from) / steps as f64;
-    let f = |t: f64| a.position_at(t).dist(b.position_at(t));
+    // Squared distance: the same minimizer, no square root per sample.
+    let f = |t: f64| (a.position_at(t) - b.position_at(t)).norm_sq();
     let mut best = (t_from, f(t_from));
     let mut prev2 = f64::INFINITY;
     let mut prev = best.1;
@@ -161,7 +171,7 @@ pub fn min_distance<A: TimedPath, B: TimedPath>(
             best = r;
         }
     }
-    best
+    (best.0, best.1.sqrt())
 }
 
 fn golden_min(f: &impl Fn(f64) -> f64, mut a: f64, mut b: f64) -> (f64, f64) {

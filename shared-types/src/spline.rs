@@ -214,6 +214,24 @@ impl Trajectory {
         self.speed_bound() <= v_max_mps * (1.0 + 1e-9)
     }
 
+    /// The smallest box (lower and upper corner) that holds the trajectory over
+    /// `[from, to]`: by the convex-hull property, the box of the control points
+    /// whose basis functions are not zero somewhere on the interval (before `t0`
+    /// the position is `P_0`, after the end `P_{n-1}`, both control points).
+    pub fn bounds(&self, from: f64, to: f64) -> (Vec2, Vec2) {
+        let n = self.n();
+        let (sa, sb) = (self.s_of(from), self.s_of(to.max(from)));
+        let mut lo = Vec2::new(f64::INFINITY, f64::INFINITY);
+        let mut hi = Vec2::new(f64::NEG_INFINITY, f64::NEG_INFINITY);
+        for (i, p) in self.control_points().iter().enumerate() {
+            if knot(n, i) <= sb && knot(n, i + DEGREE + 1) >= sa {
+                lo = Vec2::new(lo.x.min(p.x), lo.y.min(p.y));
+                hi = Vec2::new(hi.x.max(p.x), hi.y.max(p.y));
+            }
+        }
+        (lo, hi)
+    }
+
     /// The same trajectory shifted in time by `dt`.
     pub fn shifted(&self, dt: f64) -> Self {
         let mut t = *self;
@@ -373,6 +391,22 @@ mod tests {
                 let p = tr.position(dt * k as f64);
                 prop_assert!(p.dist(prev) <= bound * dt * (1.0 + 1e-6) + 1e-9);
                 prev = p;
+            }
+        }
+
+        #[test]
+        fn bounds_hold_the_trajectory_over_the_interval(
+            pts in pts_strategy(),
+            dur in 0.5f64..30.0,
+            a in -2.0f64..32.0,
+            len in 0.0f64..10.0,
+        ) {
+            let tr = Trajectory::from_points(0.0, dur, &pts).unwrap();
+            let (lo, hi) = tr.bounds(a, a + len);
+            for k in 0..=200 {
+                let q = tr.position(a + len * k as f64 / 200.0);
+                prop_assert!(q.x >= lo.x - 1e-9 && q.x <= hi.x + 1e-9, "{q:?} outside {lo:?}..{hi:?}");
+                prop_assert!(q.y >= lo.y - 1e-9 && q.y <= hi.y + 1e-9, "{q:?} outside {lo:?}..{hi:?}");
             }
         }
     }
