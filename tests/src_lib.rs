@@ -208,6 +208,7 @@ pub fn run_args<'a>(
         cfg.to_str().unwrap_or_default(),
         "--engine",
         engine,
+        "--report-only",
         "--quiet",
         "--out",
         out.to_str().unwrap_or_default(),

@@ -36,62 +36,9 @@ pub struct Cli {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Play a scenario to the end and report.
-    Run {
-        /// Scenario file (TOML). Without it, the embedded configs/performance.toml.
-        config: Option<PathBuf>,
-        /// Number of agents (scenarios with a [random] section).
-        #[arg(long)]
-        agents: Option<usize>,
-        /// Run seed (job specs and solvers); default: the scenario's.
-        #[arg(long)]
-        seed: Option<u64>,
-        #[arg(long, value_enum, default_value = "processes")]
-        engine: EngineKind,
-        #[arg(long, value_enum, default_value = "lockstep")]
-        clock: ClockKind,
-        /// Output directory; default results/<scenario>-<engine>-n<agents>-s<seed>.
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Switch off the supervisor's global conflict detection (section V.C).
-        #[arg(long)]
-        no_anticipation: bool,
-        /// Solver of OPT1/OPT2, overriding the config's `solver.kind`.
-        #[arg(long, value_enum)]
-        solver: Option<SolverArg>,
-        /// Print only the summary file's path.
-        #[arg(long)]
-        quiet: bool,
-        /// Inject a fault (repeatable; processes engine): kill:agent=A,cycle=K,
-        /// kill:supervisor,cycle=K, stall:agent=A,cycle=K,ms=M, garbage:cycle=K
-        /// (agents numbered from 1, as in the reports; see docs/reliability.md).
-        #[arg(long, value_name = "FAULT")]
-        inject: Vec<String>,
-    },
+    Run(RunOpts),
     /// Run every (agent count, seed) combination and tabulate like Table III.
-    Sweep {
-        /// Scenario file (TOML). Without it, the embedded configs/performance.toml.
-        config: Option<PathBuf>,
-        /// Agent counts, comma separated.
-        #[arg(long, value_delimiter = ',', default_value = "5,10,15,20,25")]
-        agents: Vec<usize>,
-        /// Number of seeds per agent count (seeds 1..=N).
-        #[arg(long, default_value_t = 10)]
-        seeds: u64,
-        #[arg(long, value_enum, default_value = "inprocess")]
-        engine: EngineKind,
-        #[arg(long, value_enum, default_value = "lockstep")]
-        clock: ClockKind,
-        /// Also run every combination without the supervisor's anticipation, on the
-        /// same specs (the comparison of section V.C).
-        #[arg(long)]
-        compare_anticipation: bool,
-        /// Solver of OPT1/OPT2, overriding the config's `solver.kind`.
-        #[arg(long, value_enum)]
-        solver: Option<SolverArg>,
-        /// Output directory; default results/sweep-<scenario>-<engine>.
-        #[arg(long)]
-        out: Option<PathBuf>,
-    },
+    Sweep(SweepOpts),
     /// The safety stress suite: random layouts and specs, both engines and
     /// clocks, both solvers, injected faults; every run checked densely
     /// (docs/safety.md).
@@ -205,30 +152,69 @@ impl Drop for Bar {
     }
 }
 
-/// Options of `orchestrator run` (the fields of [`Command::Run`]).
-struct RunOpts {
-    config: Option<PathBuf>,
-    agents: Option<usize>,
-    seed: Option<u64>,
-    engine: EngineKind,
-    clock: ClockKind,
-    out: Option<PathBuf>,
-    no_anticipation: bool,
-    solver: Option<SolverArg>,
-    quiet: bool,
-    inject: Vec<String>,
+/// Options of `orchestrator run`.
+#[derive(Debug, clap::Args)]
+pub struct RunOpts {
+    /// Scenario file (TOML). Without it, the embedded configs/performance.toml.
+    pub config: Option<PathBuf>,
+    /// Number of agents (scenarios with a [random] section).
+    #[arg(long)]
+    pub agents: Option<usize>,
+    /// Run seed (job specs and solvers); default: the scenario's.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    #[arg(long, value_enum, default_value = "processes")]
+    pub engine: EngineKind,
+    #[arg(long, value_enum, default_value = "lockstep")]
+    pub clock: ClockKind,
+    /// Output directory; default results/<scenario>-<engine>-n<agents>-s<seed>.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Switch off the supervisor's global conflict detection (section V.C).
+    #[arg(long)]
+    pub no_anticipation: bool,
+    /// Solver of OPT1/OPT2, overriding the config's `solver.kind`.
+    #[arg(long, value_enum)]
+    pub solver: Option<SolverArg>,
+    /// Print only the summary file's path.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Inject a fault (repeatable; processes engine): kill:agent=A,cycle=K,
+    /// kill:supervisor,cycle=K, stall:agent=A,cycle=K,ms=M, garbage:cycle=K
+    /// (agents numbered from 1, as in the reports; see docs/reliability.md).
+    #[arg(long, value_name = "FAULT")]
+    pub inject: Vec<String>,
+    /// Report whether planning fits T_c (printed, in summary.json) without
+    /// exiting on it: exit 0 instead of 5 for a run that was otherwise good.
+    #[arg(long)]
+    pub report_only: bool,
 }
 
-/// Options of `orchestrator sweep` (the fields of [`Command::Sweep`]).
-struct SweepOpts {
-    config: Option<PathBuf>,
-    agents: Vec<usize>,
-    seeds: u64,
-    engine: EngineKind,
-    clock: ClockKind,
-    compare_anticipation: bool,
-    solver: Option<SolverArg>,
-    out: Option<PathBuf>,
+/// Options of `orchestrator sweep`.
+#[derive(Debug, clap::Args)]
+pub struct SweepOpts {
+    /// Scenario file (TOML). Without it, the embedded configs/performance.toml.
+    pub config: Option<PathBuf>,
+    /// Agent counts, comma separated.
+    #[arg(long, value_delimiter = ',', default_value = "5,10,15,20,25")]
+    pub agents: Vec<usize>,
+    /// Number of seeds per agent count (seeds 1..=N).
+    #[arg(long, default_value_t = 10)]
+    pub seeds: u64,
+    #[arg(long, value_enum, default_value = "inprocess")]
+    pub engine: EngineKind,
+    #[arg(long, value_enum, default_value = "lockstep")]
+    pub clock: ClockKind,
+    /// Also run every combination without the supervisor's anticipation, on the
+    /// same specs (the comparison of section V.C).
+    #[arg(long)]
+    pub compare_anticipation: bool,
+    /// Solver of OPT1/OPT2, overriding the config's `solver.kind`.
+    #[arg(long, value_enum)]
+    pub solver: Option<SolverArg>,
+    /// Output directory; default results/sweep-<scenario>-<engine>.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
 }
 
 /// Runs one subcommand and returns the process exit code.
@@ -238,48 +224,8 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Supervisor(args) => Ok(supervisor_cmd(&args)),
         Command::Stress(plan) => stress_cmd(&plan),
         Command::Check { config } => check_cmd(&config),
-        Command::Run {
-            config,
-            agents,
-            seed,
-            engine,
-            clock,
-            out,
-            no_anticipation,
-            solver,
-            quiet,
-            inject,
-        } => run_cmd(RunOpts {
-            config,
-            agents,
-            seed,
-            engine,
-            clock,
-            out,
-            no_anticipation,
-            solver,
-            quiet,
-            inject,
-        }),
-        Command::Sweep {
-            config,
-            agents,
-            seeds,
-            engine,
-            clock,
-            compare_anticipation,
-            solver,
-            out,
-        } => sweep_cmd(SweepOpts {
-            config,
-            agents,
-            seeds,
-            engine,
-            clock,
-            compare_anticipation,
-            solver,
-            out,
-        }),
+        Command::Run(opts) => run_cmd(opts),
+        Command::Sweep(opts) => sweep_cmd(opts),
     }
 }
 
@@ -402,6 +348,7 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
         solver,
         quiet,
         inject,
+        report_only,
     } = opts;
     let mut sc = match scenario(config.as_deref(), agents) {
         Ok(sc) => sc,
@@ -482,22 +429,57 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
             out.display()
         )
     };
-    Ok(ExitCode::from(run_exit(&rec, &summary, n)))
+    let timing = if report_only {
+        Verdict::Reported
+    } else {
+        Verdict::Exit
+    };
+    Ok(ExitCode::from(run_exit(rec.ending, &summary, n, timing)))
 }
 
-/// The exit code of one run of `agents` agents: interrupted, failed agents, an
-/// unsafe or unfinished fleet, or OK.
-fn run_exit(rec: &run::RunRecord, summary: &report::Summary, agents: usize) -> u8 {
-    if rec.ending == Ending::Interrupted {
+/// What the T_c verdict does to the exit code of a run.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Verdict {
+    /// A run that does not fit `T_c` exits with [`exit::LATE`].
+    Exit,
+    /// Only printed and in summary.json (`--report-only`).
+    Reported,
+}
+
+/// The exit code of one run of `agents` agents (see [`exit_code`]).
+fn run_exit(ending: Ending, summary: &report::Summary, agents: usize, timing: Verdict) -> u8 {
+    exit_code(Outcome {
+        interrupted: ending == Ending::Interrupted,
+        failed: !summary.failed_agents.is_empty(),
+        unsafe_or_unfinished: summary.collisions > 0
+            || summary.obstacle_violations > 0
+            || summary.floor_violations > 0
+            || summary.completed < agents,
+        late: !summary.fits_t_c && timing == Verdict::Exit,
+    })
+}
+
+/// What decides a run's exit code.
+#[derive(Debug, Clone, Copy)]
+struct Outcome {
+    interrupted: bool,
+    failed: bool,
+    unsafe_or_unfinished: bool,
+    /// Planning did not fit `T_c`, and the verdict is an exit code.
+    late: bool,
+}
+
+/// The first that holds: interrupted, failed agents, an unsafe or unfinished
+/// fleet, planning that did not fit `T_c`, OK (README, "Exit codes").
+fn exit_code(o: Outcome) -> u8 {
+    if o.interrupted {
         exit::INTERRUPTED
-    } else if !summary.failed_agents.is_empty() {
+    } else if o.failed {
         exit::FAILED
-    } else if summary.collisions > 0
-        || summary.obstacle_violations > 0
-        || summary.floor_violations > 0
-        || summary.completed < agents
-    {
+    } else if o.unsafe_or_unfinished {
         exit::FLEET
+    } else if o.late {
+        exit::LATE
     } else {
         exit::OK
     }
@@ -577,4 +559,52 @@ fn sweep_cmd(opts: SweepOpts) -> anyhow::Result<ExitCode> {
     let rows = sweep::rows(&result);
     let bad = rows.iter().any(|r| r.collisions > 0 || r.incomplete > 0);
     Ok(batch_exit(&stop, bad))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every combination: a worse outcome always wins over a lesser one.
+    #[test]
+    fn exit_codes_keep_their_precedence() {
+        for bits in 0..16u8 {
+            let o = Outcome {
+                interrupted: bits & 1 != 0,
+                failed: bits & 2 != 0,
+                unsafe_or_unfinished: bits & 4 != 0,
+                late: bits & 8 != 0,
+            };
+            let want = [
+                (o.interrupted, exit::INTERRUPTED),
+                (o.failed, exit::FAILED),
+                (o.unsafe_or_unfinished, exit::FLEET),
+                (o.late, exit::LATE),
+            ]
+            .iter()
+            .find(|(holds, _)| *holds)
+            .map_or(exit::OK, |&(_, code)| code);
+            assert_eq!(exit_code(o), want, "{o:?}");
+        }
+        let clean = Outcome {
+            interrupted: false,
+            failed: false,
+            unsafe_or_unfinished: false,
+            late: false,
+        };
+        assert_eq!(exit_code(clean), exit::OK);
+        assert_eq!(
+            exit_code(Outcome {
+                late: true,
+                ..clean
+            }),
+            exit::LATE
+        );
+        let unsafe_late = Outcome {
+            unsafe_or_unfinished: true,
+            late: true,
+            ..clean
+        };
+        assert_eq!(exit_code(unsafe_late), exit::FLEET);
+    }
 }

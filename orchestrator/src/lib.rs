@@ -31,6 +31,9 @@ pub mod exit {
     pub const FLEET: u8 = 3;
     /// An agent or the supervisor failed during the run.
     pub const FAILED: u8 = 4;
+    /// The run was safe and complete, but planning did not fit `T_c`: a
+    /// deadline missed (`fits_t_c` false). `run --report-only` exits 0 instead.
+    pub const LATE: u8 = 5;
     /// Stopped by SIGINT/SIGTERM (partial results written).
     pub const INTERRUPTED: u8 = 130;
 }

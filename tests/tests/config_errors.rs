@@ -22,6 +22,7 @@ fn orchestrate(cmd: &str, text: &str, extra: &[&str]) -> (Option<i32>, String, b
     let mut args = vec![cmd, path.to_str().unwrap_or_default()];
     if cmd == "run" {
         args.extend([
+            "--report-only",
             "--engine",
             "inprocess",
             "--out",

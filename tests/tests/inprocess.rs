@@ -16,6 +16,7 @@ fn navigation_4_tells_the_papers_story() {
     let o = run_with_watchdog(
         orchestrator(&[
             "run",
+            "--report-only",
             cfg.to_str().unwrap_or_default(),
             "--engine",
             "inprocess",
@@ -75,6 +76,7 @@ fn a_seed_fixes_the_run() {
         let o = run_with_watchdog(
             orchestrator(&[
                 "run",
+                "--report-only",
                 cfg.to_str().unwrap_or_default(),
                 "--engine",
                 "inprocess",
@@ -114,6 +116,7 @@ fn embedded_default_runs() {
     let o = run_with_watchdog(
         orchestrator(&[
             "run",
+            "--report-only",
             "--engine",
             "inprocess",
             "--agents",

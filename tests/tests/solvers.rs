@@ -25,6 +25,7 @@ fn run(cfg: &Path, seed: &str, out: &Path) -> serde_json::Value {
     let o = run_with_watchdog(
         orchestrator(&[
             "run",
+            "--report-only",
             cfg.to_str().unwrap_or_default(),
             "--engine",
             "inprocess",
