@@ -78,6 +78,9 @@ pub struct Step2Result {
     /// period (`plan.trajectory` is the stop), and why.
     pub stopped: Option<Breach>,
     pub neighbours: usize,
+    /// OPT2 was searched (`false`: the presumed trajectory was kept as it is,
+    /// or there was nothing to plan).
+    pub searched: bool,
 }
 
 /// Splitmix64 finalizer: a well-mixed 64-bit value from a few integers.
@@ -506,6 +509,7 @@ impl AgentCore {
                 violation: 0.0,
                 stopped: Some(Breach::Tube),
                 neighbours: 0,
+                searched: false,
             };
         };
         let b = self.resource;
@@ -538,7 +542,8 @@ impl AgentCore {
         };
         // No higher-priority neighbour: q = q~, unless the stop-safe rule or an
         // obstacle needs a search.
-        let plan = if neighbours.is_empty() && direct.score.violation <= FEASIBLE_TOL {
+        let searched = !(neighbours.is_empty() && direct.score.violation <= FEASIBLE_TOL);
+        let plan = if !searched {
             direct
         } else {
             let mut rng = self.rng(d.cycle, 2, b.0 as u64);
@@ -589,6 +594,7 @@ impl AgentCore {
             violation,
             stopped,
             neighbours: neighbours.len(),
+            searched,
         }
     }
 

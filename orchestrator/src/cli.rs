@@ -25,7 +25,7 @@ use crate::{plot, sweep};
 #[derive(Debug, Parser)]
 #[command(
     name = "orchestrator",
-    version,
+    version = crate::provenance::VERSION,
     about = "Run an AGV fleet (decentralized motion planning and scheduling) and report whether planning fits T_c"
 )]
 pub struct Cli {
@@ -44,7 +44,12 @@ pub enum Command {
     /// (docs/safety.md).
     Stress(crate::stress::Plan),
     /// Validate a scenario file and print what it describes.
-    Check { config: PathBuf },
+    Check {
+        config: PathBuf,
+        /// Override one config key, as `run --set`.
+        #[arg(long, value_name = "KEY=VALUE")]
+        set: Vec<String>,
+    },
     /// Internal: an agent process, when the `agent` binary is not built.
     #[command(hide = true)]
     Agent(nodes::agent::Args),
@@ -106,6 +111,38 @@ fn prepare_out(out: &Path) -> Result<(), String> {
     Ok(())
 }
 
+/// A directory for a new run under `results`, never one that exists: `name`,
+/// else `name-2`, `name-3`, ... (created here, so that two runs started at
+/// once never share one); `results/latest` then points at it.
+fn new_run_dir(results: &Path, name: &str) -> Result<PathBuf, String> {
+    let bad = |p: &Path, e: std::io::Error| format!("--out {}: {e}\n", p.display());
+    std::fs::create_dir_all(results).map_err(|e| bad(results, e))?;
+    let mut k = 1;
+    let dir = loop {
+        let d = match k {
+            1 => results.join(name),
+            _ => results.join(format!("{name}-{k}")),
+        };
+        match std::fs::create_dir(&d) {
+            Ok(()) => break d,
+            Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists && k < 100_000 => k += 1,
+            Err(e) => return Err(bad(&d, e)),
+        }
+    };
+    // Replaced in one step (a rename), so `latest` is never missing.
+    if let Some(leaf) = dir.file_name() {
+        let tmp = results.join(format!(".latest-{}", std::process::id()));
+        let _ = std::fs::remove_file(&tmp);
+        let linked = std::os::unix::fs::symlink(leaf, &tmp)
+            .and_then(|()| std::fs::rename(&tmp, results.join("latest")));
+        if let Err(e) = linked {
+            let _ = std::fs::remove_file(&tmp);
+            eprintln!("warning: results/latest not updated: {e}");
+        }
+    }
+    Ok(dir)
+}
+
 fn bad_input(e: impl std::fmt::Display) -> anyhow::Result<ExitCode> {
     eprint!("{e}");
     Ok(ExitCode::from(exit::BAD_INPUT))
@@ -121,10 +158,14 @@ fn stop_flag() -> anyhow::Result<Arc<AtomicBool>> {
 }
 
 /// Loads the scenario (or the embedded default) and applies `--agents`.
-pub fn scenario(path: Option<&Path>, agents: Option<usize>) -> Result<Scenario, ConfigErrors> {
+pub fn scenario(
+    path: Option<&Path>,
+    agents: Option<usize>,
+    sets: &[String],
+) -> Result<Scenario, ConfigErrors> {
     let sc = match path {
-        Some(p) => config::load(p)?,
-        None => config::parse(config::DEFAULT_CONFIG, config::DEFAULT_CONFIG_NAME)?,
+        Some(p) => config::load_with(p, sets)?,
+        None => config::parse_with(config::DEFAULT_CONFIG, config::DEFAULT_CONFIG_NAME, sets)?,
     };
     match agents {
         Some(n) => sc.with_agents(n),
@@ -135,12 +176,29 @@ pub fn scenario(path: Option<&Path>, agents: Option<usize>) -> Result<Scenario, 
 struct Bar(Option<indicatif::ProgressBar>);
 
 impl Progress for Bar {
-    fn update(&mut self, cycle: u64, tau_s: f64, done: usize, total: usize) {
+    fn update(&mut self, s: &run::Status) {
         if let Some(b) = &self.0 {
-            b.set_length(total as u64);
-            b.set_position(done as u64);
-            b.set_message(format!("update {cycle}, t = {tau_s:.1} s"));
+            b.set_length(s.total as u64);
+            b.set_position(s.done as u64);
+            b.set_message(progress_line(s));
         }
+    }
+}
+
+/// The progress bar's message: the update, and the cycle time against `T_c`.
+fn progress_line(s: &run::Status) -> String {
+    let ms = |us: u64| us as f64 / 1e3;
+    let t_c_ms = s.t_c_s * 1e3;
+    match s.last_cycle_us {
+        None => format!("update {}, t = {:.1} s", s.cycle, s.tau_s),
+        Some(last) => format!(
+            "update {}, t = {:.1} s | cycle {:.1} ms, worst {:.1} ms, T_c {t_c_ms:.0} ms | misses {}",
+            s.cycle,
+            s.tau_s,
+            ms(last),
+            ms(s.worst_cycle_us),
+            s.misses
+        ),
     }
 }
 
@@ -167,7 +225,10 @@ pub struct RunOpts {
     pub engine: EngineKind,
     #[arg(long, value_enum, default_value = "lockstep")]
     pub clock: ClockKind,
-    /// Output directory; default results/<scenario>-<engine>-n<agents>-s<seed>.
+    /// Output directory; default
+    /// results/<scenario>-<engine>-<clock>-<solver>-n<agents>-s<seed> (and the
+    /// faults), never an existing one: a suffix -2, -3, ...; results/latest
+    /// points at the newest.
     #[arg(long)]
     pub out: Option<PathBuf>,
     /// Switch off the supervisor's global conflict detection (section V.C).
@@ -184,6 +245,10 @@ pub struct RunOpts {
     /// (agents numbered from 1, as in the reports; see docs/reliability.md).
     #[arg(long, value_name = "FAULT")]
     pub inject: Vec<String>,
+    /// Override one config key (repeatable): `--set planning.t_c_s=0.4`,
+    /// `--set agents[0].start=[2.0, 9.0]`; validated like the file.
+    #[arg(long, value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
     /// Report whether planning fits T_c (printed, in summary.json) without
     /// exiting on it: exit 0 instead of 5 for a run that was otherwise good.
     #[arg(long)]
@@ -212,9 +277,13 @@ pub struct SweepOpts {
     /// Solver of OPT1/OPT2, overriding the config's `solver.kind`.
     #[arg(long, value_enum)]
     pub solver: Option<SolverArg>,
-    /// Output directory; default results/sweep-<scenario>-<engine>.
+    /// Output directory; default results/sweep-<scenario>-<engine>-<clock>,
+    /// never an existing one (as `run`).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Override one config key (repeatable), as `run --set`.
+    #[arg(long, value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
 }
 
 /// Runs one subcommand and returns the process exit code.
@@ -223,7 +292,7 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Agent(args) => Ok(agent_cmd(&args)),
         Command::Supervisor(args) => Ok(supervisor_cmd(&args)),
         Command::Stress(plan) => stress_cmd(&plan),
-        Command::Check { config } => check_cmd(&config),
+        Command::Check { config, set } => check_cmd(&config, &set),
         Command::Run(opts) => run_cmd(opts),
         Command::Sweep(opts) => sweep_cmd(opts),
     }
@@ -313,8 +382,8 @@ fn stress_cmd(plan: &crate::stress::Plan) -> anyhow::Result<ExitCode> {
 
 /// `orchestrator check`: validates a scenario file and prints what it describes
 /// and its warnings.
-fn check_cmd(config: &Path) -> anyhow::Result<ExitCode> {
-    match scenario(Some(config), None) {
+fn check_cmd(config: &Path, sets: &[String]) -> anyhow::Result<ExitCode> {
+    match scenario(Some(config), None, sets) {
         Ok(sc) => {
             println!(
                 "{}: ok: scenario {:?}, {} agents, {} resources, {} obstacles, T_c {} s",
@@ -349,8 +418,9 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
         quiet,
         inject,
         report_only,
+        set,
     } = opts;
-    let mut sc = match scenario(config.as_deref(), agents) {
+    let mut sc = match scenario(config.as_deref(), agents, &set) {
         Ok(sc) => sc,
         Err(e) => return bad_input(e),
     };
@@ -362,9 +432,6 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     }
     let seed = seed.unwrap_or(sc.seed);
     let n = sc.agent_count();
-    let out = out.unwrap_or_else(|| {
-        PathBuf::from("results").join(format!("{}-{}-n{n}-s{seed}", sc.name, engine.name()))
-    });
     if engine == EngineKind::Inprocess && clock == ClockKind::Realtime {
         return bad_input("--clock realtime needs --engine processes\n");
     }
@@ -380,13 +447,39 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     }
     let stop = stop_flag()?;
     let fleet = specs::fleet(&sc, seed);
-    if let Err(e) = prepare_out(&out) {
-        return bad_input(e);
-    }
     if engine == EngineKind::Processes {
         if let Err(e) = crate::launch::check_room(fleet.specs.len()) {
             return bad_input(e);
         }
+    }
+    let out = match out {
+        Some(out) => out,
+        None => {
+            let mut name = format!(
+                "{}-{}-{}-{}-n{n}-s{seed}",
+                sc.name,
+                engine.name(),
+                clock.name(),
+                sc.solver_name
+            );
+            if no_anticipation {
+                name.push_str("-no-anticipation");
+            }
+            for f in &inject {
+                name.push('-');
+                name.extend(
+                    f.chars()
+                        .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' }),
+                );
+            }
+            match new_run_dir(Path::new("results"), &name) {
+                Ok(d) => d,
+                Err(e) => return bad_input(e),
+            }
+        }
+    };
+    if let Err(e) = prepare_out(&out) {
+        return bad_input(e);
     }
     let mut eng = match make_engine(engine, clock, &sc, &fleet, seed, &stop, &faults) {
         Ok(e) => e,
@@ -497,8 +590,9 @@ fn sweep_cmd(opts: SweepOpts) -> anyhow::Result<ExitCode> {
         compare_anticipation,
         solver,
         out,
+        set,
     } = opts;
-    let mut sc = match scenario(config.as_deref(), None) {
+    let mut sc = match scenario(config.as_deref(), None, &set) {
         Ok(sc) => sc,
         Err(e) => return bad_input(e),
     };
@@ -514,9 +608,16 @@ fn sweep_cmd(opts: SweepOpts) -> anyhow::Result<ExitCode> {
         }
     }
     let seeds: Vec<u64> = (1..=seeds).collect();
-    let out = out.unwrap_or_else(|| {
-        PathBuf::from("results").join(format!("sweep-{}-{}", sc.name, engine.name()))
-    });
+    let out = match out {
+        Some(out) => out,
+        None => match new_run_dir(
+            Path::new("results"),
+            &format!("sweep-{}-{}-{}", sc.name, engine.name(), clock.name()),
+        ) {
+            Ok(d) => d,
+            Err(e) => return bad_input(e),
+        },
+    };
     if let Err(e) = prepare_out(&out) {
         return bad_input(e);
     }

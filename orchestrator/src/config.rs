@@ -376,6 +376,8 @@ pub struct Scenario {
     pub runtime: RuntimeSettings,
     /// Problems that do not stop a run (e.g. `R_com` below the safe bound).
     pub warnings: Vec<String>,
+    /// The config text this scenario was read from, after `--set`.
+    pub source_toml: String,
 }
 
 impl Scenario {
@@ -424,8 +426,103 @@ impl Scenario {
     }
 }
 
+/// Applies `--set KEY=VALUE` overrides to config text. `KEY` is a dotted path
+/// (`planning.t_c_s`, `agents[1].start` for the second `[[agents]]`), created
+/// where it is missing; `VALUE` is read as a TOML value (`0.4`, `[2.0, 9.0]`,
+/// `"pso"`), a bare word that is not one as a string (`pso`). The result is then
+/// validated like any file, with the same field paths.
+pub fn with_overrides(
+    text: &str,
+    sets: &[String],
+    source_name: &str,
+) -> Result<String, ConfigErrors> {
+    if sets.is_empty() {
+        return Ok(text.to_string());
+    }
+    let fail = |path: &str, message: String| ConfigErrors {
+        source_name: source_name.to_string(),
+        errors: vec![ConfigError {
+            path: path.to_string(),
+            message,
+        }],
+    };
+    let mut doc: toml::Table = text
+        .parse()
+        .map_err(|e: toml::de::Error| fail("", e.message().to_string()))?;
+    for set in sets {
+        let Some((key, value)) = set.split_once('=') else {
+            return Err(fail(set, format!("--set {set:?}: expected KEY=VALUE")));
+        };
+        let key = key.trim();
+        let value = value.trim();
+        let parsed = format!("v = {value}")
+            .parse::<toml::Table>()
+            .ok()
+            .and_then(|mut t| t.remove("v"))
+            .unwrap_or_else(|| toml::Value::String(value.to_string()));
+        set_key(&mut doc, key, parsed).map_err(|m| fail(key, format!("--set {set:?}: {m}")))?;
+    }
+    toml::to_string(&doc).map_err(|e| fail("", e.to_string()))
+}
+
+/// Sets `key` (dotted, with `[i]` for arrays of tables) in `doc` to `value`.
+fn set_key(doc: &mut toml::Table, key: &str, value: toml::Value) -> Result<(), String> {
+    let parts: Vec<&str> = key.split('.').collect();
+    let valid = |p: &str| !p.is_empty() && p.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+    let mut table = doc;
+    for (k, part) in parts.iter().enumerate() {
+        let (name, index) = match part.split_once('[') {
+            Some((n, rest)) => {
+                let i = rest
+                    .strip_suffix(']')
+                    .and_then(|i| i.parse::<usize>().ok())
+                    .ok_or_else(|| format!("{part:?} is not NAME[INDEX]"))?;
+                (n, Some(i))
+            }
+            None => (*part, None),
+        };
+        if !valid(name) {
+            return Err(format!("{part:?} is not a key"));
+        }
+        let last = k + 1 == parts.len();
+        if last && index.is_none() {
+            table.insert(name.to_string(), value);
+            return Ok(());
+        }
+        let entry = table
+            .entry(name.to_string())
+            .or_insert_with(|| toml::Value::Table(toml::Table::new()));
+        let next = match (entry, index) {
+            (toml::Value::Array(items), Some(i)) => {
+                let n = items.len();
+                let item = items
+                    .get_mut(i)
+                    .ok_or_else(|| format!("{name} has {n} entries, [{i}] is not one"))?;
+                if last {
+                    *item = value;
+                    return Ok(());
+                }
+                item
+            }
+            (_, Some(_)) => return Err(format!("{name} is not an array")),
+            (v, None) => v,
+        };
+        table = match next {
+            toml::Value::Table(t) => t,
+            _ => return Err(format!("{name} is a value, not a table")),
+        };
+    }
+    Ok(())
+}
+
 /// Reads and validates a config file.
 pub fn load(path: &Path) -> Result<Scenario, ConfigErrors> {
+    load_with(path, &[])
+}
+
+/// Reads a config file, applies `--set` overrides ([`with_overrides`]) and
+/// validates the result.
+pub fn load_with(path: &Path, sets: &[String]) -> Result<Scenario, ConfigErrors> {
     let name = path.display().to_string();
     let fail = |message: String| ConfigErrors {
         source_name: name.clone(),
@@ -461,6 +558,20 @@ pub fn load(path: &Path) -> Result<Scenario, ConfigErrors> {
         )));
     }
     let text = std::fs::read_to_string(path).map_err(|e| fail(format!("cannot read file: {e}")))?;
+    parse_with(&text, &name, sets)
+}
+
+/// Parses config text, applies `--set` overrides and validates the result.
+pub fn parse_with(
+    text: &str,
+    source_name: &str,
+    sets: &[String],
+) -> Result<Scenario, ConfigErrors> {
+    let text = with_overrides(text, sets, source_name)?;
+    let name = match sets.is_empty() {
+        true => source_name.to_string(),
+        false => format!("{source_name} with --set {}", sets.join(" --set ")),
+    };
     parse(&text, &name)
 }
 
@@ -496,7 +607,9 @@ pub fn parse(text: &str, source_name: &str) -> Result<Scenario, ConfigErrors> {
             message: format!("{msg}{at}"),
         }])
     })?;
-    validate(raw).map_err(fail)
+    let mut sc = validate(raw).map_err(fail)?;
+    sc.source_toml = text.to_string();
+    Ok(sc)
 }
 
 /// The dotted key whose value stands at byte `at` of a TOML text: the key on
@@ -650,6 +763,7 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
         prefix,
         runtime,
         warnings: c.warnings,
+        source_toml: String::new(),
     })
 }
 

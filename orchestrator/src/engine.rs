@@ -40,6 +40,11 @@ pub struct AgentReport {
     pub neighbours: u32,
     pub step1_us: u64,
     pub step2_us: u64,
+    /// Step 1 searched (OPT1 for some candidate); `false`: every straight line
+    /// was feasible as it is.
+    pub searched_step1: bool,
+    /// Step 2 searched (OPT2); `false`: the presumed trajectory was kept.
+    pub searched_step2: bool,
     /// Dense violation of (22)-(23) of the plan made (before the safety gate).
     pub violation: f64,
     /// The agent stopped for this period: the safety gate refused its plan, or

@@ -84,7 +84,7 @@ impl Engine for InProcess {
         let waits = input.waits_s;
         let wall = self.wall_budget_ms;
         // Step 1, every active agent in parallel.
-        let step1: Vec<Option<(u64, u32, bool)>> = self
+        let step1: Vec<Option<Step1Done>> = self
             .agents
             .par_iter_mut()
             .map(|a| {
@@ -94,11 +94,12 @@ impl Engine for InProcess {
                 }
                 let t = Instant::now();
                 let r = a.step1(d, waits, budget(wall).as_mut());
-                Some((
-                    t.elapsed().as_micros() as u64,
-                    r.conflicts as u32,
-                    d.sch != 0,
-                ))
+                Some(Step1Done {
+                    us: t.elapsed().as_micros() as u64,
+                    conflicts: r.conflicts as u32,
+                    sch: d.sch != 0,
+                    searched: r.solves > 0,
+                })
             })
             .collect();
         // Exchange: presumed trajectories by agent id.
@@ -115,7 +116,7 @@ impl Engine for InProcess {
             .par_iter_mut()
             .zip(step1.par_iter())
             .map(|(a, s1)| {
-                let (step1_us, conflicts, sch) = (*s1)?;
+                let s1 = (*s1)?;
                 let resource_before = states[a.id.index()].resource;
                 let d = &directives[a.id.index()];
                 let neighbours: Vec<(shared_types::AgentId, Trajectory)> =
@@ -137,11 +138,13 @@ impl Engine for InProcess {
                     trajectory: r.plan.trajectory,
                     resource_before,
                     resource: a.resource,
-                    sch,
-                    conflicts,
+                    sch: s1.sch,
+                    conflicts: s1.conflicts,
                     neighbours: r.neighbours as u32,
-                    step1_us,
+                    step1_us: s1.us,
                     step2_us,
+                    searched_step1: s1.searched,
+                    searched_step2: r.searched,
                     violation: r.violation,
                     stopped: r.stopped.is_some(),
                     missed_step1: false,
@@ -163,4 +166,13 @@ impl Engine for InProcess {
     fn shutdown(&mut self) -> anyhow::Result<()> {
         Ok(())
     }
+}
+
+/// What step 1 of one agent left for step 2 and the report.
+#[derive(Debug, Clone, Copy)]
+struct Step1Done {
+    us: u64,
+    conflicts: u32,
+    sch: bool,
+    searched: bool,
 }

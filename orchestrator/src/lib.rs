@@ -13,6 +13,7 @@ pub mod metrics;
 pub mod morm;
 pub mod plot;
 pub mod processes;
+pub mod provenance;
 pub mod report;
 pub mod run;
 pub mod specs;

@@ -80,30 +80,34 @@ pub fn closest_approaches(
     }
 }
 
-/// `{p50, p99, max}` of a sample, in the unit of the input divided by `scale`.
+/// `{p50, p99, max}` of a sample by exact order statistics (nearest rank: the
+/// p-th percentile is the smallest value with at least p % of the sample at or
+/// below it), in the unit of the input divided by `scale`, and the sample size
+/// `n` they stand on (with fewer than 100 samples, p99 is the max).
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
 pub struct Percentiles {
     pub p50: f64,
     pub p99: f64,
     pub max: f64,
-    pub count: u64,
+    pub n: u64,
 }
 
 pub fn percentiles(values_us: &[u64], scale: f64) -> Percentiles {
-    if values_us.is_empty() {
-        return Percentiles::default();
-    }
-    let Ok(mut h) = hdrhistogram::Histogram::<u64>::new_with_bounds(1, 1 << 40, 3) else {
-        return Percentiles::default();
+    let mut v = values_us.to_vec();
+    v.sort_unstable();
+    let rank = |p: u64| {
+        // ceil(p / 100 * n), 1-based, as integers: exact for every n.
+        let r = (p * v.len() as u64).div_ceil(100).max(1);
+        v[(r - 1) as usize] as f64 / scale
     };
-    for &v in values_us {
-        h.saturating_record(v);
-    }
-    Percentiles {
-        p50: h.value_at_quantile(0.5) as f64 / scale,
-        p99: h.value_at_quantile(0.99) as f64 / scale,
-        max: h.max() as f64 / scale,
-        count: h.len(),
+    match v.last() {
+        None => Percentiles::default(),
+        Some(&max) => Percentiles {
+            p50: rank(50),
+            p99: rank(99),
+            max: max as f64 / scale,
+            n: v.len() as u64,
+        },
     }
 }
 
@@ -155,12 +159,16 @@ mod tests {
     use shared_types::Vec2;
 
     #[test]
-    fn percentiles_of_a_ramp() {
-        let v: Vec<u64> = (1..=1000).collect();
+    fn percentiles_are_nearest_ranks() {
+        let v: Vec<u64> = (1..=1000).rev().collect();
         let p = percentiles(&v, 1000.0);
-        assert!((p.p50 - 0.5).abs() < 0.01);
-        assert!((p.p99 - 0.99).abs() < 0.01);
-        assert!((p.max - 1.0).abs() < 0.01);
+        assert_eq!((p.p50, p.p99, p.max, p.n), (0.5, 0.99, 1.0, 1000));
+        // 17 samples: p50 is the 9th, p99 the 17th (the max).
+        let v: Vec<u64> = (1..=17).map(|k| k * 10).collect();
+        let p = percentiles(&v, 1.0);
+        assert_eq!((p.p50, p.p99, p.max, p.n), (90.0, 170.0, 170.0, 17));
+        assert_eq!(percentiles(&[384_610], 1000.0).max, 384.61);
+        assert_eq!(percentiles(&[], 1.0), Percentiles::default());
     }
 
     #[test]

@@ -223,14 +223,16 @@ fn draw_agent(
 }
 
 /// `step_times.svg`: histogram of the per-agent compute time of step 1 + step 2 in
-/// each update, with `T_c` marked.
+/// each update where the agent searched (OPT1 or OPT2), with `T_c` marked; the
+/// updates without search are counted in the caption.
 pub fn step_times(path: &Path, sc: &Scenario, rec: &RunRecord) -> anyhow::Result<()> {
-    let times: Vec<f64> = rec
-        .cycles
-        .iter()
-        .flat_map(|c| c.agents.iter())
+    let rows = || rec.cycles.iter().flat_map(|c| c.agents.iter());
+    let searched = |a: &&crate::engine::AgentReport| a.searched_step1 || a.searched_step2;
+    let times: Vec<f64> = rows()
+        .filter(searched)
         .map(|a| (a.step1_us + a.step2_us) as f64 / 1e3)
         .collect();
+    let idle = rows().count() - times.len();
     let t_c_ms = sc.params.t_c_s * 1e3;
     let top = times.iter().copied().fold(0.0, f64::max).max(1e-3);
     let x_max = (top * 1.1).max(t_c_ms * 1.05);
@@ -246,9 +248,10 @@ pub fn step_times(path: &Path, sc: &Scenario, rec: &RunRecord) -> anyhow::Result
     let mut chart = ChartBuilder::on(&root)
         .caption(
             format!(
-                "{}: step 1 + step 2 per agent per update ({} samples)",
+                "{}: step 1 + step 2 per agent per update that searched (n {}; {} without search)",
                 sc.name,
-                times.len()
+                times.len(),
+                idle
             ),
             ("sans-serif", 16),
         )

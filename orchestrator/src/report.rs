@@ -35,6 +35,8 @@ pub struct FailedAgent {
 
 #[derive(Debug, Clone, Serialize)]
 pub struct Summary {
+    /// [`crate::provenance::SCHEMA_VERSION`].
+    pub schema_version: u32,
     pub scenario: String,
     pub engine: String,
     pub clock: String,
@@ -73,8 +75,15 @@ pub struct Summary {
     pub bodies_dropped: u64,
     pub max_conflicts_step1: u32,
     pub max_neighbours_step2: u32,
+    /// Step 1 compute time per agent per update, over the steps that searched
+    /// (OPT1 solved); the others are counted in `step1_without_search`.
     pub step1_ms: Percentiles,
+    /// Step 1s where every candidate's straight line was feasible: no search.
+    pub step1_without_search: u64,
+    /// Step 2 compute time, over the steps that searched (OPT2 solved).
     pub step2_ms: Percentiles,
+    /// Step 2s that kept the presumed trajectory as it was: no search.
+    pub step2_without_search: u64,
     pub supervisor_ms: Percentiles,
     pub cycle_ms: Percentiles,
     pub latency_us: Percentiles,
@@ -95,6 +104,8 @@ pub struct Summary {
     pub chosen_resource_per_agent: Vec<Option<String>>,
     pub per_agent: Vec<AgentSummary>,
     pub warnings: Vec<String>,
+    /// Machine, build, command line and config of the run.
+    pub provenance: crate::provenance::Provenance,
 }
 
 /// Each agent's line of the summary, and its P% (25).
@@ -134,8 +145,12 @@ fn per_agent(sc: &Scenario, rec: &RunRecord) -> (Vec<AgentSummary>, Vec<Option<f
 /// The timings and counts of every update and every agent report.
 #[derive(Default)]
 struct Tally {
+    /// Steps that searched.
     step1_us: Vec<u64>,
     step2_us: Vec<u64>,
+    /// Steps that did not.
+    step1_idle: u64,
+    step2_idle: u64,
     supervisor_us: Vec<u64>,
     cycle_us: Vec<u64>,
     max_conflicts: u32,
@@ -156,8 +171,14 @@ impl Tally {
             t.cycle_us.push(c.cycle_us);
             t.misses += (c.cycle_us > t_c_us) as u64;
             for a in &c.agents {
-                t.step1_us.push(a.step1_us);
-                t.step2_us.push(a.step2_us);
+                match a.searched_step1 {
+                    true => t.step1_us.push(a.step1_us),
+                    false => t.step1_idle += 1,
+                }
+                match a.searched_step2 {
+                    true => t.step2_us.push(a.step2_us),
+                    false => t.step2_idle += 1,
+                }
                 t.max_conflicts = t.max_conflicts.max(a.conflicts);
                 t.max_neighbours = t.max_neighbours.max(a.neighbours);
                 t.safety_stops += a.stopped as u64;
@@ -183,7 +204,7 @@ pub fn summarize(
     let (per_agent, ps) = per_agent(sc, rec);
     let done: Vec<f64> = ps.iter().flatten().copied().collect();
     let mean = (!done.is_empty()).then(|| done.iter().sum::<f64>() / done.len() as f64);
-    let t = Tally::of(rec, (sc.params.t_c_s * 1e6) as u64);
+    let t = Tally::of(rec, (sc.params.t_c_s * 1e6).round() as u64);
     let (s1, s2, sup, cyc) = (&t.step1_us, &t.step2_us, &t.supervisor_us, &t.cycle_us);
     let (maxc, maxn, safety_stops, misses) =
         (t.max_conflicts, t.max_neighbours, t.safety_stops, t.misses);
@@ -192,6 +213,7 @@ pub fn summarize(
     // step that missed its deadline (the agent kept its previous trajectory).
     let deadline_misses = misses + step_misses + deadline_misses_engine;
     Summary {
+        schema_version: crate::provenance::SCHEMA_VERSION,
         scenario: sc.name.clone(),
         engine: engine.to_string(),
         clock: clock.to_string(),
@@ -209,7 +231,16 @@ pub fn summarize(
         p_percent_max: done.iter().copied().reduce(f64::max),
         p_percent_per_agent: ps,
         collisions: rec.collisions.len(),
-        collision_pairs: rec.collisions.clone(),
+        // Agents numbered from 1, as everywhere in the reports.
+        collision_pairs: rec
+            .collisions
+            .iter()
+            .map(|e| Encounter {
+                a: e.a + 1,
+                b: e.b + 1,
+                ..*e
+            })
+            .collect(),
         min_separation_m: rec.min_separation.map(|e| e.distance_m),
         d_safe_m: sc.params.d_safe_m,
         near_misses: rec.near_misses.len(),
@@ -224,7 +255,9 @@ pub fn summarize(
         max_conflicts_step1: maxc,
         max_neighbours_step2: maxn,
         step1_ms: percentiles(s1, 1e3),
+        step1_without_search: t.step1_idle,
         step2_ms: percentiles(s2, 1e3),
+        step2_without_search: t.step2_idle,
         supervisor_ms: percentiles(sup, 1e3),
         cycle_ms: percentiles(cyc, 1e3),
         latency_us: percentiles(&rec.latencies_us, 1.0),
@@ -248,6 +281,7 @@ pub fn summarize(
         chosen_resource_per_agent: rec.final_resource.iter().map(|r| r.map(name)).collect(),
         per_agent,
         warnings: sc.warnings.clone(),
+        provenance: crate::provenance::Provenance::here(&sc.source_toml),
     }
 }
 
@@ -325,18 +359,28 @@ fn human_outcome(o: &mut String, s: &Summary) {
 
 /// Timing: the steps, the supervisor, messages, and the verdict on `T_c`.
 fn human_timing(o: &mut String, s: &Summary) {
+    let p = |p: &Percentiles| {
+        format!(
+            "p50 {:.3} / p99 {:.3} / max {:.3} ms (n {})",
+            p.p50, p.p99, p.max, p.n
+        )
+    };
     let _ = writeln!(
         o,
-        "per agent per update: step 1 p50 {:.2} / p99 {:.2} / max {:.2} ms (max {} conflicts); step 2 p50 {:.2} / p99 {:.2} / max {:.2} ms (max {} neighbours)",
-        s.step1_ms.p50, s.step1_ms.p99, s.step1_ms.max, s.max_conflicts_step1,
-        s.step2_ms.p50, s.step2_ms.p99, s.step2_ms.max, s.max_neighbours_step2
+        "step 1 per agent per update, searches: {} (max {} conflicts); {} without search",
+        p(&s.step1_ms),
+        s.max_conflicts_step1,
+        s.step1_without_search
     );
     let _ = writeln!(
         o,
-        "supervisor p50 {:.2} / p99 {:.2} / max {:.2} ms",
-        s.supervisor_ms.p50, s.supervisor_ms.p99, s.supervisor_ms.max
+        "step 2 per agent per update, searches: {} (max {} neighbours); {} without search",
+        p(&s.step2_ms),
+        s.max_neighbours_step2,
+        s.step2_without_search
     );
-    if s.latency_us.count > 0 {
+    let _ = writeln!(o, "supervisor {}", p(&s.supervisor_ms));
+    if s.latency_us.n > 0 {
         let _ = writeln!(
             o,
             "message latency p50 {:.0} / p99 {:.0} / max {:.0} us",
@@ -345,9 +389,10 @@ fn human_timing(o: &mut String, s: &Summary) {
     }
     let _ = writeln!(
         o,
-        "fits T_c = {:.0} ms: {}, p99 cycle {:.1} ms, max {:.1} ms, {} misses in {} cycles",
+        "fits T_c = {:.0} ms: {}, cycle p50 {:.3} / p99 {:.3} / max {:.3} ms, {} misses in {} cycles",
         s.t_c_ms,
         if s.fits_t_c { "yes" } else { "NO" },
+        s.cycle_ms.p50,
         s.cycle_ms.p99,
         s.cycle_ms.max,
         s.deadline_misses,
@@ -418,7 +463,8 @@ fn human_notes(o: &mut String, s: &Summary) {
     }
 }
 
-/// Writes `summary.json`, `timings.csv` and `trajectories.csv` into `dir`.
+/// Writes `summary.json`, `timings.csv` (a row per agent per update),
+/// `cycles.csv` (a row per update) and `trajectories.csv` into `dir`.
 pub fn write_all(dir: &Path, s: &Summary, rec: &RunRecord) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     let json = serde_json::to_string_pretty(s).context("serializing the summary")?;
@@ -429,12 +475,12 @@ pub fn write_all(dir: &Path, s: &Summary, rec: &RunRecord) -> anyhow::Result<()>
     let mut f = std::io::BufWriter::new(
         std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
     );
-    writeln!(f, "cycle,tau_s,agent,step1_ms,step2_ms,supervisor_ms,cycle_ms,sch,conflicts,neighbours,resource,violation_m,stopped,missed_step1,missed_step2")?;
+    writeln!(f, "cycle,tau_s,agent,step1_ms,step2_ms,supervisor_ms,cycle_ms,sch,conflicts,neighbours,resource,violation_m,stopped,missed_step1,missed_step2,searched_step1,searched_step2")?;
     for c in &rec.cycles {
         for a in &c.agents {
             writeln!(
                 f,
-                "{},{:.3},{},{:.3},{:.3},{:.3},{:.3},{},{},{},{},{:.4},{},{},{}",
+                "{},{:.3},{},{:.3},{:.3},{:.3},{:.3},{},{},{},{},{:.4},{},{},{},{},{}",
                 c.cycle,
                 c.tau_s,
                 a.agent.0 + 1,
@@ -449,9 +495,31 @@ pub fn write_all(dir: &Path, s: &Summary, rec: &RunRecord) -> anyhow::Result<()>
                 a.violation,
                 a.stopped as u8,
                 a.missed_step1 as u8,
-                a.missed_step2 as u8
+                a.missed_step2 as u8,
+                a.searched_step1 as u8,
+                a.searched_step2 as u8
             )?;
         }
+    }
+    f.flush()?;
+
+    let path = dir.join("cycles.csv");
+    let mut f = std::io::BufWriter::new(
+        std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
+    );
+    writeln!(f, "cycle,tau_s,cycle_ms,supervisor_ms,agents,over_t_c")?;
+    let t_c_us = (s.t_c_ms * 1e3).round() as u64;
+    for c in &rec.cycles {
+        writeln!(
+            f,
+            "{},{:.3},{:.3},{:.3},{},{}",
+            c.cycle,
+            c.tau_s,
+            c.cycle_us as f64 / 1e3,
+            c.supervisor_us as f64 / 1e3,
+            c.agents.len(),
+            (c.cycle_us > t_c_us) as u8
+        )?;
     }
     f.flush()?;
 

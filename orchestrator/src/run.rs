@@ -142,9 +142,24 @@ impl RunRecord {
     }
 }
 
+/// Where a run stands before an update: for a progress line.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Status {
+    pub cycle: u64,
+    pub tau_s: f64,
+    pub done: usize,
+    pub total: usize,
+    pub t_c_s: f64,
+    /// The last update's cycle time and the worst so far, us.
+    pub last_cycle_us: Option<u64>,
+    pub worst_cycle_us: u64,
+    /// Updates longer than `T_c` and agent steps past their deadline so far.
+    pub misses: u64,
+}
+
 /// Observes progress (a progress bar, or nothing).
 pub trait Progress {
-    fn update(&mut self, _cycle: u64, _tau_s: f64, _done: usize, _total: usize) {}
+    fn update(&mut self, _status: &Status) {}
 }
 
 pub struct Silent;
@@ -183,10 +198,26 @@ pub fn play(
     let mut waits = Vec::new();
     let mut release = Vec::new();
     let mut cycle: u64 = 0;
+    let mut status = Status {
+        total: n,
+        t_c_s,
+        ..Status::default()
+    };
+    let t_c_us = (t_c_s * 1e6).round() as u64;
     loop {
         let tau = cycle as f64 * t_c_s;
         let done = pl.finished.iter().filter(|&&f| f).count();
-        progress.update(cycle, tau, done, n);
+        if let Some(c) = pl.rec.cycles.last() {
+            status.last_cycle_us = Some(c.cycle_us);
+            status.worst_cycle_us = status.worst_cycle_us.max(c.cycle_us);
+            status.misses += (c.cycle_us > t_c_us) as u64
+                + c.agents
+                    .iter()
+                    .filter(|a| a.missed_step1 || a.missed_step2)
+                    .count() as u64;
+        }
+        (status.cycle, status.tau_s, status.done) = (cycle, tau, done);
+        progress.update(&status);
         if let Some(e) = pl.ending(done, tau, stop) {
             pl.rec.ending = e;
             break;

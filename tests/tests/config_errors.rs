@@ -226,3 +226,115 @@ fn every_shipped_config_is_valid() {
         }
     }
 }
+
+/// README's synopsis names every flag of every subcommand's `--help`, and no
+/// flag that `--help` does not know.
+#[test]
+fn the_readme_synopsis_is_the_help() {
+    let readme = std::fs::read_to_string(tests::root().join("README.md")).unwrap_or_default();
+    let flags = |text: &str| -> std::collections::BTreeSet<String> {
+        text.split(|c: char| !(c.is_ascii_alphanumeric() || c == '-'))
+            .filter(|w| w.starts_with("--") && w.len() > 2)
+            .map(str::to_string)
+            .collect()
+    };
+    for sub in ["run", "sweep", "stress", "check"] {
+        let o = run_with_watchdog(orchestrator(&[sub, "--help"]), Duration::from_secs(30));
+        assert_eq!(o.status.code(), Some(0), "{sub} --help");
+        let mut help = flags(&stdout(&o));
+        help.remove("--help");
+        // The synopsis block: `orchestrator SUB ...` and its indented lines.
+        let start = format!("orchestrator {sub} ");
+        let block: String = readme
+            .lines()
+            .skip_while(|l| !l.starts_with(&start))
+            .enumerate()
+            .take_while(|(k, l)| *k == 0 || l.starts_with(' '))
+            .map(|(_, l)| format!("{l}\n"))
+            .collect();
+        assert!(!block.is_empty(), "README has no synopsis of {sub}");
+        assert_eq!(
+            flags(&block),
+            help,
+            "README synopsis of {sub} against --help"
+        );
+    }
+}
+
+/// `--set` overrides one key, validated like the file: a bad value exits 2
+/// naming the key; a good one shows in the run's summary.
+#[test]
+fn set_overrides_one_key() {
+    let (code, err, _) = orchestrate("check", &nav4(), &["--set", "planning.t_c_s=-1"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("planning.t_c_s"), "{err}");
+    let (code, err, _) = orchestrate("check", &nav4(), &["--set", "planning.no_such_key=1"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("no_such_key"), "{err}");
+    let (code, err, _) = orchestrate("check", &nav4(), &["--set", "planning.t_c_s"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("KEY=VALUE"), "{err}");
+    let dir = Scratch::new("set");
+    let out = dir.path("run");
+    let cfg = config("navigation-4.toml");
+    let o = run_with_watchdog(
+        orchestrator(&[
+            "run",
+            cfg.to_str().unwrap_or_default(),
+            "--engine",
+            "inprocess",
+            "--report-only",
+            "--quiet",
+            "--set",
+            "planning.t_c_s=0.4",
+            "--out",
+            out.to_str().unwrap_or_default(),
+        ]),
+        Duration::from_secs(120),
+    );
+    assert!(matches!(o.status.code(), Some(0) | Some(3)), "{}", stderr(&o));
+    let s = tests::summary(&out);
+    assert_eq!(s["t_c_ms"], 400.0);
+    assert!(
+        s["provenance"]["config_toml"]
+            .as_str()
+            .is_some_and(|t| t.contains("t_c_s = 0.4")),
+        "{}",
+        s["provenance"]
+    );
+}
+
+/// Without `--out`, two runs with the same arguments leave two result
+/// directories, and `results/latest` points at the second.
+#[test]
+fn results_are_never_overwritten() {
+    let dir = Scratch::new("fresh");
+    let work = dir.path("work");
+    std::fs::create_dir_all(&work).unwrap_or_else(|e| panic!("mkdir: {e}"));
+    let cfg = config("navigation-4.toml");
+    let mut seen = Vec::new();
+    for _ in 0..2 {
+        let mut cmd = orchestrator(&[
+            "run",
+            cfg.to_str().unwrap_or_default(),
+            "--engine",
+            "inprocess",
+            "--report-only",
+            "--quiet",
+        ]);
+        cmd.current_dir(&work);
+        let o = run_with_watchdog(cmd, Duration::from_secs(120));
+        assert!(matches!(o.status.code(), Some(0) | Some(3)), "{}", stderr(&o));
+        seen.push(stdout(&o).trim().to_string());
+    }
+    let base = "results/navigation-4-inprocess-lockstep-pso-n4-s1";
+    assert_eq!(
+        seen,
+        [format!("{base}/summary.json"), format!("{base}-2/summary.json")]
+    );
+    for s in &seen {
+        assert!(work.join(s).is_file(), "{s}");
+    }
+    let latest = std::fs::read_link(work.join("results/latest")).unwrap_or_default();
+    assert_eq!(latest, std::path::PathBuf::from("navigation-4-inprocess-lockstep-pso-n4-s1-2"));
+}

@@ -140,8 +140,66 @@ fn realtime_clock_runs_to_the_end() {
     ] {
         assert!(s.get(key).is_some(), "summary.json lacks {key}");
     }
-    assert!(s["latency_us"]["count"].as_u64().unwrap_or(0) > 0);
+    assert!(s["latency_us"]["n"].as_u64().unwrap_or(0) > 0);
+    assert_exact_statistics(&out, &s);
     assert_clean(prefix);
+}
+
+/// The summary's percentiles are the nearest-rank order statistics of the
+/// CSVs, to the microsecond: steps over the rows that searched
+/// (timings.csv), cycles and the supervisor over every update (cycles.csv).
+fn assert_exact_statistics(out: &std::path::Path, s: &serde_json::Value) {
+    let column = |file: &str, name: &str, only: Option<&str>| -> Vec<u64> {
+        let text = std::fs::read_to_string(out.join(file)).unwrap_or_default();
+        let mut lines = text.lines();
+        let head: Vec<&str> = lines.next().unwrap_or_default().split(',').collect();
+        let at = |n: &str| {
+            head.iter()
+                .position(|h| *h == n)
+                .unwrap_or_else(|| panic!("{file}: no {n}"))
+        };
+        let (i, keep) = (at(name), only.map(at));
+        lines
+            .map(|l| l.split(',').collect::<Vec<_>>())
+            .filter(|f| keep.is_none_or(|k| f[k] == "1"))
+            .map(|f| (f[i].parse::<f64>().unwrap_or(f64::NAN) * 1e3).round() as u64)
+            .collect()
+    };
+    let rank = |mut v: Vec<u64>, p: usize| -> u64 {
+        v.sort_unstable();
+        v[(p * v.len()).div_ceil(100).max(1) - 1]
+    };
+    for (key, file, col, only) in [
+        (
+            "step1_ms",
+            "timings.csv",
+            "step1_ms",
+            Some("searched_step1"),
+        ),
+        (
+            "step2_ms",
+            "timings.csv",
+            "step2_ms",
+            Some("searched_step2"),
+        ),
+        ("cycle_ms", "cycles.csv", "cycle_ms", None),
+        ("supervisor_ms", "cycles.csv", "supervisor_ms", None),
+    ] {
+        let v = column(file, col, only);
+        let p = &s[key];
+        assert_eq!(p["n"].as_u64(), Some(v.len() as u64), "{key}: n");
+        if v.is_empty() {
+            continue;
+        }
+        for (q, field) in [(50, "p50"), (99, "p99"), (100, "max")] {
+            let want = rank(v.clone(), q);
+            let got = (p[field].as_f64().unwrap_or(f64::NAN) * 1e3).round() as u64;
+            assert_eq!(got, want, "{key}.{field}: summary {got} us, CSV {want} us");
+        }
+    }
+    let rows = column("timings.csv", "step1_ms", None).len() as u64;
+    let idle = s["step1_without_search"].as_u64().unwrap_or(u64::MAX);
+    assert_eq!(s["step1_ms"]["n"].as_u64().unwrap_or(0) + idle, rows);
 }
 
 /// A signal mid-run: the fleet stops, what was recorded is written, exit 130,

@@ -637,14 +637,21 @@ pub struct FinalReport {
     pub presumed_latency_ns: u64,
     /// Messages this agent dropped as invalid so far.
     pub invalid_messages: u64,
+    /// 1 when step 1 searched (OPT1 solved for some candidate), 0 when every
+    /// candidate's straight line was feasible as it is.
+    pub searched_step1: u8,
+    /// 1 when step 2 searched (OPT2 solved), 0 when the presumed trajectory
+    /// was kept as it is.
+    pub searched_step2: u8,
+    pub reserved: [u8; 6],
 }
-const _: () = assert!(core::mem::size_of::<FinalReport>() == 80);
+const _: () = assert!(core::mem::size_of::<FinalReport>() == 88);
 
 /// Agent i -> the other agents, the supervisor and the orchestrator, on the
 /// agent's own `plan/i` service.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::AgentMsg.v1")]
+#[type_name("agv::AgentMsg.v2")]
 pub struct AgentMsg {
     /// An [`AgentMsgKind`] as an integer.
     pub kind: u32,
@@ -660,7 +667,7 @@ pub struct AgentMsg {
     pub trajectory: Trajectory,
     pub report: FinalReport,
 }
-const _: () = assert!(core::mem::size_of::<AgentMsg>() == 432);
+const _: () = assert!(core::mem::size_of::<AgentMsg>() == 440);
 
 impl AgentMsg {
     pub fn new(kind: AgentMsgKind, agent: AgentId, cycle: u64) -> Self {
@@ -711,6 +718,8 @@ impl AgentMsg {
                     (r.missed_step1, "report.missed_step1"),
                     (r.missed_step2, "report.missed_step2"),
                     (r.has_arrival, "report.has_arrival"),
+                    (r.searched_step1, "report.searched_step1"),
+                    (r.searched_step2, "report.searched_step2"),
                 ] {
                     flag(f, name)?;
                 }

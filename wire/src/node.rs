@@ -47,7 +47,8 @@ impl Role {
         match self {
             Role::Orchestrator => "orchestrator".into(),
             Role::Supervisor => "supervisor".into(),
-            Role::Agent(a) => format!("agent-{}", a.0),
+            // Numbered from 1 like every report (A1..AN).
+            Role::Agent(a) => format!("A{}", a.0 as u32 + 1),
         }
     }
 
@@ -57,8 +58,9 @@ impl Role {
             "orchestrator" => Some(Role::Orchestrator),
             "supervisor" => Some(Role::Supervisor),
             _ => name
-                .strip_prefix("agent-")
-                .and_then(|i| i.parse().ok())
+                .strip_prefix('A')
+                .and_then(|i| i.parse::<u16>().ok())
+                .and_then(|i| i.checked_sub(1))
                 .map(|i| Role::Agent(AgentId(i))),
         }
     }
@@ -506,7 +508,9 @@ mod tests {
             assert_eq!(Role::of_node_name(&r.node_name()), Some(r));
             assert_eq!(WakeId::of(usize::from(WakeId(r))), Some(WakeId(r)));
         }
-        assert_eq!(Role::of_node_name("agent-x"), None);
+        assert_eq!(Role::of_node_name("Ax"), None);
+        assert_eq!(Role::of_node_name("A0"), None);
+        assert_eq!(Role::of_node_name("A2"), Some(Role::Agent(AgentId(1))));
         assert_eq!(WakeId::of(ipc::wake::MAX), None);
     }
 

@@ -311,8 +311,9 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
         let window = (u.tick.stamp_ns, u.tick.step1_deadline_ns);
         let mut budget = self.budget(u.realtime.then(|| budget_end(window.0, window.1)));
         let t = Instant::now();
-        self.core.step1(&dir, &u.waits, budget.as_mut());
+        let r1 = self.core.step1(&dir, &u.waits, budget.as_mut());
         u.report.step1_us = t.elapsed().as_micros() as u64;
+        u.report.searched_step1 = (r1.solves > 0) as u8;
         if self.late(&u, u.tick.step1_deadline_ns) {
             return self.stop_here(&u, true, &d.dependents);
         }
@@ -343,6 +344,7 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
         let arrival = self.core.advance(u.t_next);
         let r = &mut u.report;
         r.has_report = 1;
+        r.searched_step2 = r2.searched as u8;
         r.resource = self.core.resource;
         r.neighbours = r2.neighbours as u32;
         r.violation = r2.violation;
