@@ -292,7 +292,11 @@ fn set_overrides_one_key() {
         ]),
         Duration::from_secs(120),
     );
-    assert!(matches!(o.status.code(), Some(0) | Some(3)), "{}", stderr(&o));
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(3)),
+        "{}",
+        stderr(&o)
+    );
     let s = tests::summary(&out);
     assert_eq!(s["t_c_ms"], 400.0);
     assert!(
@@ -324,17 +328,27 @@ fn results_are_never_overwritten() {
         ]);
         cmd.current_dir(&work);
         let o = run_with_watchdog(cmd, Duration::from_secs(120));
-        assert!(matches!(o.status.code(), Some(0) | Some(3)), "{}", stderr(&o));
+        assert!(
+            matches!(o.status.code(), Some(0) | Some(3)),
+            "{}",
+            stderr(&o)
+        );
         seen.push(stdout(&o).trim().to_string());
     }
     let base = "results/navigation-4-inprocess-lockstep-pso-n4-s1";
     assert_eq!(
         seen,
-        [format!("{base}/summary.json"), format!("{base}-2/summary.json")]
+        [
+            format!("{base}/summary.json"),
+            format!("{base}-2/summary.json")
+        ]
     );
     for s in &seen {
         assert!(work.join(s).is_file(), "{s}");
     }
     let latest = std::fs::read_link(work.join("results/latest")).unwrap_or_default();
-    assert_eq!(latest, std::path::PathBuf::from("navigation-4-inprocess-lockstep-pso-n4-s1-2"));
+    assert_eq!(
+        latest,
+        std::path::PathBuf::from("navigation-4-inprocess-lockstep-pso-n4-s1-2")
+    );
 }
