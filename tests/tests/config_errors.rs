@@ -276,27 +276,8 @@ fn set_overrides_one_key() {
     assert!(err.contains("KEY=VALUE"), "{err}");
     let dir = Scratch::new("set");
     let out = dir.path("run");
-    let cfg = config("navigation-4.toml");
-    let o = run_with_watchdog(
-        orchestrator(&[
-            "run",
-            cfg.to_str().unwrap_or_default(),
-            "--engine",
-            "inprocess",
-            "--report-only",
-            "--quiet",
-            "--set",
-            "planning.t_c_s=0.4",
-            "--out",
-            out.to_str().unwrap_or_default(),
-        ]),
-        Duration::from_secs(120),
-    );
-    assert!(
-        matches!(o.status.code(), Some(0) | Some(3)),
-        "{}",
-        stderr(&o)
-    );
+    let out_arg = out.to_str().unwrap_or_default();
+    nav4_inprocess(&["--set", "planning.t_c_s=0.4", "--out", out_arg], None);
     let s = tests::summary(&out);
     assert_eq!(s["t_c_ms"], 400.0);
     assert!(
@@ -315,26 +296,9 @@ fn results_are_never_overwritten() {
     let dir = Scratch::new("fresh");
     let work = dir.path("work");
     std::fs::create_dir_all(&work).unwrap_or_else(|e| panic!("mkdir: {e}"));
-    let cfg = config("navigation-4.toml");
-    let mut seen = Vec::new();
-    for _ in 0..2 {
-        let mut cmd = orchestrator(&[
-            "run",
-            cfg.to_str().unwrap_or_default(),
-            "--engine",
-            "inprocess",
-            "--report-only",
-            "--quiet",
-        ]);
-        cmd.current_dir(&work);
-        let o = run_with_watchdog(cmd, Duration::from_secs(120));
-        assert!(
-            matches!(o.status.code(), Some(0) | Some(3)),
-            "{}",
-            stderr(&o)
-        );
-        seen.push(stdout(&o).trim().to_string());
-    }
+    let seen: Vec<String> = (0..2)
+        .map(|_| stdout(&nav4_inprocess(&[], Some(&work))).trim().to_string())
+        .collect();
     let base = "results/navigation-4-inprocess-lockstep-pso-n4-s1";
     assert_eq!(
         seen,
@@ -351,4 +315,30 @@ fn results_are_never_overwritten() {
         latest,
         std::path::PathBuf::from("navigation-4-inprocess-lockstep-pso-n4-s1-2")
     );
+}
+
+/// `run` of scenario A in-process with `--report-only --quiet` and `extra`,
+/// in `cwd`; a run that ended (exit 0 or 3).
+fn nav4_inprocess(extra: &[&str], cwd: Option<&std::path::Path>) -> std::process::Output {
+    let cfg = config("navigation-4.toml");
+    let mut args = vec![
+        "run",
+        cfg.to_str().unwrap_or_default(),
+        "--engine",
+        "inprocess",
+        "--report-only",
+        "--quiet",
+    ];
+    args.extend_from_slice(extra);
+    let mut cmd = orchestrator(&args);
+    if let Some(d) = cwd {
+        cmd.current_dir(d);
+    }
+    let o = run_with_watchdog(cmd, Duration::from_secs(120));
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(3)),
+        "{args:?}: {}",
+        stderr(&o)
+    );
+    o
 }
