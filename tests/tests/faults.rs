@@ -90,55 +90,18 @@ fn a_killed_agent_is_failed_stopped_and_avoided() {
     assert_clean(prefix);
 }
 
-/// A stall longer than `T_c` makes the run miss a deadline: without
-/// `--report-only` it exits 5 ("does not fit T_c"), unless something worse
-/// (README, "Exit codes") holds, which the summary then says.
-#[test]
-fn a_run_that_does_not_fit_t_c_exits_5() {
-    let prefix = "agvfl_";
-    let dir = Scratch::new(prefix);
-    let cfg = with_prefix(&dir, "navigation-4.toml", prefix);
-    let out = dir.path("late");
-    let mut args = run_args(
-        &cfg,
-        &out,
-        "processes",
-        &[
-            "--clock",
-            "realtime",
-            "--inject",
-            "stall:agent=1,cycle=3,ms=800",
-        ],
-    );
-    args.retain(|a| *a != "--report-only");
-    let o = run_with_watchdog(orchestrator(&args), LIMIT);
-    let s = summary(&out);
-    assert_eq!(s["fits_t_c"], false, "{s}");
-    let worse = s["collisions"] != 0
-        || s["obstacle_violations"] != 0
-        || s["floor_violations"] != 0
-        || s["completed"] != s["agents"];
-    let want = if s["failed_agents"] != serde_json::json!([]) {
-        4
-    } else if worse {
-        3
-    } else {
-        5
-    };
-    assert_eq!(code(&o), Some(want), "summary {s}\nstderr: {}", stderr(&o));
-    assert_clean(prefix);
-}
-
 /// Item 2: agent 2 is frozen (SIGSTOP) for 800 ms from the tick of update 4 on
 /// the realtime clock: it misses, follows its previous final trajectory, and
-/// rejoins at the right update and position.
+/// rejoins at the right update and position. The run does not fit `T_c`:
+/// without `--report-only` it exits 5, unless something worse (README, "Exit
+/// codes") holds, which the summary then says.
 #[test]
 fn a_stalled_agent_stops_and_rejoins() {
     let prefix = "agvfs_";
     let dir = Scratch::new(prefix);
     let cfg = with_prefix(&dir, "navigation-4.toml", prefix);
     let out = dir.path("stall");
-    let args = run_args(
+    let mut args = run_args(
         &cfg,
         &out,
         "processes",
@@ -149,15 +112,17 @@ fn a_stalled_agent_stops_and_rejoins() {
             "stall:agent=2,cycle=4,ms=800",
         ],
     );
+    args.retain(|a| *a != "--report-only");
     let o = run_with_watchdog(orchestrator(&args), LIMIT);
-    assert!(
-        matches!(code(&o), Some(0) | Some(3)),
-        "exit {:?}, stderr: {}",
-        code(&o),
-        stderr(&o)
-    );
     let s = summary(&out);
     assert_eq!(s["failed_agents"], serde_json::json!([]));
+    assert_eq!(s["fits_t_c"], false, "{s}");
+    let worse = s["collisions"] != 0
+        || s["obstacle_violations"] != 0
+        || s["floor_violations"] != 0
+        || s["completed"] != s["agents"];
+    let want = if worse { 3 } else { 5 };
+    assert_eq!(code(&o), Some(want), "summary {s}\nstderr: {}", stderr(&o));
     assert!(s["step_deadline_misses"].as_u64().unwrap_or(0) >= 1);
     let rows: Vec<_> = timings(&out).into_iter().filter(|r| r.1 == 2).collect();
     // One row per update, in order: the numbering survived the stall.
