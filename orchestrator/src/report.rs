@@ -383,8 +383,8 @@ fn human_timing(o: &mut String, s: &Summary) {
     if s.latency_us.n > 0 {
         let _ = writeln!(
             o,
-            "message latency p50 {:.0} / p99 {:.0} / max {:.0} us",
-            s.latency_us.p50, s.latency_us.p99, s.latency_us.max
+            "message latency p50 {:.0} / p99 {:.0} / max {:.0} us (n {})",
+            s.latency_us.p50, s.latency_us.p99, s.latency_us.max, s.latency_us.n
         );
     }
     let _ = writeln!(
