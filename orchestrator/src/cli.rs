@@ -20,7 +20,7 @@ use crate::launch::{make_engine, ClockKind, EngineKind};
 use crate::report;
 use crate::run::{self, Ending, Progress};
 use crate::specs;
-use crate::{plot, sweep};
+use crate::{plot, sweep, trace};
 
 #[derive(Debug, Parser)]
 #[command(
@@ -508,6 +508,7 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
         .map(|f| f.to_string())
         .collect();
     report::write_all(&out, &summary, &rec)?;
+    trace::write(&out.join("trace.json"), &rec, &done, eng.name())?;
     plot::trajectories(&out.join("trajectories.svg"), &sc, &rec, seed)?;
     plot::step_times(&out.join("step_times.svg"), &sc, &rec)?;
     // A closed stdout (`| head`) must not turn a finished run into a panic.

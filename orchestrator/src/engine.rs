@@ -40,6 +40,10 @@ pub struct AgentReport {
     pub neighbours: u32,
     pub step1_us: u64,
     pub step2_us: u64,
+    /// When step 1 and step 2 began, on the machine's monotonic clock, ns (0:
+    /// the step did not run).
+    pub step1_start_ns: u64,
+    pub step2_start_ns: u64,
     /// Step 1 searched (OPT1 for some candidate); `false`: every straight line
     /// was feasible as it is.
     pub searched_step1: bool,
@@ -66,6 +70,8 @@ pub struct CycleOutput {
     pub supervisor_us: u64,
     /// Wall time from the start of the update to the last final trajectory.
     pub cycle_us: u64,
+    /// When the update's parts happened, on the monotonic clock.
+    pub stamps: Stamps,
     /// Publish-to-receive latencies observed (process engine), us.
     pub latencies_us: Vec<u64>,
     /// Agents the engine lost (process died or fell silent) in this update.
@@ -78,6 +84,20 @@ pub struct CycleOutput {
     pub shared_memory_lost: bool,
     /// What did not fit in this update's directives (docs/safety.md).
     pub dropped: Dropped,
+}
+
+/// When an update's parts happened, on the machine's monotonic clock
+/// (`wire::monotonic_ns`, shared by every process), ns; 0 where unknown.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Stamps {
+    /// The tick: the update began.
+    pub tick_ns: u64,
+    /// The last final trajectory arrived.
+    pub end_ns: u64,
+    pub supervisor_start_ns: u64,
+    /// The realtime clock's step deadlines (0 in lockstep).
+    pub step1_deadline_ns: u64,
+    pub step2_deadline_ns: u64,
 }
 
 /// Entries the supervisor could not fit in directives, summed over an update.

@@ -2,14 +2,13 @@
 //! agents in parallel with rayon. Results do not depend on thread scheduling: each
 //! agent's computation reads only the update's inputs and its own seeded RNG.
 
-use std::time::Instant;
-
 use rayon::prelude::*;
 
 use agent::budget::Budget;
 use agent::AgentCore;
 use shared_types::{Directive, Trajectory};
 use supervisor::Supervisor;
+use wire::monotonic_ns;
 
 use crate::config::Scenario;
 use crate::engine::{AgentReport, CycleInput, CycleOutput, Engine};
@@ -60,14 +59,14 @@ impl Engine for InProcess {
     }
 
     fn cycle(&mut self, input: &CycleInput<'_>) -> anyhow::Result<CycleOutput> {
-        let start = Instant::now();
+        let tick_ns = monotonic_ns();
         for id in input.release {
             if let Some(a) = self.agents.get_mut(id.index()) {
                 a.activate(input.waits_s);
             }
         }
         let states: Vec<_> = self.agents.iter().map(|a| a.state(input.cycle)).collect();
-        let t = Instant::now();
+        let supervisor_start_ns = monotonic_ns();
         self.supervisor.update(
             input.cycle,
             input.tau_s,
@@ -77,7 +76,7 @@ impl Engine for InProcess {
             &[],
             &mut self.directives,
         );
-        let supervisor_us = t.elapsed().as_micros() as u64;
+        let supervisor_us = monotonic_ns().saturating_sub(supervisor_start_ns) / 1000;
 
         let directives = &self.directives;
         let states = &states;
@@ -92,10 +91,11 @@ impl Engine for InProcess {
                 if !a.active || d.active == 0 {
                     return None;
                 }
-                let t = Instant::now();
+                let start_ns = monotonic_ns();
                 let r = a.step1(d, waits, budget(wall).as_mut());
                 Some(Step1Done {
-                    us: t.elapsed().as_micros() as u64,
+                    start_ns,
+                    us: monotonic_ns().saturating_sub(start_ns) / 1000,
                     conflicts: r.conflicts as u32,
                     sch: d.sch != 0,
                     searched: r.solves > 0,
@@ -129,9 +129,9 @@ impl Engine for InProcess {
                                 .map(|t| (h.agent, t))
                         })
                         .collect();
-                let t = Instant::now();
+                let step2_start_ns = monotonic_ns();
                 let r = a.step2(d, waits, &neighbours, budget(wall).as_mut());
-                let step2_us = t.elapsed().as_micros() as u64;
+                let step2_us = monotonic_ns().saturating_sub(step2_start_ns) / 1000;
                 let arrival_s = a.advance(t_next);
                 Some(AgentReport {
                     agent: a.id,
@@ -143,6 +143,8 @@ impl Engine for InProcess {
                     neighbours: r.neighbours as u32,
                     step1_us: s1.us,
                     step2_us,
+                    step1_start_ns: s1.start_ns,
+                    step2_start_ns,
                     searched_step1: s1.searched,
                     searched_step2: r.searched,
                     violation: r.violation,
@@ -154,11 +156,18 @@ impl Engine for InProcess {
                 })
             })
             .collect();
+        let end_ns = monotonic_ns();
         Ok(CycleOutput {
             agents: reports.into_iter().flatten().collect(),
             supervisor_us,
             dropped: crate::engine::Dropped::of(&self.directives),
-            cycle_us: start.elapsed().as_micros() as u64,
+            cycle_us: end_ns.saturating_sub(tick_ns) / 1000,
+            stamps: crate::engine::Stamps {
+                tick_ns,
+                end_ns,
+                supervisor_start_ns,
+                ..Default::default()
+            },
             ..Default::default()
         })
     }
@@ -171,6 +180,7 @@ impl Engine for InProcess {
 /// What step 1 of one agent left for step 2 and the report.
 #[derive(Debug, Clone, Copy)]
 struct Step1Done {
+    start_ns: u64,
     us: u64,
     conflicts: u32,
     sch: bool,

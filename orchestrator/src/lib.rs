@@ -19,6 +19,7 @@ pub mod run;
 pub mod specs;
 pub mod stress;
 pub mod sweep;
+pub mod trace;
 
 /// Exit codes of the `orchestrator` binary.
 pub mod exit {

@@ -12,8 +12,7 @@ use shared_types::{AgentId, ResourceId, StraightLine, Trajectory, Vec2};
 pub const RELEASE_LOOKAHEAD_S: f64 = 3.0;
 
 use crate::config::Scenario;
-use crate::engine::Dropped;
-use crate::engine::{AgentReport, CycleInput, Engine};
+use crate::engine::{AgentReport, CycleInput, Dropped, Engine, Stamps};
 use crate::metrics::{
     closest_approaches, floor_margin, obstacle_margins, Digest, Encounter, Margin, Segment,
 };
@@ -46,6 +45,11 @@ pub struct CycleRecord {
     pub supervisor_us: u64,
     pub cycle_us: u64,
     pub agents: Vec<AgentReport>,
+    /// When the update's parts happened (monotonic clock, ns).
+    pub stamps: Stamps,
+    /// The orchestrator's own work on the update's output (recording, the
+    /// safety checks), monotonic ns.
+    pub checks_ns: (u64, u64),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -357,6 +361,7 @@ impl<'a> Player<'a> {
     /// Everything an update's output says: failures, reports, arrivals, then
     /// the checks of what was executed over the period.
     fn record_cycle(&mut self, input: &CycleInput<'_>, out: crate::engine::CycleOutput) {
+        let checks_start_ns = wire::monotonic_ns();
         let (cycle, tau, t_next) = (input.cycle, input.tau_s, input.t_next_s());
         self.rec.latencies_us.extend_from_slice(&out.latencies_us);
         self.rec.invalid_messages += out.invalid_messages;
@@ -406,6 +411,8 @@ impl<'a> Player<'a> {
             supervisor_us: out.supervisor_us,
             cycle_us: out.cycle_us,
             agents: reports,
+            stamps: out.stamps,
+            checks_ns: (checks_start_ns, wire::monotonic_ns()),
         });
     }
 

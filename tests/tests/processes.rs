@@ -244,3 +244,156 @@ fn sigint_stops_the_fleet_cleanly() {
 fn sigterm_stops_the_fleet_cleanly() {
     signal_stops_the_fleet_cleanly("TERM", "agvtt_");
 }
+
+/// `trace.json` of a 25-agent realtime run: a valid Chrome trace (the JSON
+/// object form: the fields each phase needs, spans nested or apart on every
+/// track), one track per process, its step spans those of timings.csv to the
+/// microsecond, and one clock for all processes (a step begins after its
+/// update's tick and ends before the update's last final arrived).
+#[test]
+fn the_trace_is_a_chrome_trace_that_matches_the_timings() {
+    let prefix = "agvttr_";
+    let dir = Scratch::new(prefix);
+    let cfg = with_prefix(&dir, "performance.toml", prefix);
+    let out = dir.path("trace");
+    let flags = ["--agents", "25", "--seed", "2", "--clock", "realtime"];
+    let o = run_with_watchdog(
+        orchestrator(&run_args(&cfg, &out, "processes", &flags)),
+        LIMIT,
+    );
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(3)),
+        "exit {:?}, stderr: {}",
+        o.status.code(),
+        stderr(&o)
+    );
+    let text = std::fs::read_to_string(out.join("trace.json")).unwrap_or_default();
+    let trace: serde_json::Value = serde_json::from_str(&text).expect("trace.json is JSON");
+    let events = trace["traceEvents"].as_array().expect("traceEvents");
+    let mut names = std::collections::BTreeMap::new();
+    let mut spans: std::collections::BTreeMap<u64, Vec<(f64, f64, String, u64)>> =
+        Default::default();
+    let mut ticks = std::collections::BTreeMap::new();
+    for e in events {
+        let name = e["name"].as_str().expect("name");
+        let ph = e["ph"].as_str().expect("ph");
+        let ts = e["ts"].as_f64().expect("ts");
+        let pid = e["pid"].as_u64().expect("pid");
+        assert_eq!(e["tid"].as_u64(), Some(pid), "{e}");
+        assert!(ts >= 0.0, "{e}");
+        let cycle = e["args"]["cycle"].as_u64().unwrap_or(u64::MAX);
+        match ph {
+            "M" => {
+                assert!(
+                    ["process_name", "process_sort_index", "thread_name"].contains(&name),
+                    "{e}"
+                );
+                if name == "process_name" {
+                    names.insert(pid, e["args"]["name"].as_str().expect("a name").to_string());
+                }
+            }
+            "X" => {
+                let dur = e["dur"].as_f64().expect("a span's dur");
+                assert!(dur >= 0.0, "{e}");
+                spans
+                    .entry(pid)
+                    .or_default()
+                    .push((ts, dur, name.to_string(), cycle));
+            }
+            "i" => {
+                assert!(
+                    ["g", "p", "t"].contains(&e["s"].as_str().unwrap_or("")),
+                    "{e}"
+                );
+                if name == "tick" {
+                    ticks.insert(cycle, ts);
+                }
+            }
+            _ => panic!("unknown phase {ph}: {e}"),
+        }
+    }
+    assert_eq!(names.get(&1).map(String::as_str), Some("orchestrator"));
+    assert_eq!(names.get(&2).map(String::as_str), Some("supervisor"));
+    for i in 1..=25u64 {
+        assert_eq!(names.get(&(2 + i)), Some(&format!("A{i}")));
+    }
+    // Spans on one track are nested or apart (what the viewers require).
+    for (pid, v) in &mut spans {
+        v.sort_by(|a, b| a.0.total_cmp(&b.0).then(b.1.total_cmp(&a.1)));
+        let mut open: Vec<f64> = Vec::new();
+        for (ts, dur, name, _) in v.iter() {
+            while open.last().is_some_and(|&end| end <= *ts + 1e-3) {
+                open.pop();
+            }
+            if let Some(&end) = open.last() {
+                assert!(
+                    ts + dur <= end + 1e-3,
+                    "track {pid}: {name} at {ts} overlaps"
+                );
+            }
+            open.push(ts + dur);
+        }
+    }
+    // Step spans against timings.csv, to the microsecond.
+    let timings = std::fs::read_to_string(out.join("timings.csv")).unwrap_or_default();
+    let mut rows = std::collections::BTreeMap::new();
+    for l in timings.lines().skip(1) {
+        let f: Vec<&str> = l.split(',').collect();
+        let us = |k: usize| (f[k].parse::<f64>().unwrap_or(f64::NAN) * 1e3).round() as i64;
+        let key = (
+            f[0].parse::<u64>().unwrap_or(0),
+            f[2].parse::<u64>().unwrap_or(0),
+        );
+        rows.insert(key, (us(3), us(4)));
+    }
+    let cycle_end: std::collections::BTreeMap<u64, f64> = spans[&1]
+        .iter()
+        .filter(|s| s.2 == "cycle")
+        .map(|s| (s.3, s.0 + s.1))
+        .collect();
+    let cycles = std::fs::read_to_string(out.join("cycles.csv")).unwrap_or_default();
+    assert_eq!(
+        cycle_end.len(),
+        cycles.lines().count() - 1,
+        "a cycle span per update"
+    );
+    assert_eq!(ticks.len(), cycle_end.len(), "a tick per update");
+    let mut steps = [0usize; 2];
+    for i in 1..=25u64 {
+        for (ts, dur, name, cycle) in spans.get(&(2 + i)).into_iter().flatten() {
+            let k = match name.as_str() {
+                "step 1" => 0,
+                "step 2" => 1,
+                _ => continue,
+            };
+            let row = rows
+                .get(&(*cycle, i))
+                .unwrap_or_else(|| panic!("no row {cycle},{i}"));
+            let want = if k == 0 { row.0 } else { row.1 };
+            assert_eq!(dur.round() as i64, want, "A{i} update {cycle} {name}");
+            assert!(
+                *ts >= ticks[cycle],
+                "A{i} update {cycle}: {name} before its tick"
+            );
+            assert!(
+                ts + dur <= cycle_end[cycle] + 1.0,
+                "A{i} update {cycle}: {name} after its end"
+            );
+            steps[k] += 1;
+        }
+    }
+    let planned = |k: usize| {
+        rows.values()
+            .filter(|r| if k == 0 { r.0 } else { r.1 } > 0)
+            .count()
+    };
+    assert!(
+        steps[0] >= planned(0) && steps[0] > 0,
+        "step 1 spans {steps:?}"
+    );
+    assert!(
+        steps[1] >= planned(1) && steps[1] > 0,
+        "step 2 spans {steps:?}"
+    );
+    assert_clean(prefix);
+}

@@ -465,15 +465,17 @@ const _: () = assert!(core::mem::size_of::<LostAgent>() == 24);
 /// zero-copy sample (one publication per update).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::DirectiveBatch.v4")]
+#[type_name("agv::DirectiveBatch.v5")]
 pub struct DirectiveBatch {
     /// A [`BatchKind`] as an integer.
     pub kind: u32,
     pub n_agents: u32,
     pub cycle: u64,
     pub stamp_ns: u64,
-    /// Compute time of `Supervisor::update`, us.
+    /// Compute time of `Supervisor::update`, us, and when it began on the
+    /// machine's monotonic clock, ns.
     pub supervisor_us: u64,
+    pub supervisor_start_ns: u64,
     /// Messages the supervisor dropped as invalid so far.
     pub invalid_messages: u64,
     /// One directive per agent, indexed by agent id.
@@ -483,7 +485,7 @@ pub struct DirectiveBatch {
     pub lost: FixedVec<LostAgent, MAX_AGENTS>,
 }
 const _: () = assert!(core::mem::size_of::<Directive>() == 3488);
-const _: () = assert!(core::mem::size_of::<DirectiveBatch>() == 449592);
+const _: () = assert!(core::mem::size_of::<DirectiveBatch>() == 449600);
 
 impl DirectiveBatch {
     pub fn batch(&self) -> Result<BatchKind, MsgError> {
@@ -644,14 +646,18 @@ pub struct FinalReport {
     /// was kept as it is.
     pub searched_step2: u8,
     pub reserved: [u8; 6],
+    /// When step 1 and step 2 began, on the machine's monotonic clock, ns
+    /// (0: the step did not run): the spans of `trace.json`.
+    pub step1_start_ns: u64,
+    pub step2_start_ns: u64,
 }
-const _: () = assert!(core::mem::size_of::<FinalReport>() == 88);
+const _: () = assert!(core::mem::size_of::<FinalReport>() == 104);
 
 /// Agent i -> the other agents, the supervisor and the orchestrator, on the
 /// agent's own `plan/i` service.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::AgentMsg.v2")]
+#[type_name("agv::AgentMsg.v3")]
 pub struct AgentMsg {
     /// An [`AgentMsgKind`] as an integer.
     pub kind: u32,
@@ -667,7 +673,7 @@ pub struct AgentMsg {
     pub trajectory: Trajectory,
     pub report: FinalReport,
 }
-const _: () = assert!(core::mem::size_of::<AgentMsg>() == 440);
+const _: () = assert!(core::mem::size_of::<AgentMsg>() == 456);
 
 impl AgentMsg {
     pub fn new(kind: AgentMsgKind, agent: AgentId, cycle: u64) -> Self {

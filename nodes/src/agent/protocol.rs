@@ -23,7 +23,7 @@
 //! its sender (a stale or replayed one) is dropped and counted like an invalid
 //! one (`wire::node::Gatekeeper`).
 
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use anyhow::Context;
 
@@ -310,9 +310,9 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
         // Step 1.
         let window = (u.tick.stamp_ns, u.tick.step1_deadline_ns);
         let mut budget = self.budget(u.realtime.then(|| budget_end(window.0, window.1)));
-        let t = Instant::now();
+        u.report.step1_start_ns = self.now_ns();
         let r1 = self.core.step1(&dir, &u.waits, budget.as_mut());
-        u.report.step1_us = t.elapsed().as_micros() as u64;
+        u.report.step1_us = self.now_ns().saturating_sub(u.report.step1_start_ns) / 1000;
         u.report.searched_step1 = (r1.solves > 0) as u8;
         if self.late(&u, u.tick.step1_deadline_ns) {
             return self.stop_here(&u, true, &d.dependents);
@@ -331,11 +331,11 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
         }
         let window = (u.tick.step1_deadline_ns, u.tick.step2_deadline_ns);
         let mut budget = self.budget(u.realtime.then(|| budget_end(window.0, window.1)));
-        let t = Instant::now();
+        u.report.step2_start_ns = self.now_ns();
         let r2 = self
             .core
             .step2(&dir, &u.waits, &neighbours, budget.as_mut());
-        u.report.step2_us = t.elapsed().as_micros() as u64;
+        u.report.step2_us = self.now_ns().saturating_sub(u.report.step2_start_ns) / 1000;
         // A step 2 that overran its deadline is taken back: the agent stops, as
         // when step 2 could not start in time.
         if self.late(&u, u.tick.step2_deadline_ns) {

@@ -15,8 +15,6 @@
 //! rests: the others keep `d_safe` from it (a body) and avoid it as a fixed
 //! obstacle.
 
-use std::time::Instant;
-
 use anyhow::Context;
 
 use shared_types::{AgentId, AgentState, Directive, JobSpec, Vec2};
@@ -178,7 +176,7 @@ impl<R: Receive, P: PublishBatch> SupervisorNode<R, P> {
         let cycle = tick.cycle;
         let p = place(tick, &self.mail.lost);
         let resting: Vec<Vec2> = p.lost.iter().map(|l| l.position).collect();
-        let t = Instant::now();
+        let start_ns = wire::monotonic_ns();
         self.supervisor.update(
             cycle,
             tick.tau_s,
@@ -188,7 +186,7 @@ impl<R: Receive, P: PublishBatch> SupervisorNode<R, P> {
             &resting,
             &mut self.directives,
         );
-        let supervisor_us = t.elapsed().as_micros() as u64;
+        let supervisor_us = wire::monotonic_ns().saturating_sub(start_ns) / 1000;
         let invalid = self.mail.intake.invalid;
         let n = self.n;
         let directives = &self.directives;
@@ -197,6 +195,7 @@ impl<R: Receive, P: PublishBatch> SupervisorNode<R, P> {
                 header(b, BatchKind::Directives, n);
                 b.cycle = cycle;
                 b.supervisor_us = supervisor_us;
+                b.supervisor_start_ns = start_ns;
                 b.invalid_messages = invalid;
                 for d in directives {
                     b.directives.push(*d);

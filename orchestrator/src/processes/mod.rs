@@ -52,7 +52,7 @@ use wire::node::{drain_plans, Role, Woken};
 use wire::process::Leave;
 
 use crate::config::Scenario;
-use crate::engine::{AgentReport, CycleInput, CycleOutput, Dropped, Engine};
+use crate::engine::{AgentReport, CycleInput, CycleOutput, Dropped, Engine, Stamps};
 use crate::inject::{self, Fault, Injector};
 use crate::specs::Fleet;
 
@@ -554,7 +554,7 @@ impl ProcessEngine {
     }
 
     /// The tick of this update: releases, waits, deadlines (realtime).
-    fn tick(&mut self, input: &CycleInput<'_>) -> anyhow::Result<u64> {
+    fn tick(&mut self, input: &CycleInput<'_>) -> anyhow::Result<Stamps> {
         for a in input.release {
             let i = a.index();
             let Some(k) = self.known.get_mut(i) else {
@@ -592,7 +592,12 @@ impl ProcessEngine {
                 *w = v;
             }
         })?;
-        Ok(tick_ns)
+        Ok(Stamps {
+            tick_ns,
+            step1_deadline_ns: deadlines.0,
+            step2_deadline_ns: deadlines.1,
+            ..Stamps::default()
+        })
     }
 
     /// Collects the batch and every final trajectory of update `cycle`, until
@@ -670,6 +675,7 @@ impl ProcessEngine {
                 c.batch_seen = true;
                 c.last_progress = Instant::now();
                 c.out.supervisor_us = b.supervisor_us;
+                c.out.stamps.supervisor_start_ns = b.supervisor_start_ns;
                 c.out.dropped = Dropped::of(b.directives.as_slice());
                 c.out.latencies_us.push(l / 1000);
             }
@@ -768,6 +774,7 @@ impl ProcessEngine {
     fn assemble(&mut self, input: &CycleInput<'_>, mut c: Collected) -> CycleOutput {
         let t_c_ns = c.t_c_ns;
         c.out.cycle_us = c.last_rx_ns.saturating_sub(c.tick_ns) / 1000;
+        c.out.stamps.end_ns = c.last_rx_ns;
         let period_over = monotonic_ns() >= c.tick_ns + t_c_ns;
         if self.clock == Clock::Realtime && period_over {
             c.out.cycle_us = c.out.cycle_us.max(t_c_ns / 1000 + 1);
@@ -864,6 +871,8 @@ fn report_of(agent: AgentId, m: &AgentMsg) -> AgentReport {
         neighbours: r.neighbours,
         step1_us: r.step1_us,
         step2_us: r.step2_us,
+        step1_start_ns: r.step1_start_ns,
+        step2_start_ns: r.step2_start_ns,
         searched_step1: r.searched_step1 != 0,
         searched_step2: r.searched_step2 != 0,
         violation: r.violation,
@@ -899,6 +908,8 @@ fn silent_stop(agent: AgentId, state: AgentState, input: &CycleInput<'_>) -> Age
         neighbours: 0,
         step1_us: 0,
         step2_us: 0,
+        step1_start_ns: 0,
+        step2_start_ns: 0,
         searched_step1: false,
         searched_step2: false,
         violation: 0.0,
@@ -928,7 +939,9 @@ impl Engine for ProcessEngine {
             early.invalid_messages += std::mem::take(&mut self.invalid);
             return Ok(early);
         }
-        let tick_ns = self.tick(input)?;
+        let stamps = self.tick(input)?;
+        let tick_ns = stamps.tick_ns;
+        early.stamps = stamps;
         let mut c = Collected {
             t_c_ns: t_c_ns(input),
             out: early,
