@@ -30,4 +30,22 @@ pub struct RunArgs {
     /// The orchestrator's pid: the process leaves when it is gone.
     #[arg(long)]
     pub parent_pid: u32,
+    /// `mlockall` before anything else (`runtime.lock_memory`).
+    #[arg(long)]
+    pub lock_memory: bool,
+}
+
+impl RunArgs {
+    /// Locks this process's memory when asked; the error names the setting.
+    pub fn lock_memory_if_asked(&self) -> anyhow::Result<()> {
+        if self.lock_memory {
+            wire::process::lock_memory().map_err(|e| {
+                anyhow::anyhow!(
+                    "runtime.lock_memory: the OS refused mlockall ({e}): it needs \
+                     CAP_IPC_LOCK or a large enough RLIMIT_MEMLOCK (ulimit -l)"
+                )
+            })?;
+        }
+        Ok(())
+    }
 }

@@ -448,7 +448,7 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     let stop = stop_flag()?;
     let fleet = specs::fleet(&sc, seed);
     if engine == EngineKind::Processes {
-        if let Err(e) = crate::launch::check_room(fleet.specs.len()) {
+        if let Err(e) = crate::launch::preflight(&sc, fleet.specs.len()) {
             return bad_input(e);
         }
     }

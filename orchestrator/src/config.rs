@@ -300,6 +300,16 @@ pub struct RawRuntime {
     pub step1_deadline_frac: f64,
     /// Realtime clock: share of `T_c` by which step 2 must be done.
     pub step2_deadline_frac: f64,
+    /// Which cores each process may use (absent: the OS chooses).
+    pub cpu_affinity: Option<RawAffinity>,
+    /// SCHED_FIFO / SCHED_RR priority of the supervisor and the agents, 1..=99
+    /// (0: the normal time-sharing scheduler).
+    pub realtime_priority: i64,
+    /// `fifo` or `rr` (with `realtime_priority`).
+    pub realtime_policy: String,
+    /// `mlockall` in the supervisor and the agents: no page of theirs is
+    /// swapped out or faulted in during a run.
+    pub lock_memory: bool,
 }
 
 impl Default for RawRuntime {
@@ -308,8 +318,24 @@ impl Default for RawRuntime {
             startup_timeout_s: 20.0,
             step1_deadline_frac: 0.45,
             step2_deadline_frac: 0.9,
+            cpu_affinity: None,
+            realtime_priority: 0,
+            realtime_policy: "fifo".into(),
+            lock_memory: false,
         }
     }
+}
+
+/// `[runtime.cpu_affinity]`: core lists (as `nproc` and `taskset` number them).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawAffinity {
+    pub orchestrator: Option<Vec<i64>>,
+    pub supervisor: Option<Vec<i64>>,
+    pub agents: Option<Vec<i64>>,
+    /// `true` (the default): agent `Ai` runs on one core of `agents`,
+    /// round-robin; `false`: every agent may use all of them.
+    pub spread: Option<bool>,
 }
 
 // ---------------------------------------------------------------- validated
@@ -346,11 +372,12 @@ pub enum AgentsSpec {
     Random(RandomRules),
 }
 
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RuntimeSettings {
     pub startup_timeout_s: f64,
     pub step1_deadline_frac: f64,
     pub step2_deadline_frac: f64,
+    pub placement: crate::placement::Placement,
 }
 
 /// A validated scenario: everything a run needs.
@@ -1511,5 +1538,66 @@ fn runtime_settings(rt: &RawRuntime, c: &mut Check) -> RuntimeSettings {
         startup_timeout_s: rt.startup_timeout_s,
         step1_deadline_frac: rt.step1_deadline_frac,
         step2_deadline_frac: rt.step2_deadline_frac,
+        placement: placement(rt, c),
+    }
+}
+
+/// Checks `runtime.cpu_affinity`, `runtime.realtime_priority`,
+/// `runtime.realtime_policy`: cores this process may use, a priority the policy
+/// has.
+fn placement(rt: &RawRuntime, c: &mut Check) -> crate::placement::Placement {
+    use crate::placement::{available_cores, Placement, Policy};
+    let available = available_cores();
+    let mut cores = |name: &str, v: &Option<Vec<i64>>| -> Option<Vec<usize>> {
+        let v = v.as_ref()?;
+        let path = format!("runtime.cpu_affinity.{name}");
+        if v.is_empty() {
+            c.err(&path, "must list at least one core, got []");
+            return None;
+        }
+        let mut out = Vec::new();
+        for (k, &core) in v.iter().enumerate() {
+            match usize::try_from(core) {
+                Ok(u) if available.contains(&u) => out.push(u),
+                _ => c.err(
+                    format!("{path}[{k}]"),
+                    format!(
+                        "core {core} is not one this process may use (cores {})",
+                        crate::placement::list(&available)
+                    ),
+                ),
+            }
+        }
+        (out.len() == v.len()).then_some(out)
+    };
+    let a = rt.cpu_affinity.as_ref();
+    let orchestrator = a.and_then(|a| cores("orchestrator", &a.orchestrator));
+    let supervisor = a.and_then(|a| cores("supervisor", &a.supervisor));
+    let agents = a.and_then(|a| cores("agents", &a.agents));
+    let policy = match rt.realtime_policy.as_str() {
+        "fifo" => Policy::Fifo,
+        "rr" => Policy::RoundRobin,
+        other => {
+            c.err(
+                "runtime.realtime_policy",
+                format!("must be \"fifo\" or \"rr\", got {other:?}"),
+            );
+            Policy::Fifo
+        }
+    };
+    let p = rt.realtime_priority;
+    if !(0..=99).contains(&p) {
+        c.err(
+            "runtime.realtime_priority",
+            format!("must be 0 (off) or 1..=99 (SCHED_FIFO / SCHED_RR), got {p}"),
+        );
+    }
+    Placement {
+        orchestrator,
+        supervisor,
+        agents,
+        spread: a.and_then(|a| a.spread).unwrap_or(true),
+        realtime: (1..=99).contains(&p).then_some((policy, p as i32)),
+        lock_memory: rt.lock_memory,
     }
 }

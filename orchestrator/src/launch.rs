@@ -78,6 +78,18 @@ pub fn make_engine(
     })
 }
 
+/// What a process fleet of `sc` with `n_agents` needs from this machine, asked
+/// before anything of the run exists: room in `/dev/shm` ([`check_room`]) and
+/// the cores and scheduler of `runtime` ([`crate::placement::Placement::probe`]).
+pub fn preflight(sc: &Scenario, n_agents: usize) -> Result<(), String> {
+    check_room(n_agents)?;
+    let bins = processes::launcher().map_err(|e| format!("error: {e:#}\n"))?;
+    sc.runtime
+        .placement
+        .probe(&bins.agent)
+        .map_err(|e| format!("error: {e}\n"))
+}
+
 /// Refuses a process fleet of `n_agents` that `/dev/shm` cannot hold, before
 /// anything is created (a full tmpfs kills a process with SIGBUS later).
 pub fn check_room(n_agents: usize) -> Result<(), String> {

@@ -11,6 +11,7 @@ pub mod inprocess;
 pub mod launch;
 pub mod metrics;
 pub mod morm;
+pub mod placement;
 pub mod plot;
 pub mod processes;
 pub mod provenance;

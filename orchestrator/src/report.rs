@@ -41,6 +41,9 @@ pub struct Summary {
     pub engine: String,
     pub clock: String,
     pub solver: String,
+    /// Cores and scheduler of the processes (`[runtime]`; "" when the OS
+    /// chooses, and always with the in-process engine).
+    pub placement: String,
     pub agents: usize,
     pub seed: u64,
     pub cycles: usize,
@@ -218,6 +221,10 @@ pub fn summarize(
         engine: engine.to_string(),
         clock: clock.to_string(),
         solver: sc.solver_name.clone(),
+        placement: match engine {
+            "processes" => sc.runtime.placement.describe(),
+            _ => String::new(),
+        },
         agents: n,
         seed,
         cycles: rec.cycles.len(),
@@ -303,6 +310,9 @@ fn human_outcome(o: &mut String, s: &Summary) {
         "scenario {} | engine {} | clock {} | solver {} | {} agents | seed {}",
         s.scenario, s.engine, s.clock, s.solver, s.agents, s.seed
     );
+    if !s.placement.is_empty() {
+        let _ = writeln!(o, "placement: {}", s.placement);
+    }
     let _ = writeln!(
         o,
         "{} updates ({:.1} s simulated), ended: {}",

@@ -342,3 +342,38 @@ fn nav4_inprocess(extra: &[&str], cwd: Option<&std::path::Path>) -> std::process
     );
     o
 }
+
+/// `[runtime]` placement: a core this machine does not give, a priority no
+/// policy has, an unknown policy, an empty core list: exit 2 naming each.
+#[test]
+fn placement_settings_are_checked() {
+    for (set, path) in [
+        (
+            "runtime.cpu_affinity.agents=[0, 4096]",
+            "runtime.cpu_affinity.agents[1]",
+        ),
+        (
+            "runtime.cpu_affinity.supervisor=[]",
+            "runtime.cpu_affinity.supervisor",
+        ),
+        (
+            "runtime.cpu_affinity.orchestrator=[-1]",
+            "runtime.cpu_affinity.orchestrator[0]",
+        ),
+        ("runtime.realtime_priority=120", "runtime.realtime_priority"),
+        (
+            "runtime.realtime_policy=\"idle\"",
+            "runtime.realtime_policy",
+        ),
+    ] {
+        let (code, err, _) = orchestrate("check", &nav4(), &["--set", set]);
+        assert_eq!(code, Some(2), "{set}: {err}");
+        assert!(err.contains(&format!("{path}:")), "{set}: {err}");
+    }
+    let (code, err, _) = orchestrate(
+        "check",
+        &nav4(),
+        &["--set", "runtime.cpu_affinity.agents=[0]"],
+    );
+    assert_eq!(code, Some(0), "{err}");
+}

@@ -397,3 +397,90 @@ fn the_trace_is_a_chrome_trace_that_matches_the_timings() {
     );
     assert_clean(prefix);
 }
+
+/// The cores this test may use, first and last (`Cpus_allowed_list`).
+fn allowed_cores() -> (String, String) {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    let list = status
+        .lines()
+        .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+        .unwrap_or("0")
+        .trim()
+        .to_string();
+    let nums: Vec<&str> = list.split([',', '-']).collect();
+    let first = nums.first().copied().unwrap_or("0").to_string();
+    let last = nums.last().copied().unwrap_or("0").to_string();
+    (first, last)
+}
+
+/// Pinned processes (agents round-robin over two cores, the supervisor on
+/// one): the same trajectories as the in-process reference, and the summary
+/// says where they ran.
+#[test]
+fn pinned_processes_plan_the_same() {
+    let (first, last) = allowed_cores();
+    let agents = format!("runtime.cpu_affinity.agents=[{first}, {last}]");
+    let sup = format!("runtime.cpu_affinity.supervisor=[{first}]");
+    same_digest_with("5", "agvtpin_", &["--set", &agents, "--set", &sup]);
+    let prefix = "agvtpin2_";
+    let dir = Scratch::new(prefix);
+    let cfg = with_prefix(&dir, "navigation-4.toml", prefix);
+    let out = dir.path("pinned");
+    let o = run_with_watchdog(
+        orchestrator(&run_args(&cfg, &out, "processes", &["--set", &agents])),
+        LIMIT,
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    let placement = summary(&out)["placement"]
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+    assert!(
+        placement.starts_with("agents round-robin over cores"),
+        "{placement}"
+    );
+    assert_clean(prefix);
+}
+
+/// A realtime priority the OS refuses (no CAP_SYS_NICE, RLIMIT_RTPRIO 0):
+/// exit 2 naming `runtime.realtime_priority`, before anything of the run
+/// exists (no results, no shared memory, no process).
+#[test]
+fn a_refused_realtime_priority_is_a_clear_error() {
+    let prefix = "agvtprio_";
+    let dir = Scratch::new(prefix);
+    let cfg = with_prefix(&dir, "navigation-4.toml", prefix);
+    let out = dir.path("refused");
+    let mut c = std::process::Command::new("prlimit");
+    c.arg("--rtprio=0:0");
+    let root = std::fs::read_to_string("/proc/self/status")
+        .unwrap_or_default()
+        .lines()
+        .any(|l| l.starts_with("Uid:") && l.split_whitespace().nth(2) == Some("0"));
+    if root {
+        c.args([
+            "setpriv",
+            "--bounding-set",
+            "-sys_nice",
+            "--inh-caps",
+            "-sys_nice",
+        ]);
+    }
+    c.arg(tests::bin("orchestrator")).current_dir(tests::root());
+    let args = run_args(
+        &cfg,
+        &out,
+        "processes",
+        &["--set", "runtime.realtime_priority=20"],
+    );
+    c.args(&args);
+    let o = run_with_watchdog(c, LIMIT);
+    let err = stderr(&o);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("runtime.realtime_priority") && err.contains("CAP_SYS_NICE"),
+        "{err}"
+    );
+    assert!(!out.join("summary.json").exists());
+    assert_clean(prefix);
+}

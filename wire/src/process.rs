@@ -77,3 +77,15 @@ pub fn parent_alive(parent_pid: u32) -> bool {
     // SAFETY: getppid has no preconditions.
     (unsafe { libc::getppid() }) as u32 == parent_pid
 }
+
+/// `mlockall(MCL_CURRENT | MCL_FUTURE)`: every page of this process, now and
+/// later, stays in RAM (`runtime.lock_memory`). Fails when the OS refuses
+/// (RLIMIT_MEMLOCK without CAP_IPC_LOCK).
+pub fn lock_memory() -> std::io::Result<()> {
+    // SAFETY: mlockall takes flags only and touches no memory of ours.
+    if unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) } == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}

@@ -39,6 +39,7 @@ pub struct Args {
 pub fn run(args: &Args) -> anyhow::Result<Leave> {
     let me = AgentId(args.agent);
     let r = &args.run;
+    r.lock_memory_if_asked()?;
     let node = Node::start(&r.prefix, &r.root, r.agents, Role::Agent(me), r.parent_pid)
         .with_context(|| format!("agent {me}: starting"))?;
     let ports = |node| {

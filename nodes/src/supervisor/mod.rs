@@ -31,6 +31,7 @@ pub struct Args {
 /// The process's whole life: ports, ready, setup, updates until stop.
 pub fn run(args: &Args) -> anyhow::Result<Leave> {
     let r = &args.run;
+    r.lock_memory_if_asked()?;
     let node = Node::start(&r.prefix, &r.root, r.agents, Role::Supervisor, r.parent_pid)
         .context("supervisor: starting")?;
     let ports = |node| {

@@ -12,6 +12,7 @@ use wire::node::Role;
 use wire::process::Leave;
 
 use crate::inject::{self, Target};
+use crate::placement::Placement;
 
 /// How to start a child: its program and the arguments before its own.
 #[derive(Debug, Clone)]
@@ -79,6 +80,7 @@ impl Proc {
         program: &(PathBuf, Vec<String>),
         common: &[String],
         run_dir: &Path,
+        placement: &Placement,
     ) -> anyhow::Result<Proc> {
         use std::os::unix::process::CommandExt;
         let name = role.node_name();
@@ -102,7 +104,13 @@ impl Proc {
             .stdout(Stdio::null())
             .stderr(Stdio::from(err))
             .process_group(0);
-        let child = c.spawn().with_context(|| format!("spawning {name}"))?;
+        placement.child(role).install(&mut c);
+        let child = c.spawn().map_err(|e| match e.raw_os_error() {
+            Some(libc::EPERM | libc::EINVAL) if !placement.is_default() => {
+                anyhow::anyhow!(placement.refusal(role, &e))
+            }
+            _ => anyhow::Error::new(e).context(format!("spawning {name}")),
+        })?;
         Ok(Proc {
             name,
             child,

@@ -270,7 +270,7 @@ impl ProcessEngine {
         let spare = self.injector.needs_spare_publishers();
         self.ports = Some(Ports::create(&node, n, spare).context("creating the run's services")?);
         self.node = Some(node);
-        let common: Vec<String> = [
+        let mut common: Vec<String> = [
             "--prefix".into(),
             self.prefix.clone(),
             "--root".into(),
@@ -281,11 +281,23 @@ impl ProcessEngine {
             std::process::id().to_string(),
         ]
         .into();
-        let sup = Proc::spawn(Role::Supervisor, &bins.supervisor, &common, &self.run_dir)?;
+        let placement = &sc.runtime.placement;
+        if placement.lock_memory {
+            common.push("--lock-memory".into());
+        }
+        placement.pin_orchestrator().map_err(anyhow::Error::msg)?;
+        let run_dir = &self.run_dir;
+        let sup = Proc::spawn(
+            Role::Supervisor,
+            &bins.supervisor,
+            &common,
+            run_dir,
+            placement,
+        )?;
         self.children.supervisor = Some(sup);
         for i in 0..n {
             let role = Role::Agent(AgentId(i as u16));
-            let p = Proc::spawn(role, &bins.agent, &common, &self.run_dir)?;
+            let p = Proc::spawn(role, &bins.agent, &common, &self.run_dir, placement)?;
             self.children.agents.push(p);
         }
         let timeout = Duration::from_secs_f64(sc.runtime.startup_timeout_s);
