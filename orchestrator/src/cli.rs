@@ -43,6 +43,9 @@ pub enum Command {
     /// clocks, both solvers, injected faults; every run checked densely
     /// (docs/safety.md).
     Stress(crate::stress::Plan),
+    /// The largest fleet whose realtime run fits T_c on this machine
+    /// (bisection over the fleet size, a few seeds each).
+    Capacity(CapacityOpts),
     /// Validate a scenario file and print what it describes.
     Check {
         config: PathBuf,
@@ -255,6 +258,48 @@ pub struct RunOpts {
     pub report_only: bool,
 }
 
+/// Options of `orchestrator capacity`.
+#[derive(Debug, clap::Args)]
+pub struct CapacityOpts {
+    /// Scenario file (TOML) with a [random] section. Without it, the embedded
+    /// configs/performance.toml.
+    pub config: Option<PathBuf>,
+    /// The update period T_c, s (as --set planning.t_c_s=S).
+    #[arg(long, value_name = "S")]
+    pub t_c: Option<f64>,
+    /// A fleet fits when its cycle p99 is below MARGIN x T_c (and nothing missed).
+    #[arg(long, value_name = "FRAC", default_value_t = 0.8)]
+    pub margin: f64,
+    /// Seeds per fleet size (1..=N); a size fits when every seed does.
+    #[arg(long, default_value_t = 2)]
+    pub seeds: u64,
+    /// The smallest fleet tried; the search doubles from it.
+    #[arg(long, default_value_t = 8)]
+    pub min: usize,
+    /// The largest fleet tried.
+    #[arg(long, default_value_t = shared_types::MAX_AGENTS)]
+    pub max: usize,
+    /// Stop bisecting when the sizes that fit and do not fit are this close.
+    #[arg(long, default_value_t = 4)]
+    pub resolution: usize,
+    /// Simulated (= wall) time of each run, s (as --set scenario.time_limit_s=S).
+    #[arg(long, value_name = "S", default_value_t = 60.0)]
+    pub duration: f64,
+    /// Solver of OPT1/OPT2, overriding the config's `solver.kind`.
+    #[arg(long, value_enum)]
+    pub solver: Option<SolverArg>,
+    /// Output directory; default results/capacity-<scenario>-<solver>, never an
+    /// existing one (as `run`).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Print only the path of capacity.json.
+    #[arg(long)]
+    pub quiet: bool,
+    /// Override one config key (repeatable), as `run --set`.
+    #[arg(long, value_name = "KEY=VALUE")]
+    pub set: Vec<String>,
+}
+
 /// Options of `orchestrator sweep`.
 #[derive(Debug, clap::Args)]
 pub struct SweepOpts {
@@ -295,6 +340,7 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Check { config, set } => check_cmd(&config, &set),
         Command::Run(opts) => run_cmd(opts),
         Command::Sweep(opts) => sweep_cmd(opts),
+        Command::Capacity(opts) => capacity_cmd(opts),
     }
 }
 
@@ -661,6 +707,149 @@ fn sweep_cmd(opts: SweepOpts) -> anyhow::Result<ExitCode> {
     let rows = sweep::rows(&result);
     let bad = rows.iter().any(|r| r.collisions > 0 || r.incomplete > 0);
     Ok(batch_exit(&stop, bad))
+}
+
+/// `orchestrator capacity`: the search, its table, files and figure.
+fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
+    let CapacityOpts {
+        config,
+        t_c,
+        margin,
+        seeds,
+        min,
+        max,
+        resolution,
+        duration,
+        solver,
+        out,
+        quiet,
+        mut set,
+    } = opts;
+    if let Some(t) = t_c {
+        set.push(format!("planning.t_c_s={t}"));
+    }
+    set.push(format!("scenario.time_limit_s={duration}"));
+    let mut sc = match scenario(config.as_deref(), None, &set) {
+        Ok(sc) => sc,
+        Err(e) => return bad_input(e),
+    };
+    if let Some(k) = solver {
+        set_solver(&mut sc, k);
+    }
+    if !(margin.is_finite() && margin > 0.0 && margin <= 1.0) {
+        return bad_input(format!("error: --margin must be in (0, 1], got {margin}\n"));
+    }
+    if !(1..=100).contains(&seeds) {
+        return bad_input(format!("error: --seeds must be in 1..=100, got {seeds}\n"));
+    }
+    if resolution == 0 {
+        return bad_input("error: --resolution must be at least 1, got 0\n");
+    }
+    if min == 0 || min > max {
+        return bad_input(format!(
+            "error: --min must be at least 1 and at most --max ({max}), got {min}\n"
+        ));
+    }
+    for n in [min, max] {
+        if let Err(e) = sc.clone().with_agents(n) {
+            return bad_input(e);
+        }
+    }
+    if let Err(e) = crate::launch::preflight(&sc, max) {
+        return bad_input(e);
+    }
+    let out = match out {
+        Some(out) => out,
+        None => match new_run_dir(
+            Path::new("results"),
+            &format!("capacity-{}-{}", sc.name, sc.solver_name),
+        ) {
+            Ok(d) => d,
+            Err(e) => return bad_input(e),
+        },
+    };
+    if let Err(e) = prepare_out(&out) {
+        return bad_input(e);
+    }
+    let stop = stop_flag()?;
+    let factory = |sc: &Scenario, fleet: &specs::Fleet, seed: u64| {
+        make_engine(
+            EngineKind::Processes,
+            ClockKind::Realtime,
+            sc,
+            fleet,
+            seed,
+            &stop,
+            &[],
+        )
+    };
+    let plan = crate::capacity::Plan {
+        min,
+        max,
+        resolution,
+        seeds,
+        margin,
+    };
+    let started = std::time::Instant::now();
+    let (largest, smallest_bad, probes) = crate::capacity::run(
+        &sc,
+        &plan,
+        &factory,
+        &stop,
+        &out.join("probes"),
+        &mut |p| {
+            if !quiet {
+                eprintln!(
+                    "[{:>4.0} s] {} agents, seed {}: cycle p50 {:.1} / p99 {:.1} ms, {} updates over T_c, {} steps late: {}",
+                    started.elapsed().as_secs_f64(),
+                    p.agents,
+                    p.seed,
+                    p.cycle_p50_ms,
+                    p.cycle_p99_ms,
+                    p.updates_over_t_c,
+                    p.step_deadline_misses,
+                    if p.fits { "fits".to_string() } else { format!("does not fit ({})", p.why) }
+                );
+            }
+        },
+    )?;
+    let cap = crate::capacity::Capacity {
+        scenario: sc.name.clone(),
+        solver: sc.solver_name.clone(),
+        t_c_ms: sc.params.t_c_s * 1e3,
+        margin,
+        seeds,
+        duration_s: duration,
+        placement: sc.runtime.placement.describe(),
+        largest_fitting: largest,
+        smallest_not_fitting: smallest_bad,
+        probes,
+        provenance: crate::provenance::Provenance::here(&sc.source_toml),
+    };
+    crate::capacity::write(&out, &cap)?;
+    let mut stdout = std::io::stdout().lock();
+    let _ = if quiet {
+        writeln!(stdout, "{}", out.join("capacity.json").display())
+    } else {
+        writeln!(
+            stdout,
+            "{}results: {}",
+            crate::capacity::table(&cap),
+            out.display()
+        )
+    };
+    let collided = cap.probes.iter().any(|p| p.collisions > 0);
+    Ok(ExitCode::from(
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            exit::INTERRUPTED
+        } else if collided {
+            exit::FLEET
+        } else if largest.is_none() {
+            exit::LATE
+        } else {
+            exit::OK
+        },
+    ))
 }
 
 #[cfg(test)]

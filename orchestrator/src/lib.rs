@@ -3,6 +3,7 @@
 //! reference, or separate supervisor and agent processes), records everything and
 //! reports performance, safety and timing against `T_c`.
 
+pub mod capacity;
 pub mod cli;
 pub mod config;
 pub mod engine;

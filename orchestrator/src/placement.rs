@@ -68,11 +68,17 @@ impl Placement {
         }
     }
 
-    /// What a child in `role` is given between fork and exec.
+    /// What a child in `role` is given between fork and exec. The supervisor
+    /// runs one priority above the agents: every agent waits for its batch,
+    /// and an agent's step under SCHED_FIFO would otherwise hold its core until
+    /// the step ends (measured: docs/performance.md, "Pinning and priorities").
     pub fn child(&self, role: Role) -> ChildSched {
+        let above = matches!(role, Role::Supervisor) as i32;
         ChildSched {
             cpus: self.cores_of(role).map(|c| cpu_set(&c)),
-            sched: self.realtime.map(|(p, prio)| (p.raw(), prio)),
+            sched: self
+                .realtime
+                .map(|(p, prio)| (p.raw(), (prio + above).min(99))),
         }
     }
 
@@ -92,7 +98,8 @@ impl Placement {
             });
         }
         if let Some((p, prio)) = self.realtime {
-            parts.push(format!("{} priority {prio}", p.name()));
+            let sup = (prio + 1).min(99);
+            parts.push(format!("{} priority {prio} (supervisor {sup})", p.name()));
         }
         if self.lock_memory {
             parts.push("memory locked".into());

@@ -29,6 +29,107 @@ fn color(i: usize) -> RGBColor {
     COLORS[i % COLORS.len()]
 }
 
+/// The colour of agent `i` of `n`: the ten-colour palette up to ten agents;
+/// beyond, `ceil(n / 4)` evenly spaced hues at four lightnesses, each
+/// lightness using every hue once, consecutive agents far apart in hue. At 50
+/// agents no two colours are closer than 40 in RGB (the palette's closest
+/// pair: 63); beyond the colours, every agent is labelled on its path.
+fn agent_color(i: usize, n: usize) -> RGBColor {
+    if n <= COLORS.len() {
+        return color(i);
+    }
+    const LIGHTNESS: [f64; 4] = [0.25, 0.4, 0.55, 0.7];
+    let hues = n.div_ceil(LIGHTNESS.len());
+    let gcd = |mut a: usize, mut b: usize| {
+        while b != 0 {
+            (a, b) = (b, a % b);
+        }
+        a
+    };
+    let step = [7, 5, 11, 3, 13, 1]
+        .into_iter()
+        .find(|&s| gcd(s, hues) == 1)
+        .unwrap_or(1);
+    let hue = ((i / LIGHTNESS.len()) * step) % hues;
+    hsl(
+        hue as f64 / hues as f64,
+        1.0,
+        LIGHTNESS[i % LIGHTNESS.len()],
+    )
+}
+
+/// HSL (all in [0, 1]) to RGB.
+fn hsl(h: f64, s: f64, l: f64) -> RGBColor {
+    let c = (1.0 - (2.0 * l - 1.0).abs()) * s;
+    let hp = h * 6.0;
+    let x = c * (1.0 - (hp % 2.0 - 1.0).abs());
+    let (r, g, b) = match hp as u32 {
+        0 => (c, x, 0.0),
+        1 => (x, c, 0.0),
+        2 => (0.0, c, x),
+        3 => (0.0, x, c),
+        4 => (x, 0.0, c),
+        _ => (c, 0.0, x),
+    };
+    let m = l - c / 2.0;
+    let byte = |v: f64| ((v + m).clamp(0.0, 1.0) * 255.0).round() as u8;
+    RGBColor(byte(r), byte(g), byte(b))
+}
+
+/// Text labels placed in pixels where they overlap no other and stay inside
+/// the plotting area (greedy, in the order asked: the first asked win).
+struct Labels {
+    area: (std::ops::Range<i32>, std::ops::Range<i32>),
+    placed: Vec<[i32; 4]>,
+    omitted: usize,
+}
+
+impl Labels {
+    fn new(area: (std::ops::Range<i32>, std::ops::Range<i32>)) -> Self {
+        Self {
+            area,
+            placed: Vec::new(),
+            omitted: 0,
+        }
+    }
+
+    /// The top-left corner for `text` of font `size` px near pixel `at`, if
+    /// some spot around it is free.
+    fn place(&mut self, at: (i32, i32), text: &str, size: i32) -> Option<(i32, i32)> {
+        let w = (text.chars().count() as f64 * size as f64 * 0.62).ceil() as i32 + 2;
+        let h = size + 3;
+        let offsets = [
+            (6, -h - 2),
+            (6, 4),
+            (-w - 6, -h - 2),
+            (-w - 6, 4),
+            (-w / 2, -h - 8),
+            (-w / 2, 8),
+            (6, -2 * h - 4),
+            (6, h + 6),
+            (-w - 6, -2 * h - 4),
+            (-w - 6, h + 6),
+        ];
+        for (dx, dy) in offsets {
+            let r = [at.0 + dx, at.1 + dy, at.0 + dx + w, at.1 + dy + h];
+            let inside = r[0] >= self.area.0.start
+                && r[2] <= self.area.0.end
+                && r[1] >= self.area.1.start
+                && r[3] <= self.area.1.end;
+            let free = self
+                .placed
+                .iter()
+                .all(|q| r[2] <= q[0] || q[2] <= r[0] || r[3] <= q[1] || q[3] <= r[1]);
+            if inside && free {
+                self.placed.push(r);
+                return Some((r[0], r[1]));
+            }
+        }
+        self.omitted += 1;
+        None
+    }
+}
+
 fn plot_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow::anyhow!("drawing: {e:?}")
 }
@@ -50,9 +151,11 @@ pub fn trajectories(path: &Path, sc: &Scenario, rec: &RunRecord, seed: u64) -> a
     let p = &sc.params;
     let (lo, hi) = (p.floor_min, p.floor_max);
     let w = 900u32;
-    let h = ((w as f64) * (hi.y - lo.y) / (hi.x - lo.x)).clamp(300.0, 1400.0) as u32 + 60;
-    let root = SVGBackend::new(path, (w, h)).into_drawing_area();
-    root.fill(&WHITE).map_err(plot_err)?;
+    let h = ((w as f64) * (hi.y - lo.y) / (hi.x - lo.x)).clamp(300.0, 1400.0) as u32 + 80;
+    let whole = SVGBackend::new(path, (w, h)).into_drawing_area();
+    whole.fill(&WHITE).map_err(plot_err)?;
+    // The plot, and a line below it for what could not be labelled.
+    let (root, note) = whole.split_vertically(h - 20);
     let mut chart = ChartBuilder::on(&root)
         .caption(
             format!("{}: trajectories (seed {seed})", sc.name),
@@ -73,10 +176,60 @@ pub fn trajectories(path: &Path, sc: &Scenario, rec: &RunRecord, seed: u64) -> a
     let side = (hi.x - lo.x) / 120.0;
     draw_floor(&mut chart, sc, side)?;
     let paths = executed_paths(rec);
+    let n = paths.len();
+    let mut texts = Vec::new();
     for (i, path) in paths.iter().enumerate() {
-        draw_agent(&mut chart, sc, rec, i, path, side)?;
+        draw_agent(&mut chart, sc, rec, i, path, &mut texts)?;
     }
-    if rec.fleet.specs.len() <= 12 {
+    // Labels, resource names first: every agent by its name on its path
+    // (beyond the legend's 12), then the resource changes.
+    let mut labels = Labels::new(chart.plotting_area().get_pixel_range());
+    let mut draw = |text: &str, at: Vec2, size: i32, c: RGBColor| -> anyhow::Result<()> {
+        let px = chart.backend_coord(&(at.x, at.y));
+        if let Some(corner) = labels.place(px, text, size) {
+            // A light backing, so that a label over a path stays readable.
+            if let Some(r) = labels.placed.last() {
+                root.draw(&Rectangle::new(
+                    [(r[0], r[1]), (r[2], r[3])],
+                    WHITE.mix(0.75).filled(),
+                ))
+                .map_err(plot_err)?;
+            }
+            root.draw(&Text::new(
+                text.to_string(),
+                corner,
+                ("sans-serif", size).into_font().color(&c),
+            ))
+            .map_err(plot_err)?;
+        }
+        Ok(())
+    };
+    for (k, r) in sc.resources.iter().enumerate() {
+        let name = sc.resource_name(shared_types::ResourceId(k as u8));
+        draw(name, r.input, 14, BLACK)?;
+    }
+    if n > 12 {
+        for (i, path) in paths.iter().enumerate() {
+            if let Some(q) = path.get(path.len() * 2 / 5) {
+                draw(&format!("A{}", i + 1), *q, 11, agent_color(i, n))?;
+            }
+        }
+    }
+    for (text, at, c) in &texts {
+        draw(text, *at, 11, *c)?;
+    }
+    if labels.omitted > 0 {
+        note.draw(&Text::new(
+            format!(
+                "{} labels left out where they would overlap (every resource change is in summary.json, per_agent)",
+                labels.omitted
+            ),
+            (10, 2),
+            ("sans-serif", 11).into_font().color(&BLACK.mix(0.7)),
+        ))
+        .map_err(plot_err)?;
+    }
+    if n <= 12 {
         chart
             .configure_series_labels()
             .background_style(WHITE.mix(0.8))
@@ -84,7 +237,8 @@ pub fn trajectories(path: &Path, sc: &Scenario, rec: &RunRecord, seed: u64) -> a
             .draw()
             .map_err(plot_err)?;
     }
-    root.present()
+    whole
+        .present()
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
@@ -96,7 +250,7 @@ type Floor<'a, 'b> = ChartContext<
 >;
 
 /// The floor: obstacles (grey discs) and resources (input square, output
-/// dot, name).
+/// dot; their names are labels).
 fn draw_floor(chart: &mut Floor<'_, '_>, sc: &Scenario, side: f64) -> anyhow::Result<()> {
     // Obstacles.
     for o in &sc.obstacles {
@@ -114,10 +268,7 @@ fn draw_floor(chart: &mut Floor<'_, '_>, sc: &Scenario, side: f64) -> anyhow::Re
             .map_err(plot_err)?;
     }
     // Resources.
-    for (k, r) in sc.resources.iter().enumerate() {
-        let name = sc
-            .resource_name(shared_types::ResourceId(k as u8))
-            .to_string();
+    for r in &sc.resources {
         chart
             .draw_series(std::iter::once(Rectangle::new(
                 [
@@ -134,29 +285,26 @@ fn draw_floor(chart: &mut Floor<'_, '_>, sc: &Scenario, side: f64) -> anyhow::Re
                 BLACK,
             )))
             .map_err(plot_err)?;
-        chart
-            .draw_series(std::iter::once(Text::new(
-                name,
-                (r.input.x + 1.5 * side, r.input.y + 1.5 * side),
-                ("sans-serif", 14),
-            )))
-            .map_err(plot_err)?;
     }
     Ok(())
 }
 
+/// A label to place: text, where (floor coordinates), colour.
+type Label = (String, Vec2, RGBColor);
+
 /// Agent `i`: its straight-line guess to its first resource, its executed
-/// path, its start, and a cross with a label where it changed its resource.
+/// path, its start, and a cross where it changed its resource (its label
+/// goes to `texts`).
 fn draw_agent(
     chart: &mut Floor<'_, '_>,
     sc: &Scenario,
     rec: &RunRecord,
     i: usize,
     path: &[Vec2],
-    side: f64,
+    texts: &mut Vec<Label>,
 ) -> anyhow::Result<()> {
     let s = &rec.fleet.specs[i];
-    let c = color(i);
+    let c = agent_color(i, rec.fleet.specs.len());
     // Straight-line guess to the first resource.
     if let Some(first) = rec.first_resource[i] {
         let to = sc.resources[first.index()].input;
@@ -210,13 +358,7 @@ fn draw_agent(
                 sc.resource_name(shared_types::ResourceId(ch.to)),
                 ch.tau_s
             );
-            chart
-                .draw_series(std::iter::once(Text::new(
-                    label,
-                    (q.x + side * 1.5, q.y - side * 1.5),
-                    ("sans-serif", 13).into_font().color(&c),
-                )))
-                .map_err(plot_err)?;
+            texts.push((label, q, c));
         }
     }
     Ok(())
@@ -361,4 +503,133 @@ pub fn p_percent(path: &Path, title: &str, series: &[(String, PSeries)]) -> anyh
     root.present()
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
+}
+
+/// `capacity.svg`: cycle p50 and p99 of every probe against the fleet size,
+/// with `T_c` and `margin x T_c`; green: the size fit, red: it did not.
+pub fn capacity(path: &Path, c: &crate::capacity::Capacity) -> anyhow::Result<()> {
+    let x_max = c.probes.iter().map(|p| p.agents).max().unwrap_or(1) as f64 * 1.05 + 1.0;
+    let y_max = c
+        .probes
+        .iter()
+        .map(|p| p.cycle_p99_ms)
+        .fold(c.t_c_ms * 1.2, f64::max)
+        * 1.1;
+    let root = SVGBackend::new(path, (800, 450)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_err)?;
+    let title = format!(
+        "{}: cycle time against fleet size ({}, realtime)",
+        c.scenario, c.solver
+    );
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 16))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0.0..x_max, 0.0..y_max)
+        .map_err(plot_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("agents")
+        .y_desc("cycle time, ms")
+        .draw()
+        .map_err(plot_err)?;
+    let (ok, bad) = (RGBColor(44, 160, 44), RGBColor(214, 39, 40));
+    let hline = |y: f64| vec![(0.0, y), (x_max, y)];
+    chart
+        .draw_series(LineSeries::new(hline(c.t_c_ms), BLACK.stroke_width(2)))
+        .map_err(plot_err)?
+        .label(format!("T_c = {} ms", c.t_c_ms))
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.stroke_width(2)));
+    let limit = c.margin * c.t_c_ms;
+    chart
+        .draw_series(LineSeries::new(hline(limit), color(1).stroke_width(2)))
+        .map_err(plot_err)?
+        .label(format!("{} x T_c: the p99 limit", c.margin))
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color(1).stroke_width(2)));
+    let colour = |fits: bool| if fits { ok } else { bad };
+    chart
+        .draw_series(c.probes.iter().map(|p| {
+            TriangleMarker::new(
+                (p.agents as f64, p.cycle_p99_ms),
+                6,
+                colour(p.fits).filled(),
+            )
+        }))
+        .map_err(plot_err)?
+        .label("cycle p99 (triangle), p50 (circle); green fits, red does not")
+        .legend(move |(x, y)| TriangleMarker::new((x + 8, y), 5, ok.filled()));
+    chart
+        .draw_series(c.probes.iter().map(|p| {
+            Circle::new(
+                (p.agents as f64, p.cycle_p50_ms),
+                4,
+                colour(p.fits).filled(),
+            )
+        }))
+        .map_err(plot_err)?;
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(plot_err)?;
+    root.present()
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Fifty agents get fifty colours, no two closer than 40 in RGB (the
+    /// ten-colour palette's closest pair: 63).
+    #[test]
+    fn fifty_agents_have_fifty_colours() {
+        let n = 50;
+        let cs: Vec<RGBColor> = (0..n).map(|i| agent_color(i, n)).collect();
+        let d = |a: &RGBColor, b: &RGBColor| {
+            let sq = |x: u8, y: u8| (x as f64 - y as f64).powi(2);
+            (sq(a.0, b.0) + sq(a.1, b.1) + sq(a.2, b.2)).sqrt()
+        };
+        for i in 0..n {
+            for j in 0..i {
+                assert!(
+                    d(&cs[i], &cs[j]) >= 40.0,
+                    "A{} and A{}: {:?} {:?}",
+                    i + 1,
+                    j + 1,
+                    cs[i],
+                    cs[j]
+                );
+            }
+        }
+    }
+
+    /// Labels never overlap, never leave the area; one that cannot be placed
+    /// is counted.
+    #[test]
+    fn labels_neither_overlap_nor_leave_the_area() {
+        let mut l = Labels::new((0..300, 0..200));
+        let mut got = Vec::new();
+        for k in 0..200 {
+            let at = ((k * 37) % 300, (k * 53) % 200);
+            if let Some(c) = l.place(at, "A12 R1->R3 at 12.5 s", 11) {
+                got.push(c);
+            }
+        }
+        assert_eq!(got.len() + l.omitted, 200);
+        assert!(l.omitted > 0 && !got.is_empty());
+        for (i, a) in l.placed.iter().enumerate() {
+            assert!(
+                a[0] >= 0 && a[2] <= 300 && a[1] >= 0 && a[3] <= 200,
+                "{a:?}"
+            );
+            for b in &l.placed[..i] {
+                assert!(a[2] <= b[0] || b[2] <= a[0] || a[3] <= b[1] || b[3] <= a[1]);
+            }
+        }
+    }
 }

@@ -1,8 +1,10 @@
-//! `orchestrator sweep`: `table.md` and `sweep.json` agree, and every run is in.
+//! The batch commands: `orchestrator sweep` (`table.md` and `sweep.json` agree,
+//! and every run is in) and `orchestrator capacity` (its answer follows from its
+//! probes, the bisection's bounds hold, bad options exit 2).
 
 use std::time::Duration;
 
-use tests::{orchestrator, run_with_watchdog, stderr, Scratch};
+use tests::{assert_clean, orchestrator, run_with_watchdog, stderr, with_prefix, Scratch, LIMIT};
 
 #[test]
 fn sweep_table_and_json_agree() {
@@ -63,4 +65,108 @@ fn sweep_table_and_json_agree() {
         }
     }
     assert!(table.contains("Anticipation (section V.C)"));
+}
+
+/// Runs `capacity` on scenario C with its own prefix; returns the exit code,
+/// stderr and capacity.json.
+fn capacity(prefix: &str, extra: &[&str]) -> (Option<i32>, String, serde_json::Value) {
+    let dir = Scratch::new(prefix);
+    let cfg = with_prefix(&dir, "performance.toml", prefix);
+    let out = dir.path("capacity");
+    let mut args = vec![
+        "capacity",
+        cfg.to_str().unwrap_or_default(),
+        "--quiet",
+        "--out",
+        out.to_str().unwrap_or_default(),
+    ];
+    args.extend_from_slice(extra);
+    let o = run_with_watchdog(orchestrator(&args), LIMIT);
+    let text = std::fs::read_to_string(out.join("capacity.json")).unwrap_or_default();
+    let json = serde_json::from_str(&text).unwrap_or_default();
+    if o.status.code() != Some(2) {
+        assert!(out.join("capacity.md").exists() && out.join("capacity.svg").exists());
+    }
+    assert_clean(prefix);
+    (o.status.code(), stderr(&o), json)
+}
+
+/// The answer follows from the probes, whatever this machine's timing: the
+/// largest size that fit had every seed fit, the smallest that did not had one
+/// seed that did not, and the exit code says which. A limit no run can meet
+/// (`--margin 1e-9`) fits nothing: exit 5, the smallest size tried named.
+#[test]
+fn capacity_answers_from_its_probes() {
+    let base = [
+        "--min",
+        "1",
+        "--max",
+        "3",
+        "--seeds",
+        "2",
+        "--duration",
+        "3",
+        "--resolution",
+        "1",
+    ];
+    let (code, err, c) = capacity("agvtcap_", &base);
+    let probes = c["probes"].as_array().cloned().unwrap_or_default();
+    assert!(!probes.is_empty(), "{err}");
+    let of = |n: u64| -> Vec<&serde_json::Value> {
+        probes.iter().filter(|p| p["agents"] == n).collect()
+    };
+    for p in &probes {
+        let n = p["agents"].as_u64().unwrap_or(0);
+        assert!((1..=3).contains(&n), "{p}");
+        assert_eq!(p["fits"] == true, p["why"] == "", "{p}");
+    }
+    match c["largest_fitting"].as_u64() {
+        Some(n) => {
+            assert_eq!(code, Some(0), "{err}");
+            let seeds = of(n);
+            assert!(
+                seeds.len() == 2 && seeds.iter().all(|p| p["fits"] == true),
+                "{c}"
+            );
+        }
+        None => assert_eq!(code, Some(5), "{err}"),
+    }
+    if let Some(m) = c["smallest_not_fitting"].as_u64() {
+        assert!(of(m).iter().any(|p| p["fits"] == false), "{c}");
+        if let Some(n) = c["largest_fitting"].as_u64() {
+            assert_eq!(m, n + 1, "resolution 1: {c}");
+        }
+    }
+
+    let mut strict = base.to_vec();
+    strict[5] = "1";
+    strict.extend(["--margin", "1e-9"]);
+    let (code, err, c) = capacity("agvtcap2_", &strict);
+    assert_eq!(code, Some(5), "{err}");
+    assert!(c["largest_fitting"].is_null(), "{c}");
+    assert_eq!(c["smallest_not_fitting"], 1);
+    let why = c["probes"][0]["why"]
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+    assert!(why.contains("cycle p99"), "{why}");
+}
+
+/// Bad options and `--set` values exit 2 naming them, before any fleet runs.
+#[test]
+fn capacity_refuses_bad_options() {
+    for (extra, needle) in [
+        (vec!["--margin", "2"], "--margin"),
+        (vec!["--min", "0"], "--min"),
+        (vec!["--min", "9", "--max", "4"], "--min"),
+        (vec!["--seeds", "0"], "--seeds"),
+        (vec!["--max", "100000"], "agents"),
+        (vec!["--t-c=-1"], "planning.t_c_s"),
+        (vec!["--set", "planning.t_c_s=-1"], "planning.t_c_s"),
+        (vec!["--duration", "0"], "scenario.time_limit_s"),
+    ] {
+        let (code, err, _) = capacity("agvtcapx_", &extra);
+        assert_eq!(code, Some(2), "{extra:?}: {err}");
+        assert!(err.contains(needle), "{extra:?}: {err}");
+    }
 }

@@ -1,0 +1,363 @@
+//! `orchestrator capacity`: the largest fleet this machine plans for inside
+//! `T_c` ("how many robots can this PC plan for?"). A fleet size fits when every
+//! seed's realtime run of it has no deadline miss (no update over `T_c`, no agent
+//! step past its deadline), cycle p99 below `margin x T_c`, no collision and no
+//! lost process. The search doubles the size from `--min` until a size does not
+//! fit (or `--max`), then bisects between the last that fit and the first that
+//! did not, down to `--resolution` agents. It assumes that a fleet that does not
+//! fit does not fit with more agents; every probe is in the table, so a
+//! non-monotone answer shows. A run stops at its first miss (the size already
+//! does not fit), and a size stops at its first seed that does not fit. Every
+//! run's summary, CSVs and trace are kept under `probes/n<agents>-s<seed>/`.
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use anyhow::Context;
+use serde::Serialize;
+
+/// One realtime run of `agents` with `seed`.
+#[derive(Debug, Clone, Serialize)]
+pub struct Probe {
+    pub agents: usize,
+    pub seed: u64,
+    pub cycles: usize,
+    pub cycle_p50_ms: f64,
+    pub cycle_p99_ms: f64,
+    pub cycle_max_ms: f64,
+    /// Updates longer than `T_c`.
+    pub updates_over_t_c: u64,
+    /// Agent steps past their deadline.
+    pub step_deadline_misses: u64,
+    pub collisions: usize,
+    pub failed_agents: usize,
+    /// The run was stopped at its first miss.
+    pub stopped_early: bool,
+    pub fits: bool,
+    /// Why not, when it does not fit.
+    pub why: String,
+}
+
+impl Probe {
+    fn unstarted(agents: usize, seed: u64, why: String) -> Self {
+        Probe {
+            agents,
+            seed,
+            cycles: 0,
+            cycle_p50_ms: 0.0,
+            cycle_p99_ms: 0.0,
+            cycle_max_ms: 0.0,
+            updates_over_t_c: 0,
+            step_deadline_misses: 0,
+            collisions: 0,
+            failed_agents: 0,
+            stopped_early: false,
+            fits: false,
+            why,
+        }
+    }
+}
+
+/// The answer and every probe behind it.
+#[derive(Debug, Clone, Serialize)]
+pub struct Capacity {
+    pub scenario: String,
+    pub solver: String,
+    pub t_c_ms: f64,
+    pub margin: f64,
+    pub seeds: u64,
+    pub duration_s: f64,
+    pub placement: String,
+    /// The largest fleet that fit (`None`: not even `--min`).
+    pub largest_fitting: Option<usize>,
+    /// The smallest fleet that did not fit (`None`: `--max` fit).
+    pub smallest_not_fitting: Option<usize>,
+    pub probes: Vec<Probe>,
+    pub provenance: crate::provenance::Provenance,
+}
+
+/// The bisection, on any `fits` (the runs, or a test's rule): returns the
+/// largest size that fit and the smallest that did not, the last within
+/// `resolution` of the first.
+pub fn search(
+    min: usize,
+    max: usize,
+    resolution: usize,
+    fits: &mut dyn FnMut(usize) -> anyhow::Result<bool>,
+) -> anyhow::Result<(Option<usize>, Option<usize>)> {
+    let resolution = resolution.max(1);
+    if !fits(min)? {
+        return Ok((None, Some(min)));
+    }
+    let (mut lo, mut hi) = (min, None);
+    while lo < max {
+        let next = (lo * 2).min(max);
+        if fits(next)? {
+            lo = next;
+        } else {
+            hi = Some(next);
+            break;
+        }
+    }
+    let Some(mut h) = hi else {
+        return Ok((Some(lo), None));
+    };
+    while h - lo > resolution {
+        let mid = lo + (h - lo) / 2;
+        if fits(mid)? {
+            lo = mid;
+        } else {
+            h = mid;
+        }
+    }
+    Ok((Some(lo), Some(h)))
+}
+
+/// Whether `s`, one run's summary, fits: no miss, p99 below `margin x T_c`,
+/// no collision, nothing lost; and why not.
+pub fn judge(s: &crate::report::Summary, margin: f64) -> (bool, String) {
+    let limit_ms = margin * s.t_c_ms;
+    let mut why = Vec::new();
+    if s.collisions > 0 {
+        why.push(format!("{} collisions", s.collisions));
+    }
+    if !s.failed_agents.is_empty() {
+        why.push(format!("{} processes lost", s.failed_agents.len()));
+    }
+    let over = s.deadline_misses.saturating_sub(s.step_deadline_misses);
+    if over > 0 {
+        why.push(format!("{over} updates over T_c"));
+    }
+    if s.step_deadline_misses > 0 {
+        why.push(format!(
+            "{} steps past their deadline",
+            s.step_deadline_misses
+        ));
+    }
+    if s.cycle_ms.p99 >= limit_ms {
+        why.push(format!(
+            "cycle p99 {:.1} ms >= {margin} x T_c = {limit_ms:.1} ms",
+            s.cycle_ms.p99
+        ));
+    }
+    (why.is_empty(), why.join(", "))
+}
+
+/// The probe of one run.
+pub fn probe_of(s: &crate::report::Summary, margin: f64, stopped_early: bool) -> Probe {
+    let (fits, why) = judge(s, margin);
+    Probe {
+        agents: s.agents,
+        seed: s.seed,
+        cycles: s.cycles,
+        cycle_p50_ms: s.cycle_ms.p50,
+        cycle_p99_ms: s.cycle_ms.p99,
+        cycle_max_ms: s.cycle_ms.max,
+        updates_over_t_c: s.deadline_misses.saturating_sub(s.step_deadline_misses),
+        step_deadline_misses: s.step_deadline_misses,
+        collisions: s.collisions,
+        failed_agents: s.failed_agents.len(),
+        stopped_early,
+        fits: fits && !stopped_early,
+        why: match (stopped_early, why.is_empty()) {
+            (true, true) => "stopped at its first miss".into(),
+            (true, false) => format!("{why}; stopped at its first miss"),
+            _ => why,
+        },
+    }
+}
+
+/// The table printed and written as `capacity.md`.
+pub fn table(c: &Capacity) -> String {
+    let mut o = String::new();
+    let _ = writeln!(
+        o,
+        "capacity of {} ({}, T_c {} ms, margin {} -> cycle p99 < {:.0} ms, {} seeds, {} s each{})",
+        c.scenario,
+        c.solver,
+        c.t_c_ms,
+        c.margin,
+        c.margin * c.t_c_ms,
+        c.seeds,
+        c.duration_s,
+        if c.placement.is_empty() {
+            String::new()
+        } else {
+            format!("; {}", c.placement)
+        }
+    );
+    let _ = writeln!(o);
+    let _ = writeln!(
+        o,
+        "| agents | seed | cycles | cycle p50 ms | cycle p99 ms | cycle max ms | misses (updates over T_c, steps past deadline) | fits | why not |"
+    );
+    let _ = writeln!(o, "|---|---|---|---|---|---|---|---|---|");
+    for p in &c.probes {
+        let _ = writeln!(
+            o,
+            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {}, {} | {} | {} |",
+            p.agents,
+            p.seed,
+            p.cycles,
+            p.cycle_p50_ms,
+            p.cycle_p99_ms,
+            p.cycle_max_ms,
+            p.updates_over_t_c,
+            p.step_deadline_misses,
+            if p.fits { "yes" } else { "no" },
+            p.why
+        );
+    }
+    let _ = writeln!(o);
+    let _ = match (c.largest_fitting, c.smallest_not_fitting) {
+        (Some(n), Some(m)) => writeln!(o, "largest fleet that fits here: {n} agents ({m} did not)"),
+        (Some(n), None) => writeln!(
+            o,
+            "largest fleet that fits here: {n} agents (the largest tried: --max)"
+        ),
+        (None, Some(m)) => writeln!(o, "no fleet fits here: {m} agents (--min) did not"),
+        (None, None) => writeln!(o, "nothing was tried"),
+    };
+    o
+}
+
+/// Writes `capacity.json`, `capacity.md` and `capacity.svg` into `dir`.
+pub fn write(dir: &Path, c: &Capacity) -> anyhow::Result<()> {
+    let json = serde_json::to_string_pretty(c).context("serializing the capacity")?;
+    std::fs::write(dir.join("capacity.json"), json + "\n")
+        .with_context(|| format!("writing {}", dir.join("capacity.json").display()))?;
+    std::fs::write(dir.join("capacity.md"), table(c))
+        .with_context(|| format!("writing {}", dir.join("capacity.md").display()))?;
+    crate::plot::capacity(&dir.join("capacity.svg"), c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// With a monotone rule (a threshold), the search finds the threshold
+        /// to within the resolution, with few probes, never outside [min, max].
+        #[test]
+        fn search_finds_a_threshold(min in 1usize..10, span in 0usize..300, t in 0usize..400, res in 1usize..5) {
+            let max = min + span;
+            let mut tried = Vec::new();
+            let (lo, hi) = search(min, max, res, &mut |n| {
+                tried.push(n);
+                Ok(n <= t)
+            }).unwrap_or((None, None));
+            prop_assert!(tried.iter().all(|&n| (min..=max).contains(&n)));
+            prop_assert!(tried.len() <= 2 * (usize::BITS - max.leading_zeros()) as usize + 2);
+            match (lo, hi) {
+                (None, Some(h)) => prop_assert!(t < min && h == min),
+                (Some(l), None) => prop_assert!(t >= max && l == max),
+                (Some(l), Some(h)) => {
+                    prop_assert!(l <= t && t < h && h - l <= res);
+                }
+                (None, None) => prop_assert!(false),
+            }
+        }
+    }
+}
+
+/// How a capacity search runs.
+#[derive(Debug, Clone)]
+pub struct Plan {
+    pub min: usize,
+    pub max: usize,
+    pub resolution: usize,
+    pub seeds: u64,
+    pub margin: f64,
+}
+
+/// Stops a run at its first miss: the size does not fit whatever follows.
+struct FailFast<'a> {
+    run_stop: &'a std::sync::atomic::AtomicBool,
+    user_stop: &'a std::sync::atomic::AtomicBool,
+}
+
+impl crate::run::Progress for FailFast<'_> {
+    fn update(&mut self, s: &crate::run::Status) {
+        use std::sync::atomic::Ordering::Relaxed;
+        if s.misses > 0 || self.user_stop.load(Relaxed) {
+            self.run_stop.store(true, Relaxed);
+        }
+    }
+}
+
+/// Runs the search on `base` (a realtime process fleet per probe, from
+/// `make_engine`), telling `on_probe` of each run. `user_stop` (Ctrl-C) ends
+/// it early, with what was found so far.
+pub fn run(
+    base: &crate::config::Scenario,
+    plan: &Plan,
+    make_engine: &crate::sweep::EngineFactory<'_>,
+    user_stop: &std::sync::atomic::AtomicBool,
+    probes_dir: &Path,
+    on_probe: &mut dyn FnMut(&Probe),
+) -> anyhow::Result<(Option<usize>, Option<usize>, Vec<Probe>)> {
+    use std::sync::atomic::{AtomicBool, Ordering::Relaxed};
+    let mut probes = Vec::new();
+    let mut fits = |n: usize| -> anyhow::Result<bool> {
+        for seed in 1..=plan.seeds {
+            if user_stop.load(Relaxed) {
+                anyhow::bail!("interrupted");
+            }
+            let sc = base
+                .clone()
+                .with_agents(n)
+                .map_err(|e| anyhow::anyhow!("{e}"))?;
+            let fleet = crate::specs::fleet(&sc, seed);
+            // A fleet that cannot start here (the start-up timeout) does not fit.
+            let mut eng = match make_engine(&sc, &fleet, seed) {
+                Ok(e) => e,
+                Err(e) if !user_stop.load(Relaxed) => {
+                    let p = Probe::unstarted(n, seed, format!("did not start: {e:#}"));
+                    on_probe(&p);
+                    probes.push(p);
+                    return Ok(false);
+                }
+                Err(e) => return Err(e),
+            };
+            let run_stop = AtomicBool::new(false);
+            let mut ff = FailFast {
+                run_stop: &run_stop,
+                user_stop,
+            };
+            let rec = crate::run::play(&sc, &fleet, eng.as_mut(), &run_stop, &mut ff)?;
+            let s = crate::report::summarize(&sc, &rec, eng.name(), "realtime", seed, 0);
+            // Every probe's report and trace, to see where a size failed.
+            let dir = probes_dir.join(format!("n{n}-s{seed}"));
+            crate::report::write_all(&dir, &s, &rec)?;
+            crate::trace::write(&dir.join("trace.json"), &rec, &[], eng.name())?;
+            let early = run_stop.load(Relaxed) && !user_stop.load(Relaxed);
+            let p = probe_of(&s, plan.margin, early);
+            on_probe(&p);
+            let ok = p.fits;
+            probes.push(p);
+            if user_stop.load(Relaxed) {
+                anyhow::bail!("interrupted");
+            }
+            if !ok {
+                return Ok(false);
+            }
+        }
+        Ok(true)
+    };
+    let found = search(plan.min, plan.max, plan.resolution, &mut fits);
+    match found {
+        Ok((lo, hi)) => Ok((lo, hi, probes)),
+        // Interrupted: what the finished probes say.
+        Err(_) if user_stop.load(Relaxed) => {
+            let whole = |n: usize| {
+                let of_n: Vec<&Probe> = probes.iter().filter(|p| p.agents == n).collect();
+                of_n.len() as u64 == plan.seeds && of_n.iter().all(|p| p.fits)
+            };
+            let lo = probes.iter().map(|p| p.agents).filter(|&n| whole(n)).max();
+            let hi = probes.iter().filter(|p| !p.fits).map(|p| p.agents).min();
+            Ok((lo, hi, probes))
+        }
+        Err(e) => Err(e),
+    }
+}
