@@ -46,6 +46,15 @@ pub enum Command {
     /// The largest fleet whose realtime run fits T_c on this machine
     /// (bisection over the fleet size, a few seeds each).
     Capacity(CapacityOpts),
+    /// Re-check a run from its log (run.bin) against its summary.
+    Replay {
+        /// The run's directory (with run.bin, and summary.json to compare).
+        run_dir: PathBuf,
+        /// Exit 0 only when the re-check agrees with the summary and finds
+        /// the run safe (3: unsafe, 6: disagrees).
+        #[arg(long)]
+        check: bool,
+    },
     /// Validate a scenario file and print what it describes.
     Check {
         config: PathBuf,
@@ -256,6 +265,9 @@ pub struct RunOpts {
     /// exiting on it: exit 0 instead of 5 for a run that was otherwise good.
     #[arg(long)]
     pub report_only: bool,
+    /// Do not write the run log run.bin (docs/runlog.md).
+    #[arg(long)]
+    pub no_log: bool,
 }
 
 /// Options of `orchestrator capacity`.
@@ -341,6 +353,7 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Run(opts) => run_cmd(opts),
         Command::Sweep(opts) => sweep_cmd(opts),
         Command::Capacity(opts) => capacity_cmd(opts),
+        Command::Replay { run_dir, check } => replay_cmd(&run_dir, check),
     }
 }
 
@@ -465,6 +478,7 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
         inject,
         report_only,
         set,
+        no_log,
     } = opts;
     let mut sc = match scenario(config.as_deref(), agents, &set) {
         Ok(sc) => sc,
@@ -543,7 +557,18 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
             "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} agents done, {msg}",
         )
     });
-    let rec = run::play(&sc, &fleet, eng.as_mut(), &stop, &mut bar)?;
+    let mut log = match no_log {
+        true => None,
+        false => {
+            let h = crate::runlog::header(&sc, &fleet, eng.name(), clock.name(), seed);
+            Some(crate::runlog::Writer::create(&out.join("run.bin"), h)?)
+        }
+    };
+    let mut observer = crate::runlog::Logging {
+        inner: &mut bar,
+        log: log.as_mut(),
+    };
+    let rec = run::play(&sc, &fleet, eng.as_mut(), &stop, &mut observer)?;
     drop(bar);
     let mut summary = report::summarize(&sc, &rec, eng.name(), clock.name(), seed, 0);
     let done = eng.injected();
@@ -553,6 +578,28 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
         .filter(|f| !done.contains(f))
         .map(|f| f.to_string())
         .collect();
+    if let Some(w) = log.as_mut() {
+        let end = crate::runlog::EndRec {
+            ending: serde_json::to_value(rec.ending)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_default(),
+            cycles: rec.cycles.len() as u64,
+            trajectory_digest: summary.trajectory_digest.clone(),
+        };
+        if let Some(e) = w.finish(end) {
+            summary
+                .warnings
+                .push(format!("the run log run.bin is incomplete: {e}"));
+        }
+        let agent_updates: usize = rec.cycles.iter().map(|c| c.agents.len()).sum();
+        summary.run_log = Some(crate::runlog::Cost {
+            bytes: w.bytes,
+            records: w.records,
+            write_ms: w.busy.as_secs_f64() * 1e3,
+            bytes_per_agent_update: w.bytes as f64 / agent_updates.max(1) as f64,
+        });
+    }
     report::write_all(&out, &summary, &rec)?;
     trace::write(&out.join("trace.json"), &rec, &done, eng.name())?;
     plot::trajectories(&out.join("trajectories.svg"), &sc, &rec, seed)?;
@@ -707,6 +754,34 @@ fn sweep_cmd(opts: SweepOpts) -> anyhow::Result<ExitCode> {
     let rows = sweep::rows(&result);
     let bad = rows.iter().any(|r| r.collisions > 0 || r.incomplete > 0);
     Ok(batch_exit(&stop, bad))
+}
+
+/// `orchestrator replay`: reads run.bin, re-checks it from the exact splines,
+/// compares with summary.json.
+fn replay_cmd(run_dir: &Path, check: bool) -> anyhow::Result<ExitCode> {
+    let path = if run_dir.is_file() {
+        run_dir.to_path_buf()
+    } else {
+        run_dir.join("run.bin")
+    };
+    let log = match crate::runlog::read(&path) {
+        Ok(l) => l,
+        Err(e) => return bad_input(format!("error: {e:#}\n")),
+    };
+    let r = crate::replay::recheck(&log);
+    let said = path.parent().and_then(crate::replay::said);
+    let mut stdout = std::io::stdout().lock();
+    let _ = write!(stdout, "{}", crate::replay::report(&log, &r, said.as_ref()));
+    if !check {
+        return Ok(ExitCode::from(exit::OK));
+    }
+    Ok(ExitCode::from(if !r.is_safe() {
+        exit::FLEET
+    } else if !said.is_some_and(|s| crate::replay::agrees(&r, &s)) {
+        exit::DISAGREES
+    } else {
+        exit::OK
+    }))
 }
 
 /// `orchestrator capacity`: the search, its table, files and figure.

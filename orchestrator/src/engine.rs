@@ -84,6 +84,41 @@ pub struct CycleOutput {
     pub shared_memory_lost: bool,
     /// What did not fit in this update's directives (docs/safety.md).
     pub dropped: Dropped,
+    /// What the supervisor decided for each navigating agent (the run log).
+    pub decisions: Vec<Decision>,
+    /// The presumed trajectories of step 1 that were seen (the run log).
+    pub presumed: Vec<(AgentId, Trajectory)>,
+}
+
+/// The supervisor's decision for one agent in one update.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Decision {
+    pub agent: AgentId,
+    /// Position in the priority order, 0 = highest.
+    pub rank: u16,
+    /// Scheduling permission: may choose its resource now.
+    pub sch: bool,
+    /// The agents it is in scheduling conflict with.
+    pub conflicts: Vec<AgentId>,
+    /// Its higher-priority neighbours (whose presumed trajectories it avoids).
+    pub hp: Vec<AgentId>,
+}
+
+impl Decision {
+    /// The decisions of the active directives.
+    pub fn of(directives: &[shared_types::Directive]) -> Vec<Decision> {
+        directives
+            .iter()
+            .filter(|d| d.active != 0)
+            .map(|d| Decision {
+                agent: d.agent,
+                rank: d.rank,
+                sch: d.sch != 0,
+                conflicts: d.conflicts.iter().map(|c| c.other).collect(),
+                hp: d.hp.iter().map(|h| h.agent).collect(),
+            })
+            .collect()
+    }
 }
 
 /// When an update's parts happened, on the machine's monotonic clock

@@ -109,6 +109,12 @@ impl Engine for InProcess {
             .zip(&step1)
             .map(|(a, s)| s.and(a.presumed().copied()))
             .collect();
+        let presumed_seen: Vec<(shared_types::AgentId, Trajectory)> = self
+            .agents
+            .iter()
+            .zip(&presumed)
+            .filter_map(|(a, p)| p.map(|t| (a.id, t)))
+            .collect();
         // Step 2.
         let t_next = input.t_next_s();
         let reports: Vec<Option<AgentReport>> = self
@@ -161,6 +167,8 @@ impl Engine for InProcess {
             agents: reports.into_iter().flatten().collect(),
             supervisor_us,
             dropped: crate::engine::Dropped::of(&self.directives),
+            decisions: crate::engine::Decision::of(&self.directives),
+            presumed: presumed_seen,
             cycle_us: end_ns.saturating_sub(tick_ns) / 1000,
             stamps: crate::engine::Stamps {
                 tick_ns,

@@ -16,8 +16,10 @@ pub mod placement;
 pub mod plot;
 pub mod processes;
 pub mod provenance;
+pub mod replay;
 pub mod report;
 pub mod run;
+pub mod runlog;
 pub mod specs;
 pub mod stress;
 pub mod sweep;
@@ -38,6 +40,9 @@ pub mod exit {
     /// The run was safe and complete, but planning did not fit `T_c`: a
     /// deadline missed (`fits_t_c` false). `run --report-only` exits 0 instead.
     pub const LATE: u8 = 5;
+    /// `replay --check`: the re-check from the run log does not agree with
+    /// the run's summary.
+    pub const DISAGREES: u8 = 6;
     /// Stopped by SIGINT/SIGTERM (partial results written).
     pub const INTERRUPTED: u8 = 130;
 }

@@ -109,6 +109,8 @@ pub struct Summary {
     pub warnings: Vec<String>,
     /// Machine, build, command line and config of the run.
     pub provenance: crate::provenance::Provenance,
+    /// The run log's size and the time writing it took (`None`: `--no-log`).
+    pub run_log: Option<crate::runlog::Cost>,
 }
 
 /// Each agent's line of the summary, and its P% (25).
@@ -289,6 +291,7 @@ pub fn summarize(
         per_agent,
         warnings: sc.warnings.clone(),
         provenance: crate::provenance::Provenance::here(&sc.source_toml),
+        run_log: None,
     }
 }
 

@@ -50,6 +50,19 @@ pub struct CycleRecord {
     /// The orchestrator's own work on the update's output (recording, the
     /// safety checks), monotonic ns.
     pub checks_ns: (u64, u64),
+    /// The waiting times M.O.R.M. published for this update, s.
+    pub waits_s: Vec<f64>,
+    /// Agents released onto the floor at this update.
+    pub released: Vec<AgentId>,
+    /// The supervisor's decisions, and the presumed trajectories seen.
+    pub decisions: Vec<crate::engine::Decision>,
+    pub presumed: Vec<(AgentId, Trajectory)>,
+    /// Dead agents at rest on the floor over this update, where.
+    pub resting: Vec<(AgentId, Vec2)>,
+    /// Agents lost in this update.
+    pub failed: Vec<AgentId>,
+    /// What each navigating agent executed of its final trajectory: `[from, to)`.
+    pub executed: Vec<(AgentId, f64, f64)>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -164,6 +177,9 @@ pub struct Status {
 /// Observes progress (a progress bar, or nothing).
 pub trait Progress {
     fn update(&mut self, _status: &Status) {}
+    /// After each update is recorded (its record is `rec.cycles.last()`):
+    /// the run log streams from here.
+    fn recorded(&mut self, _rec: &RunRecord) {}
 }
 
 pub struct Silent;
@@ -244,6 +260,7 @@ pub fn play(
             None
         };
         pl.record_cycle(&input, out);
+        progress.recorded(&pl.rec);
         cycle += 1;
         if let Some(e) = lost {
             pl.rec.ending = e;
@@ -379,6 +396,7 @@ impl<'a> Player<'a> {
                 self.dead_at[i] = self.on_floor[i];
             }
         }
+        let failed = out.failed.clone();
         let mut reports = out.agents;
         reports.sort_by_key(|r| r.agent);
         let mut segments = Vec::with_capacity(reports.len());
@@ -387,6 +405,10 @@ impl<'a> Player<'a> {
                 segments.push(seg);
             }
         }
+        let executed = segments
+            .iter()
+            .map(|s| (AgentId(s.agent), s.from_s, s.to_s))
+            .collect();
         self.check_margins(&segments);
         for (i, q) in self.dead_at.iter().enumerate() {
             if let Some(q) = *q {
@@ -398,6 +420,12 @@ impl<'a> Player<'a> {
                 });
             }
         }
+        let resting: Vec<(AgentId, Vec2)> = self
+            .dead_at
+            .iter()
+            .enumerate()
+            .filter_map(|(i, q)| q.map(|q| (AgentId(i as u16), q)))
+            .collect();
         self.check_separation(&segments);
         for (i, f) in self.finished.iter().enumerate() {
             if *f {
@@ -413,6 +441,13 @@ impl<'a> Player<'a> {
             agents: reports,
             stamps: out.stamps,
             checks_ns: (checks_start_ns, wire::monotonic_ns()),
+            waits_s: input.waits_s.to_vec(),
+            released: input.release.to_vec(),
+            decisions: out.decisions,
+            presumed: out.presumed,
+            resting,
+            failed,
+            executed,
         });
     }
 

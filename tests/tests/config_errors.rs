@@ -238,7 +238,7 @@ fn the_readme_synopsis_is_the_help() {
             .map(str::to_string)
             .collect()
     };
-    for sub in ["run", "sweep", "stress", "capacity", "check"] {
+    for sub in ["run", "sweep", "stress", "capacity", "replay", "check"] {
         let o = run_with_watchdog(orchestrator(&[sub, "--help"]), Duration::from_secs(30));
         assert_eq!(o.status.code(), Some(0), "{sub} --help");
         let mut help = flags(&stdout(&o));

@@ -52,7 +52,7 @@ use wire::node::{drain_plans, Role, Woken};
 use wire::process::Leave;
 
 use crate::config::Scenario;
-use crate::engine::{AgentReport, CycleInput, CycleOutput, Dropped, Engine, Stamps};
+use crate::engine::{AgentReport, CycleInput, CycleOutput, Decision, Dropped, Engine, Stamps};
 use crate::inject::{self, Fault, Injector};
 use crate::specs::Fleet;
 
@@ -689,10 +689,14 @@ impl ProcessEngine {
                 c.out.supervisor_us = b.supervisor_us;
                 c.out.stamps.supervisor_start_ns = b.supervisor_start_ns;
                 c.out.dropped = Dropped::of(b.directives.as_slice());
+                c.out.decisions = Decision::of(b.directives.as_slice());
                 c.out.latencies_us.push(l / 1000);
             }
         });
         drain_plans(&mut ports.plans, woken, size, ready, invalid, |j, m, l| {
+            if m.msg() == Ok(AgentMsgKind::Presumed) && m.cycle == cycle && m.has_trajectory != 0 {
+                c.out.presumed.push((m.agent, m.trajectory));
+            }
             if m.msg() == Ok(AgentMsgKind::Final) && m.cycle == cycle {
                 c.out.latencies_us.push(l / 1000);
                 c.finals[j] = Some(*m);

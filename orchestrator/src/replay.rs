@@ -1,0 +1,295 @@
+//! `orchestrator replay RUN_DIR`: the run re-checked from its log's exact
+//! splines, independently of the checks the run made: every pair of executed
+//! segments of every update (no pruning by boxes), sampled every 5 ms and
+//! refined by golden section; the speed of every executed trajectory; obstacle
+//! and floor margins. It says whether its answers agree with the run's
+//! summary.json (`min_separation_m` within 1 mm, the same collisions).
+
+use std::fmt::Write as _;
+use std::path::Path;
+
+use shared_types::{Trajectory, Vec2};
+
+use crate::runlog::{Log, UpdateRec};
+
+/// Sampling step of the re-check, s.
+const DT_S: f64 = 0.005;
+/// Agreement with the run's own minimum separation, m.
+pub const AGREE_M: f64 = 1e-3;
+
+/// The closest a pair came.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Approach {
+    pub a: u16,
+    pub b: u16,
+    pub distance_m: f64,
+    pub at_s: f64,
+}
+
+/// What the re-check found.
+#[derive(Debug, Clone, Default)]
+pub struct Recheck {
+    pub updates: usize,
+    pub segments: usize,
+    /// The least separation of any two agents within reach (`r_com`, at least
+    /// 2 `d_safe`) of each other, as the run counts it.
+    pub min_separation: Option<Approach>,
+    /// The closest approach of each pair closer than `d_safe`.
+    pub collisions: Vec<Approach>,
+    pub max_speed_mps: f64,
+    pub speed_violations: usize,
+    pub min_obstacle_margin_m: Option<f64>,
+    pub obstacle_violations: usize,
+    pub min_floor_margin_m: Option<f64>,
+    pub floor_violations: usize,
+}
+
+impl Recheck {
+    pub fn is_safe(&self) -> bool {
+        self.collisions.is_empty()
+            && self.speed_violations == 0
+            && self.obstacle_violations == 0
+            && self.floor_violations == 0
+    }
+}
+
+/// One executed piece: agent, trajectory, interval.
+struct Piece {
+    agent: u16,
+    tr: Trajectory,
+    from: f64,
+    to: f64,
+}
+
+fn pieces(u: &UpdateRec, t_c_s: f64) -> Vec<Piece> {
+    let mut v: Vec<Piece> = u
+        .agents
+        .iter()
+        .filter_map(|a| {
+            let [from, to] = a.executed?;
+            Some(Piece {
+                agent: a.agent,
+                tr: a.final_trajectory.trajectory()?,
+                from,
+                to,
+            })
+        })
+        .collect();
+    for &(agent, q) in &u.resting {
+        v.push(Piece {
+            agent,
+            tr: Trajectory::hold(Vec2::new(q[0], q[1]), u.tau_s),
+            from: u.tau_s,
+            to: u.tau_s + t_c_s,
+        });
+    }
+    v
+}
+
+/// The least of `f` over `[a, b]`: samples every `DT_S`, then golden section
+/// around the least sample.
+fn least(a: f64, b: f64, f: impl Fn(f64) -> f64) -> (f64, f64) {
+    let steps = (((b - a) / DT_S).ceil() as usize).max(1);
+    let h = (b - a) / steps as f64;
+    let (mut tk, mut fk) = (a, f(a));
+    for k in 1..=steps {
+        let t = if k == steps { b } else { a + k as f64 * h };
+        let v = f(t);
+        if v < fk {
+            (tk, fk) = (t, v);
+        }
+    }
+    let (mut lo, mut hi) = ((tk - h).max(a), (tk + h).min(b));
+    let g = 0.618_033_988_749_895;
+    for _ in 0..40 {
+        let (m1, m2) = (hi - g * (hi - lo), lo + g * (hi - lo));
+        if f(m1) < f(m2) {
+            hi = m2;
+        } else {
+            lo = m1;
+        }
+    }
+    let t = 0.5 * (lo + hi);
+    let v = f(t);
+    if v < fk {
+        (t, v)
+    } else {
+        (tk, fk)
+    }
+}
+
+/// Re-checks every update of `log`.
+pub fn recheck(log: &Log) -> Recheck {
+    let h = &log.header;
+    let reach = h.r_com_m.max(2.0 * h.d_safe_m);
+    let mut r = Recheck {
+        updates: log.updates.len(),
+        ..Recheck::default()
+    };
+    let lo = Vec2::new(h.floor_min[0], h.floor_min[1]);
+    let hi = Vec2::new(h.floor_max[0], h.floor_max[1]);
+    for u in &log.updates {
+        let ps = pieces(u, h.t_c_s);
+        r.segments += ps.len();
+        for p in &ps {
+            let speed = least(p.from, p.to, |t| -p.tr.velocity(t).norm()).1;
+            r.max_speed_mps = r.max_speed_mps.max(-speed);
+            if -speed > h.v_max_mps * (1.0 + 1e-6) {
+                r.speed_violations += 1;
+            }
+            for o in &h.obstacles {
+                let c = Vec2::new(o.center[0], o.center[1]);
+                let m = least(p.from, p.to, |t| p.tr.position(t).dist(c)).1 - o.radius_m;
+                r.min_obstacle_margin_m = Some(r.min_obstacle_margin_m.map_or(m, |x| x.min(m)));
+                if m < h.d_safe_m / 2.0 - 1e-9 {
+                    r.obstacle_violations += 1;
+                }
+            }
+            let edge = |t: f64| {
+                let q = p.tr.position(t);
+                (q.x - lo.x).min(hi.x - q.x).min(q.y - lo.y).min(hi.y - q.y)
+            };
+            let m = least(p.from, p.to, edge).1;
+            r.min_floor_margin_m = Some(r.min_floor_margin_m.map_or(m, |x| x.min(m)));
+            if m < 0.0 {
+                r.floor_violations += 1;
+            }
+        }
+        for i in 0..ps.len() {
+            for j in i + 1..ps.len() {
+                let (p, q) = (&ps[i], &ps[j]);
+                let (a, b) = (p.from.max(q.from), p.to.min(q.to));
+                if b < a {
+                    continue;
+                }
+                let (t, d) = least(a, b, |t| p.tr.position(t).dist(q.tr.position(t)));
+                let (x, y) = (p.agent.min(q.agent), p.agent.max(q.agent));
+                let e = Approach {
+                    a: x,
+                    b: y,
+                    distance_m: d,
+                    at_s: t,
+                };
+                if d < reach && r.min_separation.is_none_or(|m| d < m.distance_m) {
+                    r.min_separation = Some(e);
+                }
+                if d < h.d_safe_m {
+                    match r.collisions.iter_mut().find(|c| c.a == x && c.b == y) {
+                        Some(c) if c.distance_m <= d => {}
+                        Some(c) => *c = e,
+                        None => r.collisions.push(e),
+                    }
+                }
+            }
+        }
+    }
+    r
+}
+
+/// What the run's summary.json said, when there is one.
+#[derive(Debug, Clone, Copy)]
+pub struct Said {
+    pub min_separation_m: Option<f64>,
+    pub collisions: usize,
+}
+
+pub fn said(run_dir: &Path) -> Option<Said> {
+    let text = std::fs::read_to_string(run_dir.join("summary.json")).ok()?;
+    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
+    Some(Said {
+        min_separation_m: v["min_separation_m"].as_f64(),
+        collisions: v["collisions"].as_u64()? as usize,
+    })
+}
+
+/// Whether the re-check agrees with what the run said.
+pub fn agrees(r: &Recheck, s: &Said) -> bool {
+    let sep = match (r.min_separation, s.min_separation_m) {
+        (Some(m), Some(x)) => (m.distance_m - x).abs() <= AGREE_M,
+        (None, None) => true,
+        _ => false,
+    };
+    sep && r.collisions.len() == s.collisions
+}
+
+/// The human report of a replay.
+pub fn report(log: &Log, r: &Recheck, said: Option<&Said>) -> String {
+    let mut o = String::new();
+    let h = &log.header;
+    let _ = writeln!(
+        o,
+        "run log: scenario {} | engine {} | clock {} | solver {} | {} agents | seed {}",
+        h.scenario,
+        h.engine,
+        h.clock,
+        h.solver,
+        h.specs.len(),
+        h.seed
+    );
+    let _ = match (&log.stopped, &log.end) {
+        (Some((at, why)), _) => writeln!(
+            o,
+            "read {} updates, then stopped at byte {at}: {why} (the run's last records are missing)",
+            log.updates.len()
+        ),
+        (None, Some(e)) => writeln!(
+            o,
+            "read {} updates, complete (ended: {})",
+            log.updates.len(),
+            e.ending
+        ),
+        (None, None) => writeln!(
+            o,
+            "read {} updates; the log has no end record (the run did not end in order)",
+            log.updates.len()
+        ),
+    };
+    let sep = r.min_separation.map_or("-".to_string(), |m| {
+        format!(
+            "{:.4} m (A{} and A{} at {:.2} s)",
+            m.distance_m, m.a, m.b, m.at_s
+        )
+    });
+    let _ = writeln!(
+        o,
+        "re-checked from the exact splines ({} segments, every pair, every {} ms): min separation {sep}, {} collisions (d_safe {:.2} m)",
+        r.segments,
+        DT_S * 1e3,
+        r.collisions.len(),
+        h.d_safe_m
+    );
+    for c in &r.collisions {
+        let _ = writeln!(
+            o,
+            "  collision: A{} and A{} at {:.2} s, {:.4} m",
+            c.a, c.b, c.at_s, c.distance_m
+        );
+    }
+    let m = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3} m"));
+    let _ = writeln!(
+        o,
+        "speed max {:.4} m/s (v_max {}; {} over), obstacle margin min {} ({} under d_safe/2), floor margin min {} ({} off the floor)",
+        r.max_speed_mps,
+        h.v_max_mps,
+        r.speed_violations,
+        m(r.min_obstacle_margin_m),
+        r.obstacle_violations,
+        m(r.min_floor_margin_m),
+        r.floor_violations
+    );
+    let _ = match said {
+        None => writeln!(o, "no summary.json beside the log: nothing to compare with"),
+        Some(s) => writeln!(
+            o,
+            "the run said: min separation {}, {} collisions: {}",
+            m(s.min_separation_m),
+            s.collisions,
+            if agrees(r, s) {
+                format!("the re-check agrees (within {} mm)", AGREE_M * 1e3)
+            } else {
+                "the re-check DISAGREES".to_string()
+            }
+        ),
+    };
+    o
+}

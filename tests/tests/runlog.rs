@@ -1,0 +1,171 @@
+//! The run log (`run.bin`) and `orchestrator replay`: the re-check from the
+//! exact splines agrees with the run, a cut or corrupted log is read up to its
+//! last whole record, the Python reader of docs/runlog.md reads it, and bad
+//! input exits 2.
+
+use std::path::Path;
+
+use tests::{
+    orchestrator, run_args, run_with_watchdog, stderr, stdout, summary, with_prefix, Scratch, LIMIT,
+};
+
+/// Runs `config` with `flags` into `out` (exit 0 or 3 expected).
+fn run(config: &Path, out: &Path, engine: &str, flags: &[&str]) {
+    let o = run_with_watchdog(orchestrator(&run_args(config, out, engine, flags)), LIMIT);
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(3)),
+        "{}",
+        stderr(&o)
+    );
+}
+
+fn replay(target: &Path, check: bool) -> (Option<i32>, String, String) {
+    let mut args = vec!["replay", target.to_str().unwrap_or_default()];
+    if check {
+        args.push("--check");
+    }
+    let o = run_with_watchdog(orchestrator(&args), LIMIT);
+    (o.status.code(), stdout(&o), stderr(&o))
+}
+
+/// The least separation a replay printed, m.
+fn replayed_separation(text: &str) -> f64 {
+    text.split("min separation ")
+        .nth(1)
+        .and_then(|t| t.split(' ').next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(f64::NAN)
+}
+
+/// 25 agents (in-process) and scenario A (processes): `replay --check` agrees
+/// with the run's summary (min separation within 1 mm, the same collisions).
+#[test]
+fn replay_agrees_with_the_run() {
+    let dir = Scratch::new("replay");
+    let perf = tests::config("performance.toml");
+    let out = dir.path("perf25");
+    run(&perf, &out, "inprocess", &["--agents", "25", "--seed", "3"]);
+    let (code, text, err) = replay(&out, true);
+    assert_eq!(code, Some(0), "{text}{err}");
+    assert!(text.contains("the re-check agrees"), "{text}");
+    let s = summary(&out);
+    let said = s["min_separation_m"].as_f64().unwrap_or(f64::NAN);
+    assert!(
+        (replayed_separation(&text) - said).abs() <= 1e-3,
+        "{text} / {said}"
+    );
+    assert!(
+        text.contains(&format!(", {} collisions", s["collisions"])),
+        "{text}"
+    );
+    // A summary that says otherwise is caught: exit 6.
+    let mut wrong = s.clone();
+    wrong["min_separation_m"] = serde_json::json!(said + 0.01);
+    std::fs::write(out.join("summary.json"), wrong.to_string())
+        .unwrap_or_else(|e| panic!("write: {e}"));
+    let (code, text, _) = replay(&out, true);
+    assert_eq!(code, Some(6), "{text}");
+    assert!(text.contains("DISAGREES"), "{text}");
+
+    let prefix = "agvtlog_";
+    let pdir = Scratch::new(prefix);
+    let nav4 = with_prefix(&pdir, "navigation-4.toml", prefix);
+    let out = pdir.path("nav4");
+    run(&nav4, &out, "processes", &[]);
+    let (code, text, err) = replay(&out, true);
+    assert_eq!(code, Some(0), "{text}{err}");
+    tests::assert_clean(prefix);
+}
+
+/// A log cut in its last record, and one with a corrupted byte: read up to the
+/// last whole record before the damage, and said where it stopped.
+#[test]
+fn a_damaged_log_is_read_to_its_last_whole_record() {
+    let dir = Scratch::new("cutlog");
+    let out = dir.path("run");
+    run(&tests::config("navigation-4.toml"), &out, "inprocess", &[]);
+    let bytes = std::fs::read(out.join("run.bin")).unwrap_or_default();
+    assert!(bytes.len() > 1000);
+    let (_, whole, _) = replay(&out.join("run.bin"), false);
+    let count = |t: &str| -> usize {
+        t.split("read ")
+            .nth(1)
+            .and_then(|t| t.split(' ').next())
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(usize::MAX)
+    };
+    let n = count(&whole);
+    for (name, damaged) in [
+        ("cut", bytes[..bytes.len() - 40].to_vec()),
+        ("flipped", {
+            let mut b = bytes.clone();
+            let k = b.len() / 2;
+            b[k] ^= 0x55;
+            b
+        }),
+    ] {
+        let path = dir.path(&format!("{name}.bin"));
+        std::fs::write(&path, &damaged).unwrap_or_else(|e| panic!("write: {e}"));
+        let (code, text, err) = replay(&path, false);
+        assert_eq!(code, Some(0), "{name}: {text}{err}");
+        assert!(text.contains("stopped at byte"), "{name}: {text}");
+        assert!(count(&text) < n + 1, "{name}: {text}");
+    }
+    // The end record alone was cut: every update is still there.
+    let (_, text, _) = replay(&dir.path("cut.bin"), false);
+    assert_eq!(count(&text), n, "{text}");
+}
+
+/// The Python reader of docs/runlog.md prints the run's minimum separation.
+#[test]
+fn the_python_reader_reads_the_log() {
+    let dir = Scratch::new("pylog");
+    let out = dir.path("run");
+    run(&tests::config("obstacles.toml"), &out, "inprocess", &[]);
+    let o = run_with_watchdog(
+        {
+            let mut c = std::process::Command::new("python3");
+            c.arg(tests::root().join("scripts/runlog.py")).arg(&out);
+            c
+        },
+        LIMIT,
+    );
+    assert_eq!(
+        o.status.code(),
+        Some(0),
+        "python3 scripts/runlog.py (install python3 if it is missing): {}",
+        stderr(&o)
+    );
+    let text = stdout(&o);
+    let got: f64 = text
+        .split("min_separation_m ")
+        .nth(1)
+        .and_then(|t| t.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(f64::NAN);
+    let said = summary(&out)["min_separation_m"]
+        .as_f64()
+        .unwrap_or(f64::NAN);
+    assert!((got - said).abs() <= 1e-3, "{text} / {said}");
+}
+
+/// `--no-log` writes no run.bin; replay of a directory without a log, or of a
+/// file that is not one, exits 2 saying so.
+#[test]
+fn replay_refuses_what_is_not_a_log() {
+    let dir = Scratch::new("nolog");
+    let out = dir.path("run");
+    run(
+        &tests::config("navigation-4.toml"),
+        &out,
+        "inprocess",
+        &["--no-log"],
+    );
+    assert!(!out.join("run.bin").exists());
+    let (code, _, err) = replay(&out, false);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("run.bin"), "{err}");
+    let (code, _, err) = replay(&out.join("summary.json"), false);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("not a run log"), "{err}");
+}
