@@ -54,6 +54,10 @@ pub enum Command {
         /// the run safe (3: unsafe, 6: disagrees).
         #[arg(long)]
         check: bool,
+        /// Where the CSVs and figures drawn again from the log go; default
+        /// RUN_DIR/replay (the run's own files are never touched).
+        #[arg(long)]
+        out: Option<PathBuf>,
     },
     /// Validate a scenario file and print what it describes.
     Check {
@@ -353,7 +357,11 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Run(opts) => run_cmd(opts),
         Command::Sweep(opts) => sweep_cmd(opts),
         Command::Capacity(opts) => capacity_cmd(opts),
-        Command::Replay { run_dir, check } => replay_cmd(&run_dir, check),
+        Command::Replay {
+            run_dir,
+            check,
+            out,
+        } => replay_cmd(&run_dir, check, out),
     }
 }
 
@@ -758,7 +766,7 @@ fn sweep_cmd(opts: SweepOpts) -> anyhow::Result<ExitCode> {
 
 /// `orchestrator replay`: reads run.bin, re-checks it from the exact splines,
 /// compares with summary.json.
-fn replay_cmd(run_dir: &Path, check: bool) -> anyhow::Result<ExitCode> {
+fn replay_cmd(run_dir: &Path, check: bool, out: Option<PathBuf>) -> anyhow::Result<ExitCode> {
     let path = if run_dir.is_file() {
         run_dir.to_path_buf()
     } else {
@@ -768,10 +776,16 @@ fn replay_cmd(run_dir: &Path, check: bool) -> anyhow::Result<ExitCode> {
         Ok(l) => l,
         Err(e) => return bad_input(format!("error: {e:#}\n")),
     };
+    let out = out.unwrap_or_else(|| path.with_file_name("replay"));
+    if let Err(e) = prepare_out(&out) {
+        return bad_input(e);
+    }
     let r = crate::replay::recheck(&log);
     let said = path.parent().and_then(crate::replay::said);
+    crate::replay::rewrite(&log, &out)?;
     let mut stdout = std::io::stdout().lock();
     let _ = write!(stdout, "{}", crate::replay::report(&log, &r, said.as_ref()));
+    let _ = writeln!(stdout, "CSVs and figures from the log: {}", out.display());
     if !check {
         return Ok(ExitCode::from(exit::OK));
     }

@@ -293,3 +293,139 @@ pub fn report(log: &Log, r: &Recheck, said: Option<&Said>) -> String {
     };
     o
 }
+
+/// The scenario and the record of a run again, from its log: what the CSVs
+/// and figures are drawn from (the safety checks of the run are not redone
+/// here: [`recheck`] does its own).
+pub fn rebuild(log: &Log) -> anyhow::Result<(crate::config::Scenario, crate::run::RunRecord)> {
+    use shared_types::{AgentId, FixedVec, JobSpec, ResourceId};
+    let h = &log.header;
+    let mut sc = crate::config::parse_with(&h.config_toml, &h.scenario, &[])
+        .map_err(|e| anyhow::anyhow!("the log's config: {e}"))?;
+    if sc.agent_count() != h.specs.len() {
+        sc = sc
+            .with_agents(h.specs.len())
+            .map_err(|e| anyhow::anyhow!("the log's config: {e}"))?;
+    }
+    sc.solver_name = h.solver.clone();
+    let specs = h
+        .specs
+        .iter()
+        .map(|s| {
+            let mut candidates = FixedVec::default();
+            let mut opt_s = [0.0; shared_types::MAX_CANDIDATES];
+            for (k, (&c, &o)) in s.candidates.iter().zip(&s.opt_s).enumerate() {
+                candidates.push(ResourceId(c.saturating_sub(1)));
+                if let Some(x) = opt_s.get_mut(k) {
+                    *x = o;
+                }
+            }
+            JobSpec {
+                agent: AgentId(s.agent.saturating_sub(1)),
+                start: Vec2::new(s.start[0], s.start[1]),
+                t_init_s: s.t_init_s,
+                due_s: s.due_s,
+                candidates,
+                opt_s,
+            }
+        })
+        .collect();
+    let fleet = crate::specs::Fleet {
+        specs,
+        initial_wait_s: h.initial_wait_s.clone(),
+    };
+    let mut rec = crate::run::RunRecord::new(&fleet, h.t_c_s);
+    let n = fleet.specs.len();
+    for u in &log.updates {
+        let mut agents = Vec::with_capacity(u.agents.len());
+        for a in &u.agents {
+            let i = usize::from(a.agent.saturating_sub(1));
+            let Some(trajectory) = a.final_trajectory.trajectory() else {
+                continue;
+            };
+            if i >= n {
+                continue;
+            }
+            let (before, after) = (
+                ResourceId(a.resource_before - 1),
+                ResourceId(a.resource - 1),
+            );
+            rec.first_resource[i].get_or_insert(before);
+            if before != after {
+                rec.resource_changes[i].push(crate::run::ResourceChange {
+                    cycle: u.cycle,
+                    tau_s: u.tau_s,
+                    from: before.0,
+                    to: after.0,
+                });
+            }
+            rec.final_resource[i] = Some(after);
+            if a.arrival_s.is_some() {
+                rec.arrival_s[i] = a.arrival_s;
+            }
+            agents.push(crate::engine::AgentReport {
+                agent: AgentId(i as u16),
+                trajectory,
+                resource_before: before,
+                resource: after,
+                sch: a.sch,
+                conflicts: a.n_conflicts,
+                neighbours: a.n_neighbours,
+                step1_us: a.step1_us,
+                step2_us: a.step2_us,
+                step1_start_ns: a.step1_start_ns,
+                step2_start_ns: a.step2_start_ns,
+                searched_step1: a.searched_step1,
+                searched_step2: a.searched_step2,
+                violation: a.violation_m,
+                stopped: a.stopped,
+                missed_step1: a.missed_step1,
+                missed_step2: a.missed_step2,
+                arrival_s: a.arrival_s,
+                state_after: shared_types::AgentState::default(),
+            });
+        }
+        for &r in &u.released {
+            if let Some(x) = rec.release_s.get_mut(usize::from(r.saturating_sub(1))) {
+                *x = Some(u.tau_s);
+            }
+        }
+        for &f in &u.failed {
+            rec.failed.push((AgentId(f.saturating_sub(1)), u.cycle));
+        }
+        rec.cycles.push(crate::run::CycleRecord {
+            cycle: u.cycle,
+            tau_s: u.tau_s,
+            supervisor_us: u.supervisor_us,
+            cycle_us: u.cycle_us,
+            agents,
+            stamps: crate::engine::Stamps {
+                tick_ns: u.tick_ns,
+                end_ns: u.end_ns,
+                ..Default::default()
+            },
+            checks_ns: (0, 0),
+            waits_s: u.waits_s.clone(),
+            released: u
+                .released
+                .iter()
+                .map(|&r| AgentId(r.saturating_sub(1)))
+                .collect(),
+            decisions: Vec::new(),
+            presumed: Vec::new(),
+            resting: Vec::new(),
+            failed: Vec::new(),
+            executed: Vec::new(),
+        });
+    }
+    Ok((sc, rec))
+}
+
+/// Writes the CSVs and figures of the run again, from its log, into `dir`.
+pub fn rewrite(log: &Log, dir: &Path) -> anyhow::Result<()> {
+    let (sc, rec) = rebuild(log)?;
+    crate::report::write_csvs(dir, &rec)?;
+    crate::plot::trajectories(&dir.join("trajectories.svg"), &sc, &rec, log.header.seed)?;
+    crate::plot::step_times(&dir.join("step_times.svg"), &sc, &rec)?;
+    Ok(())
+}

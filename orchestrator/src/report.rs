@@ -483,6 +483,13 @@ pub fn write_all(dir: &Path, s: &Summary, rec: &RunRecord) -> anyhow::Result<()>
     let json = serde_json::to_string_pretty(s).context("serializing the summary")?;
     std::fs::write(dir.join("summary.json"), json + "\n")
         .with_context(|| format!("writing {}", dir.join("summary.json").display()))?;
+    write_csvs(dir, rec)
+}
+
+/// Writes `timings.csv`, `cycles.csv` and `trajectories.csv` of `rec` into
+/// `dir` (also `orchestrator replay`, from a run log).
+pub fn write_csvs(dir: &Path, rec: &RunRecord) -> anyhow::Result<()> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
 
     let path = dir.join("timings.csv");
     let mut f = std::io::BufWriter::new(
@@ -521,7 +528,7 @@ pub fn write_all(dir: &Path, s: &Summary, rec: &RunRecord) -> anyhow::Result<()>
         std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
     );
     writeln!(f, "cycle,tau_s,cycle_ms,supervisor_ms,agents,over_t_c")?;
-    let t_c_us = (s.t_c_ms * 1e3).round() as u64;
+    let t_c_us = (rec.t_c_s * 1e6).round() as u64;
     for c in &rec.cycles {
         writeln!(
             f,

@@ -127,6 +127,36 @@ pub struct RunRecord {
 }
 
 impl RunRecord {
+    /// The record of a run about to start: nothing happened yet.
+    pub fn new(fleet: &Fleet, t_c_s: f64) -> Self {
+        let n = fleet.specs.len();
+        RunRecord {
+            fleet: fleet.clone(),
+            t_c_s,
+            cycles: Vec::new(),
+            ending: Ending::Done,
+            release_s: vec![None; n],
+            ideal_completion_s: vec![None; n],
+            arrival_s: vec![None; n],
+            completion_s: vec![None; n],
+            final_resource: vec![None; n],
+            first_resource: vec![None; n],
+            resource_changes: vec![Vec::new(); n],
+            collisions: Vec::new(),
+            min_separation: None,
+            near_misses: Vec::new(),
+            min_obstacle_margin: None,
+            obstacle_violations: Vec::new(),
+            min_floor_margin: None,
+            floor_violations: Vec::new(),
+            dropped: Dropped::default(),
+            failed: Vec::new(),
+            latencies_us: Vec::new(),
+            invalid_messages: 0,
+            digest: Digest::default(),
+        }
+    }
+
     /// What every agent executed in every update: its report and the span
     /// `[tau_k, end)` it followed its final trajectory over (to the next
     /// update, or to its arrival). The one walk along the executed paths of
@@ -278,31 +308,7 @@ impl<'a> Player<'a> {
             sc,
             fleet,
             morm: Morm::new(sc.queue, &fleet.initial_wait_s),
-            rec: RunRecord {
-                fleet: fleet.clone(),
-                t_c_s: sc.params.t_c_s,
-                cycles: Vec::new(),
-                ending: Ending::Done,
-                release_s: vec![None; n],
-                ideal_completion_s: vec![None; n],
-                arrival_s: vec![None; n],
-                completion_s: vec![None; n],
-                final_resource: vec![None; n],
-                first_resource: vec![None; n],
-                resource_changes: vec![Vec::new(); n],
-                collisions: Vec::new(),
-                min_separation: None,
-                near_misses: Vec::new(),
-                min_obstacle_margin: None,
-                obstacle_violations: Vec::new(),
-                min_floor_margin: None,
-                floor_violations: Vec::new(),
-                dropped: Dropped::default(),
-                failed: Vec::new(),
-                latencies_us: Vec::new(),
-                invalid_messages: 0,
-                digest: Digest::default(),
-            },
+            rec: RunRecord::new(fleet, sc.params.t_c_s),
             on_floor: vec![None; n],
             following: vec![None; n],
             finished: vec![false; n],

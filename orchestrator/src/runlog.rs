@@ -148,6 +148,10 @@ pub struct AgentRec {
     pub sch: bool,
     pub conflicts: Vec<u16>,
     pub hp: Vec<u16>,
+    /// The report's counts: conflicts seen in step 1, neighbours avoided in
+    /// step 2 (timings.csv's `conflicts`, `neighbours`).
+    pub n_conflicts: u32,
+    pub n_neighbours: u32,
     pub step1_us: u64,
     pub step2_us: u64,
     pub step1_start_ns: u64,
@@ -302,6 +306,8 @@ pub fn update(c: &CycleRecord) -> UpdateRec {
                         d.conflicts.iter().map(|&a| one(a)).collect()
                     }),
                     hp: d.map_or(Vec::new(), |d| d.hp.iter().map(|&a| one(a)).collect()),
+                    n_conflicts: r.conflicts,
+                    n_neighbours: r.neighbours,
                     step1_us: r.step1_us,
                     step2_us: r.step2_us,
                     step1_start_ns: r.step1_start_ns,
@@ -553,6 +559,8 @@ mod tests {
                 sch: true,
                 conflicts: vec![2],
                 hp: vec![],
+                n_conflicts: 1,
+                n_neighbours: 0,
                 step1_us: 5,
                 step2_us: 6,
                 step1_start_ns: 7,

@@ -1,7 +1,7 @@
 //! The run log (`run.bin`) and `orchestrator replay`: the re-check from the
-//! exact splines agrees with the run, a cut or corrupted log is read up to its
-//! last whole record, the Python reader of docs/runlog.md reads it, and bad
-//! input exits 2.
+//! exact splines agrees with the run, the CSVs and figures drawn from the log
+//! are the run's, a cut or corrupted log is read up to its last whole record,
+//! the Python reader of docs/runlog.md reads it, and bad input exits 2.
 
 use std::path::Path;
 
@@ -74,6 +74,21 @@ fn replay_agrees_with_the_run() {
     run(&nav4, &out, "processes", &[]);
     let (code, text, err) = replay(&out, true);
     assert_eq!(code, Some(0), "{text}{err}");
+    // Drawn again from the log alone: the run's CSVs and figures, byte for byte.
+    for f in [
+        "timings.csv",
+        "cycles.csv",
+        "trajectories.csv",
+        "trajectories.svg",
+        "step_times.svg",
+    ] {
+        let a = std::fs::read(out.join(f)).unwrap_or_default();
+        let b = std::fs::read(out.join("replay").join(f)).unwrap_or_default();
+        assert!(
+            !a.is_empty() && a == b,
+            "{f} differs when drawn from the log"
+        );
+    }
     tests::assert_clean(prefix);
 }
 
