@@ -272,6 +272,9 @@ pub struct RunOpts {
     /// Do not write the run log run.bin (docs/runlog.md).
     #[arg(long)]
     pub no_log: bool,
+    /// Also write replay.html (the run to watch in a browser) from run.bin.
+    #[arg(long)]
+    pub replay: bool,
 }
 
 /// Options of `orchestrator capacity`.
@@ -487,7 +490,11 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
         report_only,
         set,
         no_log,
+        replay,
     } = opts;
+    if replay && no_log {
+        return bad_input("error: --replay draws from the run log: it cannot go with --no-log\n");
+    }
     let mut sc = match scenario(config.as_deref(), agents, &set) {
         Ok(sc) => sc,
         Err(e) => return bad_input(e),
@@ -610,6 +617,10 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     }
     report::write_all(&out, &summary, &rec)?;
     trace::write(&out.join("trace.json"), &rec, &done, eng.name())?;
+    if replay {
+        let log = crate::runlog::read(&out.join("run.bin"))?;
+        crate::replay::write_html(&log, Some(&out), &out)?;
+    }
     plot::trajectories(&out.join("trajectories.svg"), &sc, &rec, seed)?;
     plot::step_times(&out.join("step_times.svg"), &sc, &rec)?;
     // A closed stdout (`| head`) must not turn a finished run into a panic.
@@ -783,9 +794,14 @@ fn replay_cmd(run_dir: &Path, check: bool, out: Option<PathBuf>) -> anyhow::Resu
     let r = crate::replay::recheck(&log);
     let said = path.parent().and_then(crate::replay::said);
     crate::replay::rewrite(&log, &out)?;
+    crate::replay::write_html(&log, path.parent(), &out)?;
     let mut stdout = std::io::stdout().lock();
     let _ = write!(stdout, "{}", crate::replay::report(&log, &r, said.as_ref()));
-    let _ = writeln!(stdout, "CSVs and figures from the log: {}", out.display());
+    let _ = writeln!(
+        stdout,
+        "CSVs, figures and replay.html from the log: {}",
+        out.display()
+    );
     if !check {
         return Ok(ExitCode::from(exit::OK));
     }

@@ -429,3 +429,80 @@ pub fn rewrite(log: &Log, dir: &Path) -> anyhow::Result<()> {
     crate::plot::step_times(&dir.join("step_times.svg"), &sc, &rec)?;
     Ok(())
 }
+
+/// Rounds to 0.1 mm (positions) or 0.1 us (times): the page's data stays
+/// compact, and a drawn position is within 0.1 mm of the log's.
+fn r4(v: f64) -> f64 {
+    (v * 1e4).round() / 1e4
+}
+
+fn traj_json(t: &crate::runlog::TrajRec) -> serde_json::Value {
+    let p: Vec<f64> = t.points.iter().flat_map(|q| [r4(q[0]), r4(q[1])]).collect();
+    serde_json::json!({ "t0": t.t0_s, "T": t.duration_s, "p": p })
+}
+
+/// `replay.html`: one self-contained page (no network: its Content Security
+/// Policy forbids every request) with the log's data embedded, drawn on a
+/// canvas: the floor, resources with their published waits, obstacles, the
+/// agents as discs of `d_safe / 2`, each one's final trajectory ahead (and its
+/// presumed one), pairs closer than `d_safe + 0.1 m` in red, resource changes,
+/// the cycle time against `T_c` per update; a timeline, play and speed;
+/// clicking an agent shows its resource, candidates, due date, P% and step
+/// times. `p_percent`: summary.json's per agent, when there is one.
+pub fn html(log: &Log, p_percent: Option<&serde_json::Value>) -> String {
+    use serde_json::json;
+    let h = &log.header;
+    let header = json!({
+        "scenario": h.scenario, "engine": h.engine, "clock": h.clock, "solver": h.solver,
+        "seed": h.seed, "t_c": h.t_c_s, "d_safe": h.d_safe_m,
+        "floor_min": h.floor_min, "floor_max": h.floor_max,
+        "res": h.resources.iter().map(|r| json!({ "name": r.name, "input": r.input, "output": r.output })).collect::<Vec<_>>(),
+        "obstacles": h.obstacles.iter().map(|o| [o.center[0], o.center[1], o.radius_m]).collect::<Vec<_>>(),
+        "specs": h.specs.iter().map(|s| json!({ "cand": s.candidates, "t_init": s.t_init_s, "due": s.due_s })).collect::<Vec<_>>(),
+        "knots": h.knots,
+    });
+    let t_c_us = h.t_c_s * 1e6;
+    let updates: Vec<serde_json::Value> = log
+        .updates
+        .iter()
+        .map(|u| {
+            let agents: Vec<serde_json::Value> = u
+                .agents
+                .iter()
+                .map(|a| {
+                    json!({
+                        "id": a.agent, "r": a.resource, "rb": a.resource_before, "rank": a.rank,
+                        "sch": a.sch, "cf": a.conflicts, "hp": a.hp, "s1": a.step1_us, "s2": a.step2_us,
+                        "stop": a.stopped, "ex": a.executed,
+                        "f": traj_json(&a.final_trajectory),
+                        "pr": a.presumed.as_ref().map(traj_json),
+                    })
+                })
+                .collect();
+            let miss = u.agents.iter().any(|a| a.missed_step1 || a.missed_step2);
+            json!({
+                "tau": u.tau_s, "cycle": u.cycle, "cyc": u.cycle_us as f64 / 1e3,
+                "miss": miss || u.cycle_us as f64 > t_c_us,
+                "waits": u.waits_s.iter().map(|&w| r4(w)).collect::<Vec<_>>(),
+                "agents": agents,
+                "rest": u.resting.iter().map(|&(a, q)| json!([a, q[0], q[1]])).collect::<Vec<_>>(),
+            })
+        })
+        .collect();
+    let data = json!({ "header": header, "updates": updates, "p_percent": p_percent });
+    // Inside <script>: "</" would end it; "<\/" is the same JSON.
+    let text = data.to_string().replace("</", "<\\/");
+    include_str!("replay.html").replace("__AGV_REPLAY_DATA__", &text)
+}
+
+/// Writes `replay.html` of the log into `dir`, with the P% of the summary
+/// beside the log (`summary_dir`) when there is one.
+pub fn write_html(log: &Log, summary_dir: Option<&Path>, dir: &Path) -> anyhow::Result<()> {
+    let p = summary_dir
+        .and_then(|d| std::fs::read_to_string(d.join("summary.json")).ok())
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .map(|v| v["p_percent_per_agent"].clone());
+    let path = dir.join("replay.html");
+    std::fs::write(&path, html(log, p.as_ref()))
+        .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))
+}

@@ -184,3 +184,126 @@ fn replay_refuses_what_is_not_a_log() {
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("not a run log"), "{err}");
 }
+
+/// A headless Chromium: the distribution's, installed when missing (as root,
+/// with apt-get), so that this test never skips.
+fn chromium() -> String {
+    let found = || {
+        ["chromium", "chromium-browser", "google-chrome"]
+            .into_iter()
+            .find(|b| {
+                std::process::Command::new("sh")
+                    .args(["-c", &format!("command -v {b}")])
+                    .output()
+                    .is_ok_and(|o| o.status.success())
+            })
+            .map(str::to_string)
+    };
+    if let Some(b) = found() {
+        return b;
+    }
+    let _ = std::process::Command::new("sh")
+        .args([
+            "-c",
+            "apt-get update -qq && apt-get install -y -qq chromium",
+        ])
+        .status();
+    found().unwrap_or_else(|| {
+        panic!("no headless Chromium: install the distribution's (apt-get install chromium)")
+    })
+}
+
+/// replay.html in a real headless Chromium: at a few times, the agents it draws
+/// are those on the floor in the log, where the log's exact splines put them
+/// (within 1 mm); no request leaves the file (its Content Security Policy
+/// blocks any, and none was blocked); no address of another place is in it.
+#[test]
+fn replay_html_draws_the_log_in_a_browser() {
+    let dir = Scratch::new("html");
+    let out = dir.path("run");
+    let perf = tests::config("performance.toml");
+    run(
+        &perf,
+        &out,
+        "inprocess",
+        &["--agents", "25", "--seed", "1", "--replay"],
+    );
+    let page = out.join("replay.html");
+    let html = std::fs::read_to_string(&page).unwrap_or_default();
+    for far in ["http://", "https://", "src=", "href="] {
+        assert!(!html.contains(far), "replay.html contains {far}");
+    }
+    let times = [3.0, 10.25, 20.5];
+    let url = format!(
+        "file://{}?probe={}",
+        page.display(),
+        times.map(|t| t.to_string()).join(",")
+    );
+    // The DOM (the page with its data, ~0.4 MB) goes to a file: a pipe
+    // nobody reads before the exit would fill and stall the browser.
+    let dom_path = dir.path("dom.html");
+    let file = std::fs::File::create(&dom_path).unwrap_or_else(|e| panic!("create: {e}"));
+    let mut child = std::process::Command::new(chromium())
+        .args(["--headless", "--no-sandbox", "--disable-gpu", "--dump-dom"])
+        .arg(&url)
+        .stdout(file)
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("chromium: {e}"));
+    let (code, _) = tests::wait_child(&mut child, LIMIT);
+    assert_eq!(code, Some(0), "chromium");
+    let dom = std::fs::read_to_string(&dom_path).unwrap_or_default();
+    let probe = dom
+        .split("<pre id=\"probe\" style=\"display:none\">")
+        .nth(1)
+        .and_then(|t| t.split("</pre>").next())
+        .unwrap_or_default();
+    let got: serde_json::Value =
+        serde_json::from_str(probe).unwrap_or_else(|e| panic!("no probe in the page ({e})"));
+    assert_eq!(got["violations"], serde_json::json!([]), "blocked requests");
+    let log = orchestrator::runlog::read(&out.join("run.bin")).unwrap_or_else(|e| panic!("{e:#}"));
+    for (k, &t) in times.iter().enumerate() {
+        let u = log
+            .updates
+            .iter()
+            .rev()
+            .find(|u| u.tau_s <= t + 1e-9)
+            .unwrap_or_else(|| panic!("no update at {t}"));
+        let mut want: Vec<(u64, f64, f64)> = u
+            .agents
+            .iter()
+            .filter(|a| {
+                a.executed
+                    .is_some_and(|[f, e]| t >= f - 1e-9 && t <= e + 1e-9)
+            })
+            .filter_map(|a| {
+                let q = a.final_trajectory.trajectory()?.position(t);
+                Some((u64::from(a.agent), q.x, q.y))
+            })
+            .chain(u.resting.iter().map(|&(a, q)| (u64::from(a), q[0], q[1])))
+            .collect();
+        want.sort_by_key(|w| w.0);
+        let drawn = got["times"][k]["agents"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default();
+        let mut drawn: Vec<(u64, f64, f64)> = drawn
+            .iter()
+            .map(|a| {
+                let f = |i: usize| a[i].as_f64().unwrap_or(f64::NAN);
+                (a[0].as_u64().unwrap_or(0), f(1), f(2))
+            })
+            .collect();
+        drawn.sort_by_key(|d| d.0);
+        assert!(!want.is_empty(), "nobody on the floor at {t}");
+        assert_eq!(
+            drawn.iter().map(|d| d.0).collect::<Vec<_>>(),
+            want.iter().map(|w| w.0).collect::<Vec<_>>(),
+            "agents drawn at {t}"
+        );
+        for (d, w) in drawn.iter().zip(&want) {
+            let off = (d.1 - w.1).hypot(d.2 - w.2);
+            assert!(off <= 1e-3, "A{} at {t}: drawn {d:?}, log {w:?}", d.0);
+        }
+    }
+}
