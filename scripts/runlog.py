@@ -111,6 +111,7 @@ def update(r):
     u["agents"] = r.vec(lambda: agent(r))
     u["resting"] = r.vec(lambda: (r.u16(), r.xy()))
     u["failed"] = r.vec(r.u16)
+    u["queued"] = r.vec(lambda: (r.u16(), r.u8(), r.f64(), r.f64()))
     return u
 
 

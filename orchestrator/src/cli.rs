@@ -601,6 +601,7 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
                 .unwrap_or_default(),
             cycles: rec.cycles.len() as u64,
             trajectory_digest: summary.trajectory_digest.clone(),
+            faults: done.iter().map(|f| (f.cycle(), f.to_string())).collect(),
         };
         if let Some(e) = w.finish(end) {
             summary

@@ -277,6 +277,11 @@ pub fn report(log: &Log, r: &Recheck, said: Option<&Said>) -> String {
         m(r.min_floor_margin_m),
         r.floor_violations
     );
+    if let Some(e) = &log.end {
+        for (cycle, f) in &e.faults {
+            let _ = writeln!(o, "fault injected at update {cycle}: {f}");
+        }
+    }
     let _ = match said {
         None => writeln!(o, "no summary.json beside the log: nothing to compare with"),
         Some(s) => writeln!(

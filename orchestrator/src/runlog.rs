@@ -188,6 +188,9 @@ pub struct UpdateRec {
     /// Dead agents at rest over the update: (agent, where).
     pub resting: Vec<(u16, [f64; 2])>,
     pub failed: Vec<u16>,
+    /// M.O.R.M.'s queues: each arrival in this update joins its resource's
+    /// queue: (agent, resource, arrival s, completion s).
+    pub queued: Vec<(u16, u8, f64, f64)>,
 }
 
 /// What writing the log took, for summary.json (`run_log`).
@@ -207,6 +210,8 @@ pub struct EndRec {
     pub ending: String,
     pub cycles: u64,
     pub trajectory_digest: String,
+    /// The faults injected with `--inject` and carried out: (update, fault).
+    pub faults: Vec<(u64, String)>,
 }
 
 /// The header of a run of `sc` with `fleet`.
@@ -278,8 +283,9 @@ pub fn header(sc: &Scenario, fleet: &Fleet, engine: &str, clock: &str, seed: u64
     }
 }
 
-/// The record of one update.
-pub fn update(c: &CycleRecord) -> UpdateRec {
+/// The record of one update; `completion_s` per agent (the record's) gives
+/// the queue entries of its arrivals.
+pub fn update(c: &CycleRecord, completion_s: &[Option<f64>]) -> UpdateRec {
     let one = |a: shared_types::AgentId| a.0 + 1;
     UpdateRec {
         cycle: c.cycle,
@@ -335,6 +341,15 @@ pub fn update(c: &CycleRecord) -> UpdateRec {
             .map(|&(a, q)| (one(a), [q.x, q.y]))
             .collect(),
         failed: c.failed.iter().map(|&a| one(a)).collect(),
+        queued: c
+            .agents
+            .iter()
+            .filter_map(|r| {
+                let ta = r.arrival_s?;
+                let ct = completion_s.get(r.agent.index()).copied().flatten()?;
+                Some((one(r.agent), r.resource.0 + 1, ta, ct))
+            })
+            .collect(),
     }
 }
 
@@ -353,7 +368,7 @@ impl Progress for Logging<'_> {
     fn recorded(&mut self, rec: &RunRecord) {
         self.inner.recorded(rec);
         if let (Some(w), Some(c)) = (self.log.as_mut(), rec.cycles.last()) {
-            w.append(&Record::Update(Box::new(update(c))));
+            w.append(&Record::Update(Box::new(update(c, &rec.completion_s))));
         }
     }
 }
@@ -578,6 +593,7 @@ mod tests {
             }],
             resting: vec![(3, [4.0, 5.0])],
             failed: vec![3],
+            queued: vec![(1, 2, 0.7, 3.7)],
         };
         (h, u)
     }
@@ -601,6 +617,7 @@ mod tests {
             ending: "done".into(),
             cycles: 2,
             trajectory_digest: "x".into(),
+            faults: vec![(3, "kill:agent=2,cycle=3".into())],
         };
         let b = bytes_of(&[
             Record::Header(Box::new(h.clone())),
