@@ -494,7 +494,14 @@ pub fn html(log: &Log, p_percent: Option<&serde_json::Value>) -> String {
             })
         })
         .collect();
-    let data = json!({ "header": header, "updates": updates, "p_percent": p_percent });
+    // M.O.R.M.'s queues: every arrival with its resource and completion.
+    let queued: Vec<serde_json::Value> = log
+        .updates
+        .iter()
+        .flat_map(|u| u.queued.iter().map(|&(a, r, ta, ct)| json!([a, r, ta, ct])))
+        .collect();
+    let data =
+        json!({ "header": header, "updates": updates, "queued": queued, "p_percent": p_percent });
     // Inside <script>: "</" would end it; "<\/" is the same JSON.
     let text = data.to_string().replace("</", "<\\/");
     include_str!("replay.html").replace("__AGV_REPLAY_DATA__", &text)
