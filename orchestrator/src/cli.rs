@@ -127,6 +127,17 @@ fn prepare_out(out: &Path) -> Result<(), String> {
     Ok(())
 }
 
+/// The output directory of a command: `out` when given, else a new one under
+/// `results` named by `name` ([`new_run_dir`]); proved writable ([`prepare_out`]).
+fn output_dir(out: Option<PathBuf>, name: impl FnOnce() -> String) -> Result<PathBuf, String> {
+    let out = match out {
+        Some(out) => out,
+        None => new_run_dir(Path::new("results"), &name())?,
+    };
+    prepare_out(&out)?;
+    Ok(out)
+}
+
 /// A directory for a new run under `results`, never one that exists: `name`,
 /// else `name-2`, `name-3`, ... (created here, so that two runs started at
 /// once never share one); `results/latest` then points at it.
@@ -527,35 +538,29 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
             return bad_input(e);
         }
     }
-    let out = match out {
-        Some(out) => out,
-        None => {
-            let mut name = format!(
-                "{}-{}-{}-{}-n{n}-s{seed}",
-                sc.name,
-                engine.name(),
-                clock.name(),
-                sc.solver_name
-            );
-            if no_anticipation {
-                name.push_str("-no-anticipation");
-            }
-            for f in &inject {
-                name.push('-');
-                name.extend(
-                    f.chars()
-                        .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' }),
-                );
-            }
-            match new_run_dir(Path::new("results"), &name) {
-                Ok(d) => d,
-                Err(e) => return bad_input(e),
-            }
+    let out = match output_dir(out, || {
+        let mut name = format!(
+            "{}-{}-{}-{}-n{n}-s{seed}",
+            sc.name,
+            engine.name(),
+            clock.name(),
+            sc.solver_name
+        );
+        if no_anticipation {
+            name.push_str("-no-anticipation");
         }
+        for f in &inject {
+            name.push('-');
+            name.extend(
+                f.chars()
+                    .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' }),
+            );
+        }
+        name
+    }) {
+        Ok(d) => d,
+        Err(e) => return bad_input(e),
     };
-    if let Err(e) = prepare_out(&out) {
-        return bad_input(e);
-    }
     let mut eng = match make_engine(engine, clock, &sc, &fleet, seed, &stop, &faults) {
         Ok(e) => e,
         Err(e) if stop.load(std::sync::atomic::Ordering::Relaxed) => {
@@ -722,19 +727,12 @@ fn sweep_cmd(opts: SweepOpts) -> anyhow::Result<ExitCode> {
         }
     }
     let seeds: Vec<u64> = (1..=seeds).collect();
-    let out = match out {
-        Some(out) => out,
-        None => match new_run_dir(
-            Path::new("results"),
-            &format!("sweep-{}-{}-{}", sc.name, engine.name(), clock.name()),
-        ) {
-            Ok(d) => d,
-            Err(e) => return bad_input(e),
-        },
+    let out = match output_dir(out, || {
+        format!("sweep-{}-{}-{}", sc.name, engine.name(), clock.name())
+    }) {
+        Ok(d) => d,
+        Err(e) => return bad_input(e),
     };
-    if let Err(e) = prepare_out(&out) {
-        return bad_input(e);
-    }
     let stop = stop_flag()?;
     let total = agents.len() * seeds.len() * if compare_anticipation { 2 } else { 1 };
     let bar = progress_bar(
@@ -864,19 +862,10 @@ fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
     if let Err(e) = crate::launch::preflight(&sc, max) {
         return bad_input(e);
     }
-    let out = match out {
-        Some(out) => out,
-        None => match new_run_dir(
-            Path::new("results"),
-            &format!("capacity-{}-{}", sc.name, sc.solver_name),
-        ) {
-            Ok(d) => d,
-            Err(e) => return bad_input(e),
-        },
+    let out = match output_dir(out, || format!("capacity-{}-{}", sc.name, sc.solver_name)) {
+        Ok(d) => d,
+        Err(e) => return bad_input(e),
     };
-    if let Err(e) = prepare_out(&out) {
-        return bad_input(e);
-    }
     let stop = stop_flag()?;
     let factory = |sc: &Scenario, fleet: &specs::Fleet, seed: u64| {
         make_engine(
