@@ -236,6 +236,26 @@ impl AgentCore {
         }
     }
 
+    /// A new leg (a shift's next operation, unload or parking; algorithm.md
+    /// §10): the agent starts over from `spec.start` with `spec`, nothing of
+    /// the last leg's plans kept. A no-op when the spec is the current one.
+    pub fn assign(&mut self, spec: JobSpec) {
+        if spec == self.spec {
+            return;
+        }
+        let initial = AgentState::initial(&spec);
+        self.spec = spec;
+        self.position = initial.position;
+        self.velocity = initial.velocity;
+        self.resource = initial.resource;
+        self.active = false;
+        self.arrived = false;
+        self.arrival_s = None;
+        self.presumed = None;
+        self.last_final = None;
+        self.last_intentions.clear();
+    }
+
     /// Removes the agent from the floor (failed or stopped).
     pub fn deactivate(&mut self) {
         self.active = false;

@@ -156,6 +156,11 @@ pub fn tick(cycle: u64, navigating: &[u16], deadlines_ns: Option<(u64, u64)>) ->
     for (i, s) in c.states.iter_mut().enumerate() {
         *s = state(i as u16, cycle, navigating.contains(&(i as u16)));
     }
+    // Every tick carries each agent's current spec: the setup's.
+    let world = setup(c.specs.len());
+    for (c, s) in c.specs.iter_mut().zip(world.specs.iter()) {
+        *c = *s;
+    }
     if let Some((d1, d2)) = deadlines_ns {
         c.step1_deadline_ns = now() + d1;
         c.step2_deadline_ns = now() + d2;

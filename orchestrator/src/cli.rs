@@ -269,7 +269,9 @@ pub struct RunOpts {
     pub quiet: bool,
     /// Inject a fault (repeatable; processes engine): kill:agent=A,cycle=K,
     /// kill:supervisor,cycle=K, stall:agent=A,cycle=K,ms=M, garbage:cycle=K
-    /// (agents numbered from 1, as in the reports; see docs/reliability.md).
+    /// (agents numbered from 1, as in the reports; see docs/reliability.md);
+    /// or a resource breakdown (either engine, M.O.R.M.'s):
+    /// breakdown:resource=R,at=S,for=S (seconds of simulated time).
     #[arg(long, value_name = "FAULT")]
     pub inject: Vec<String>,
     /// Override one config key (repeatable): `--set planning.t_c_s=0.4`,
@@ -523,6 +525,14 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     }
     let mut faults = Vec::with_capacity(inject.len());
     for v in &inject {
+        match inject::parse_breakdown(v, &sc) {
+            Ok(Some(b)) => {
+                sc.breakdowns.push(b);
+                continue;
+            }
+            Ok(None) => {}
+            Err(e) => return bad_input(format!("error: {e}\n")),
+        }
         match inject::parse(v, n) {
             Ok(f) => faults.push(f),
             Err(e) => return bad_input(format!("error: {e}\n")),
@@ -593,6 +603,14 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     let mut summary = report::summarize(&sc, &rec, eng.name(), clock.name(), seed, 0);
     let done = eng.injected();
     summary.injected = done.iter().map(|f| f.to_string()).collect();
+    summary.injected.extend(rec.breakdowns.iter().map(|b| {
+        format!(
+            "breakdown:resource={},at={},for={}",
+            sc.resource_name(b.resource),
+            b.at_s,
+            b.for_s
+        )
+    }));
     summary.injected_not_done = faults
         .iter()
         .filter(|f| !done.contains(f))

@@ -101,6 +101,12 @@ pub struct RawConfig {
     pub global: RawGlobal,
     #[serde(default)]
     pub runtime: RawRuntime,
+    /// A shift (algorithm.md §10 [extension]): products with routings.
+    pub shift: Option<crate::shift::RawShift>,
+    #[serde(default)]
+    pub products: Vec<crate::shift::RawProduct>,
+    #[serde(default)]
+    pub breakdowns: Vec<crate::shift::RawBreakdown>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -237,6 +243,8 @@ pub struct RawResource {
     pub wait_s: f64,
     /// Processing time at this resource when an agent does not give its own, s.
     pub opt_s: Option<f64>,
+    /// "machine" (the default), "load" or "unload" (a shift's stations).
+    pub kind: Option<String>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -370,6 +378,8 @@ pub struct RandomRules {
 pub enum AgentsSpec {
     Explicit(Vec<ExplicitAgent>),
     Random(RandomRules),
+    /// A shift's fleet: this many agents, each parked at its place at first.
+    Shift(usize),
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -405,6 +415,13 @@ pub struct Scenario {
     pub warnings: Vec<String>,
     /// The config text this scenario was read from, after `--set`.
     pub source_toml: String,
+    /// What each resource is (by resource id): parking places come last.
+    pub kinds: Vec<crate::shift::ResourceKind>,
+    /// A shift's products and parking (`None`: the paper's one operation per
+    /// agent).
+    pub shift: Option<crate::shift::Shift>,
+    /// Resource breakdowns (`[[breakdowns]]`, `--inject breakdown:...`).
+    pub breakdowns: Vec<crate::shift::Breakdown>,
 }
 
 impl Scenario {
@@ -412,6 +429,7 @@ impl Scenario {
         match &self.agents {
             AgentsSpec::Explicit(v) => v.len(),
             AgentsSpec::Random(r) => r.agents,
+            AgentsSpec::Shift(n) => *n,
         }
     }
 
@@ -430,6 +448,16 @@ impl Scenario {
                     return Err(err(format!("{n} is out of range 1..={MAX_AGENTS}")));
                 }
                 r.agents = n;
+                Ok(self)
+            }
+            AgentsSpec::Shift(count) => {
+                let places = self.shift.as_ref().map_or(0, |s| s.parking.len());
+                if n == 0 || n > places {
+                    return Err(err(format!(
+                        "{n} is out of range 1..={places} (a shift needs a parking place per agent)"
+                    )));
+                }
+                *count = n;
                 Ok(self)
             }
             AgentsSpec::Explicit(v) => {
@@ -668,7 +696,7 @@ fn key_at(text: &str, at: usize) -> Option<String> {
 }
 
 /// Collects every problem (and every warning) found while validating.
-struct Check {
+pub(crate) struct Check {
     errors: Vec<ConfigError>,
     warnings: Vec<String>,
 }
@@ -679,27 +707,27 @@ impl Check {
         self.warnings.push(message);
     }
 
-    fn err(&mut self, path: impl Into<String>, message: impl Into<String>) {
+    pub(crate) fn err(&mut self, path: impl Into<String>, message: impl Into<String>) {
         self.errors.push(ConfigError {
             path: path.into(),
             message: message.into(),
         });
     }
 
-    fn positive(&mut self, path: &str, v: f64) {
+    pub(crate) fn positive(&mut self, path: &str, v: f64) {
         if !(v.is_finite() && v > 0.0) {
             self.err(path, format!("must be a positive number, got {v}"));
         }
     }
 
-    fn non_negative(&mut self, path: &str, v: f64) {
+    pub(crate) fn non_negative(&mut self, path: &str, v: f64) {
         if !(v.is_finite() && v >= 0.0) {
             self.err(path, format!("must be a non-negative number, got {v}"));
         }
     }
 
     /// An upper bound (with why): a finite value above `max` is refused.
-    fn at_most(&mut self, path: &str, v: f64, max: f64, why: &str) {
+    pub(crate) fn at_most(&mut self, path: &str, v: f64, max: f64, why: &str) {
         if v.is_finite() && v > max {
             self.err(path, format!("must be at most {max} ({why}), got {v}"));
         }
@@ -712,7 +740,7 @@ impl Check {
         }
     }
 
-    fn point(&mut self, path: &str, p: [f64; 2], lo: Vec2, hi: Vec2) -> Vec2 {
+    pub(crate) fn point(&mut self, path: &str, p: [f64; 2], lo: Vec2, hi: Vec2) -> Vec2 {
         let v = Vec2::new(p[0], p[1]);
         if !v.is_finite() {
             self.err(path, format!("must be finite, got [{}, {}]", p[0], p[1]));
@@ -754,14 +782,47 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
     check_updates(&raw.scenario, &raw.planning, &mut c);
     let (floor_min, floor_max) = floor(&raw.floor, &mut c);
     let params = planning_params(&raw.planning, floor_min, floor_max, &mut c);
-    let res = resources(&raw.resources, &params, &mut c);
+    let mut res = resources(&raw.resources, &params, &mut c);
     let obstacles = obstacles(&raw.obstacles, &res.sites, &params, &mut c);
-    let agents = agents_spec(
-        raw.random.as_ref(),
-        &raw.agents,
-        &res,
-        &obstacles,
-        &params,
+    let kinds = crate::shift::kinds(&raw.resources, &mut c);
+    let agents = match &raw.shift {
+        None => {
+            crate::shift::no_shift(&raw.products, &mut c);
+            agents_spec(
+                raw.random.as_ref(),
+                &raw.agents,
+                &res,
+                &obstacles,
+                &params,
+                &mut c,
+            )
+        }
+        Some(_) if raw.random.is_some() || !raw.agents.is_empty() => {
+            c.err(
+                "shift",
+                "a shift brings its own agents: give [shift] agents, not [random] or [[agents]]",
+            );
+            AgentsSpec::Explicit(Vec::new())
+        }
+        Some(sh) => AgentsSpec::Shift(sh.agents as usize),
+    };
+    let mut kinds = kinds;
+    let shift = raw.shift.as_ref().map(|sh| {
+        let mut places = crate::shift::Places {
+            names: &mut res.names,
+            sites: &mut res.sites,
+            wait_s: &mut res.wait_s,
+            opt_s: &mut res.opt_s,
+            kinds: &mut kinds,
+        };
+        crate::shift::shift(sh, &raw.products, &mut places, &obstacles, &params, &mut c)
+    });
+    let queue_raw = &raw.queue;
+    let breakdowns = crate::shift::breakdowns(
+        &raw.breakdowns,
+        &res.names,
+        &kinds,
+        queue_raw.mode.as_str(),
         &mut c,
     );
     let (solver, wall_budget_ms) = solver(&raw.solver, &mut c);
@@ -791,6 +852,9 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
         runtime,
         warnings: c.warnings,
         source_toml: String::new(),
+        kinds,
+        shift,
+        breakdowns,
     })
 }
 

@@ -2,7 +2,7 @@
 //! the orchestrator hands it the update time, the published waiting times and the
 //! agents to release, and gets back each agent's final trajectory with timings.
 
-use shared_types::{AgentId, AgentState, ResourceId, Trajectory};
+use shared_types::{AgentId, AgentState, JobSpec, ResourceId, Trajectory, Vec2};
 
 /// One update's input.
 #[derive(Debug, Clone, Copy)]
@@ -16,6 +16,14 @@ pub struct CycleInput<'a> {
     pub waits_s: &'a [f64],
     /// Agents M.O.R.M. releases onto the floor at this update.
     pub release: &'a [AgentId],
+    /// The new specs of released agents that start another leg (a shift's
+    /// next operation, unload or parking: algorithm.md §10); empty otherwise.
+    pub assign: &'a [JobSpec],
+    /// Live agents at rest on the floor (parked), where they stand: bodies
+    /// every plan avoids.
+    pub resting: &'a [(AgentId, Vec2)],
+    /// Which resources are down (a breakdown), by resource id; empty: none.
+    pub down: &'a [bool],
 }
 
 impl CycleInput<'_> {

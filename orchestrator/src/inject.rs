@@ -175,6 +175,69 @@ pub struct InjectError {
     pub reason: String,
 }
 
+/// Parses `breakdown:resource=R,at=S,for=S` (M.O.R.M.'s, not a process
+/// fault: it works on both engines). `Ok(None)`: another kind of fault.
+pub fn parse_breakdown(
+    value: &str,
+    sc: &crate::config::Scenario,
+) -> Result<Option<crate::shift::Breakdown>, InjectError> {
+    let err = |reason: String| InjectError {
+        value: value.to_string(),
+        reason,
+    };
+    let Some(rest) = value.strip_prefix("breakdown:") else {
+        return Ok(None);
+    };
+    let (mut resource, mut at, mut dur) = (None, None, None);
+    for part in rest.split(',').filter(|p| !p.is_empty()) {
+        let Some((key, v)) = part.split_once('=') else {
+            return Err(err(format!("expected key=value, got {part:?}")));
+        };
+        let num = || {
+            v.parse::<f64>()
+                .ok()
+                .filter(|x| x.is_finite() && *x >= 0.0)
+                .ok_or_else(|| {
+                    err(format!(
+                        "{key}: expected seconds (a number >= 0), got {v:?}"
+                    ))
+                })
+        };
+        let dup = match key {
+            "resource" => resource.replace(v.to_string()).is_some(),
+            "at" => at.replace(num()?).is_some(),
+            "for" => dur.replace(num()?).is_some(),
+            _ => return Err(err(format!("unknown key {key:?} (resource, at, for)"))),
+        };
+        if dup {
+            return Err(err(format!("{key} given twice")));
+        }
+    }
+    let resource = resource.ok_or_else(|| err("resource=NAME is missing".into()))?;
+    let at_s = at.ok_or_else(|| err("at=S is missing".into()))?;
+    let for_s = dur.ok_or_else(|| err("for=S is missing".into()))?;
+    if for_s <= 0.0 {
+        return Err(err(format!("for: must be positive, got {for_s}")));
+    }
+    if sc.queue != crate::config::QueueMode::Fifo {
+        return Err(err("a breakdown needs queue.mode = \"fifo\"".into()));
+    }
+    let Some(b) = sc.resource_names.iter().position(|n| *n == resource) else {
+        return Err(err(format!(
+            "resource: no resource {resource:?} (this floor has {})",
+            sc.resource_names.join(", ")
+        )));
+    };
+    if sc.kinds.get(b) == Some(&crate::shift::ResourceKind::Parking) {
+        return Err(err(format!("resource: {resource:?} is a parking place")));
+    }
+    Ok(Some(crate::shift::Breakdown {
+        resource: shared_types::ResourceId(b as u8),
+        at_s,
+        for_s,
+    }))
+}
+
 /// Parses one `--inject` value for a fleet of `n_agents`.
 pub fn parse(value: &str, n_agents: usize) -> Result<Fault, InjectError> {
     let err = |reason: String| InjectError {

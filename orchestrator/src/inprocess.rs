@@ -60,20 +60,30 @@ impl Engine for InProcess {
 
     fn cycle(&mut self, input: &CycleInput<'_>) -> anyhow::Result<CycleOutput> {
         let tick_ns = monotonic_ns();
+        for spec in input.assign {
+            if let Some(a) = self.agents.get_mut(spec.agent.index()) {
+                a.assign(*spec);
+                self.specs[spec.agent.index()] = *spec;
+            }
+        }
         for id in input.release {
             if let Some(a) = self.agents.get_mut(id.index()) {
                 a.activate(input.waits_s);
             }
         }
         let states: Vec<_> = self.agents.iter().map(|a| a.state(input.cycle)).collect();
+        let resting: Vec<_> = input.resting.iter().map(|&(_, q)| q).collect();
         let supervisor_start_ns = monotonic_ns();
         self.supervisor.update(
             input.cycle,
             input.tau_s,
             &states,
             &self.specs,
-            input.waits_s,
-            &[],
+            supervisor::Published {
+                waits_s: input.waits_s,
+                down: input.down,
+            },
+            &resting,
             &mut self.directives,
         );
         let supervisor_us = monotonic_ns().saturating_sub(supervisor_start_ns) / 1000;

@@ -54,6 +54,18 @@ impl Morm {
     }
 }
 
+impl Morm {
+    /// Resource `b` is down over `[at, at + d)` (FIFO; algorithm.md §10): the
+    /// operation under way is interrupted and resumes after the repair
+    /// (preempt-resume), so everything queued there finishes `d` later; the
+    /// resource is free again at `max(F_b, at) + d`.
+    pub fn break_down(&mut self, b: usize, at: f64, d: f64) {
+        if let (QueueMode::Fifo, Some(f)) = (self.mode, self.free_at_s.get_mut(b)) {
+            *f = f.max(at) + d;
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -69,6 +81,19 @@ mod tests {
         assert_eq!(m.arrive(0, 20.0, 2.0), 22.0); // resource idle
         m.waits(21.0, &mut w);
         assert_eq!(w, vec![1.0]);
+    }
+
+    #[test]
+    fn a_breakdown_delays_the_queue() {
+        let mut m = Morm::new(QueueMode::Fifo, &[0.0]);
+        assert_eq!(m.arrive(0, 0.0, 10.0), 10.0);
+        m.break_down(0, 4.0, 30.0); // under way: resumes after the repair
+        assert_eq!(m.arrive(0, 5.0, 2.0), 42.0);
+        let mut idle = Morm::new(QueueMode::Fifo, &[0.0]);
+        idle.break_down(0, 50.0, 30.0);
+        let mut w = Vec::new();
+        idle.waits(60.0, &mut w);
+        assert_eq!(w, vec![20.0]);
     }
 
     #[test]

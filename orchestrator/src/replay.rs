@@ -338,6 +338,7 @@ pub fn rebuild(log: &Log) -> anyhow::Result<(crate::config::Scenario, crate::run
     let fleet = crate::specs::Fleet {
         specs,
         initial_wait_s: h.initial_wait_s.clone(),
+        seed: h.seed,
     };
     let mut rec = crate::run::RunRecord::new(&fleet, h.t_c_s);
     let n = fleet.specs.len();

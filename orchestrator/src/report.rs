@@ -111,6 +111,9 @@ pub struct Summary {
     pub provenance: crate::provenance::Provenance,
     /// The run log's size and the time writing it took (`None`: `--no-log`).
     pub run_log: Option<crate::runlog::Cost>,
+    /// A shift's production metrics (`None`: one operation per agent; then
+    /// `per_agent` is each agent's job; in a shift it is its latest leg).
+    pub production: Option<crate::production::ProductionSummary>,
 }
 
 /// Each agent's line of the summary, and its P% (25).
@@ -292,6 +295,13 @@ pub fn summarize(
         warnings: sc.warnings.clone(),
         provenance: crate::provenance::Provenance::here(&sc.source_toml),
         run_log: None,
+        production: rec.production.as_ref().map(|p| {
+            p.summary(
+                sc,
+                rec.cycles.len() as f64 * sc.params.t_c_s,
+                &rec.breakdowns,
+            )
+        }),
     }
 }
 
@@ -299,10 +309,62 @@ pub fn summarize(
 pub fn human(s: &Summary) -> String {
     let mut o = String::new();
     human_outcome(&mut o, s);
+    if let Some(p) = &s.production {
+        human_production(&mut o, p);
+    }
     human_timing(&mut o, s);
     human_table(&mut o, s);
     human_notes(&mut o, s);
     o
+}
+
+/// A shift's production: throughput, flow times, tardiness, utilization.
+fn human_production(o: &mut String, p: &crate::production::ProductionSummary) {
+    let f = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.0}"));
+    let _ = writeln!(
+        o,
+        "shift {:.0} s: {} products released, {} delivered ({} in the shift, {} lost), throughput {:.1} / h, WIP mean {:.1} max {}",
+        p.shift_s, p.released, p.delivered, p.delivered_in_shift, p.lost, p.throughput_per_h, p.wip_mean, p.wip_max
+    );
+    for t in &p.per_type {
+        let _ = writeln!(
+            o,
+            "  {:<10} {:>3} of {:>3} delivered, flow mean {} / max {} s, tardiness mean {} / max {} s, earliness mean {} s, late {}, P% mean {}",
+            t.name,
+            t.delivered,
+            t.released,
+            f(t.flow_mean_s),
+            f(t.flow_max_s),
+            f(t.tardiness_mean_s),
+            f(t.tardiness_max_s),
+            f(t.earliness_mean_s),
+            t.late,
+            t.p_percent_mean.map_or("-".into(), |v| format!("{v:.1}")),
+        );
+    }
+    let _ = writeln!(
+        o,
+        "  operations: {} legs, {} late, P% mean {} (min {})",
+        p.legs,
+        p.late_legs,
+        p.p_percent_operations_mean
+            .map_or("-".into(), |v| format!("{v:.1}")),
+        p.p_percent_operations_min
+            .map_or("-".into(), |v| format!("{v:.1}")),
+    );
+    let util: Vec<String> = p
+        .utilization
+        .iter()
+        .map(|u| {
+            let down = if u.down_s > 0.0 {
+                format!(" (down {:.0} s)", u.down_s)
+            } else {
+                String::new()
+            };
+            format!("{} {:.0}%{down}", u.name, 100.0 * u.utilization)
+        })
+        .collect();
+    let _ = writeln!(o, "  utilization: {}", util.join(", "));
 }
 
 /// What happened: the run, completion and P%, collisions and margins.
@@ -322,6 +384,7 @@ fn human_outcome(o: &mut String, s: &Summary) {
         s.cycles,
         s.simulated_s,
         match s.ending {
+            Ending::Done if s.production.is_some() => "shift over, every product delivered",
             Ending::Done => "all agents done",
             Ending::TimeLimit => "time limit reached",
             Ending::Interrupted => "interrupted",
@@ -331,16 +394,18 @@ fn human_outcome(o: &mut String, s: &Summary) {
             }
         }
     );
-    let _ = writeln!(
-        o,
-        "completed {}/{}, late {}, P% mean {} (min {}, max {})",
-        s.completed,
-        s.agents,
-        s.late,
-        pct(s.p_percent_mean),
-        pct(s.p_percent_min),
-        pct(s.p_percent_max)
-    );
+    if s.production.is_none() {
+        let _ = writeln!(
+            o,
+            "completed {}/{}, late {}, P% mean {} (min {}, max {})",
+            s.completed,
+            s.agents,
+            s.late,
+            pct(s.p_percent_mean),
+            pct(s.p_percent_min),
+            pct(s.p_percent_max)
+        );
+    }
     let _ = writeln!(
         o,
         "collisions {}, min separation {} (d_safe {:.2} m), near misses {} (within {:.2} m)",
@@ -483,6 +548,9 @@ pub fn write_all(dir: &Path, s: &Summary, rec: &RunRecord) -> anyhow::Result<()>
     let json = serde_json::to_string_pretty(s).context("serializing the summary")?;
     std::fs::write(dir.join("summary.json"), json + "\n")
         .with_context(|| format!("writing {}", dir.join("summary.json").display()))?;
+    if let Some(p) = &rec.production {
+        p.write_csvs(dir)?;
+    }
     write_csvs(dir, rec)
 }
 

@@ -124,6 +124,10 @@ pub struct RunRecord {
     pub latencies_us: Vec<u64>,
     pub invalid_messages: u64,
     pub digest: Digest,
+    /// A shift's legs and products (`None`: one operation per agent).
+    pub production: Option<crate::production::Production>,
+    /// The breakdowns that happened: (resource, from, to), s.
+    pub breakdowns: Vec<crate::shift::Breakdown>,
 }
 
 impl RunRecord {
@@ -154,6 +158,8 @@ impl RunRecord {
             latencies_us: Vec::new(),
             invalid_messages: 0,
             digest: Digest::default(),
+            production: None,
+            breakdowns: Vec::new(),
         }
     }
 
@@ -218,7 +224,6 @@ impl Progress for Silent {}
 /// The run as it goes: the record, M.O.R.M.'s queues, and where every agent is.
 struct Player<'a> {
     sc: &'a Scenario,
-    fleet: &'a Fleet,
     morm: Morm,
     rec: RunRecord,
     /// Where each navigating agent is at the current update, and the
@@ -231,6 +236,18 @@ struct Player<'a> {
     /// for the rest of the run: a body at rest in the collision and release
     /// checks.
     dead_at: Vec<Option<Vec2>>,
+    /// Each agent's current leg (the fleet's spec, or a shift's latest).
+    specs: Vec<shared_types::JobSpec>,
+    /// A leg waits for its release.
+    pending: Vec<bool>,
+    /// In a resource (queued or processed) until then: (resource, completion).
+    inside: Vec<Option<(ResourceId, f64)>>,
+    /// Parked (a shift): at rest there, a body every plan avoids.
+    parked_at: Vec<Option<Vec2>>,
+    /// The breakdowns not yet happened, in time order.
+    breakdowns: Vec<crate::shift::Breakdown>,
+    down: Vec<bool>,
+    assign: Vec<shared_types::JobSpec>,
 }
 
 /// Plays `sc` with `fleet` on `engine` until every agent is done, the time
@@ -256,7 +273,12 @@ pub fn play(
     let t_c_us = (t_c_s * 1e6).round() as u64;
     loop {
         let tau = cycle as f64 * t_c_s;
-        let done = pl.finished.iter().filter(|&&f| f).count();
+        pl.before_update(tau);
+        let (done, total) = match &pl.rec.production {
+            Some(p) => p.delivered(),
+            None => (pl.finished.iter().filter(|&&f| f).count(), n),
+        };
+        status.total = total;
         if let Some(c) = pl.rec.cycles.last() {
             status.last_cycle_us = Some(c.cycle_us);
             status.worst_cycle_us = status.worst_cycle_us.max(c.cycle_us);
@@ -274,12 +296,17 @@ pub fn play(
         }
         pl.morm.waits(tau, &mut waits);
         pl.release(tau, &mut release);
+        let resting: Vec<(AgentId, Vec2)> = pl.parked();
+        let (assign, down) = (std::mem::take(&mut pl.assign), std::mem::take(&mut pl.down));
         let input = CycleInput {
             cycle,
             tau_s: tau,
             t_c_s,
             waits_s: &waits,
             release: &release,
+            assign: &assign,
+            resting: &resting,
+            down: &down,
         };
         let out = engine.cycle(&input)?;
         let lost = if out.supervisor_lost {
@@ -306,19 +333,130 @@ impl<'a> Player<'a> {
         let n = fleet.specs.len();
         Self {
             sc,
-            fleet,
             morm: Morm::new(sc.queue, &fleet.initial_wait_s),
             rec: RunRecord::new(fleet, sc.params.t_c_s),
             on_floor: vec![None; n],
             following: vec![None; n],
             finished: vec![false; n],
             dead_at: vec![None; n],
+            specs: fleet.specs.clone(),
+            pending: vec![sc.shift.is_none(); n],
+            inside: vec![None; n],
+            parked_at: match sc.shift {
+                Some(_) => fleet.specs.iter().map(|s| Some(s.start)).collect(),
+                None => vec![None; n],
+            },
+            breakdowns: {
+                let mut b = sc.breakdowns.clone();
+                b.sort_by(|x, y| x.at_s.total_cmp(&y.at_s).then(x.resource.cmp(&y.resource)));
+                b
+            },
+            down: Vec::new(),
+            assign: Vec::new(),
         }
+        .with_production(fleet.seed)
+    }
+
+    fn with_production(mut self, seed: u64) -> Self {
+        if let Some(sh) = &self.sc.shift {
+            let n = self.specs.len();
+            self.rec.production = Some(crate::production::Production::new(self.sc, sh, n, seed));
+            for (i, q) in self.parked_at.iter().enumerate() {
+                self.on_floor[i] = *q;
+                self.following[i] = q.map(|q| Trajectory::hold(q, 0.0));
+            }
+        }
+        self
+    }
+
+    /// Live agents parked on the floor, where.
+    fn parked(&self) -> Vec<(AgentId, Vec2)> {
+        self.parked_at
+            .iter()
+            .enumerate()
+            .filter_map(|(i, q)| q.map(|q| (AgentId(i as u16), q)))
+            .collect()
+    }
+
+    /// M.O.R.M. before update `tau`: breakdowns that began, which resources are
+    /// down, and (a shift) products entering, agents leaving a resource for
+    /// their next leg, waiting products given to parked agents.
+    fn before_update(&mut self, tau: f64) {
+        self.assign.clear();
+        while self
+            .breakdowns
+            .first()
+            .is_some_and(|b| b.at_s <= tau + 1e-9)
+        {
+            let b = self.breakdowns.remove(0);
+            self.break_down(b);
+        }
+        let nres = self.sc.resources.len();
+        self.down.clear();
+        self.down.extend((0..nres).map(|r| {
+            self.rec
+                .breakdowns
+                .iter()
+                .any(|b| b.resource.index() == r && b.is_down(tau))
+        }));
+        if !self.down.iter().any(|&d| d) {
+            self.down.clear();
+        }
+        let Some(prod) = self.rec.production.as_mut() else {
+            return;
+        };
+        prod.enter(tau);
+        for i in 0..self.specs.len() {
+            match self.inside[i] {
+                Some((b, ct)) if ct <= tau + 1e-9 => {
+                    self.inside[i] = None;
+                    if let Some(spec) = prod.leave(i, b, ct) {
+                        self.specs[i] = spec;
+                        self.pending[i] = true;
+                    }
+                }
+                _ => {}
+            }
+        }
+        let parked = &self.parked_at;
+        let legs = prod.assign_parked(tau, |i| parked[i].unwrap_or_default());
+        for spec in legs {
+            let i = spec.agent.index();
+            self.specs[i] = spec;
+            self.pending[i] = true;
+        }
+    }
+
+    /// Resource `b.resource` broke down: its queue is delayed (M.O.R.M.), and
+    /// so is every agent in it.
+    fn break_down(&mut self, b: crate::shift::Breakdown) {
+        let r = b.resource;
+        self.morm.break_down(r.index(), b.at_s, b.for_s);
+        for i in 0..self.specs.len() {
+            if let Some((at, ct)) = self.inside[i] {
+                if at == r && ct > b.at_s {
+                    self.inside[i] = Some((at, ct + b.for_s));
+                    if let Some(p) = self.rec.production.as_mut() {
+                        p.delayed(i, ct + b.for_s);
+                    }
+                }
+            }
+            if self.sc.shift.is_none() && self.rec.final_resource[i] == Some(r) {
+                if let Some(ct) = self.rec.completion_s[i].filter(|&ct| ct > b.at_s) {
+                    self.rec.completion_s[i] = Some(ct + b.for_s);
+                }
+            }
+        }
+        self.rec.breakdowns.push(b);
     }
 
     /// Why the run ends before update time `tau`, if it does.
     fn ending(&self, done: usize, tau: f64, stop: &AtomicBool) -> Option<Ending> {
-        if done == self.finished.len() {
+        let all_done = match &self.rec.production {
+            Some(p) => p.done(tau),
+            None => done == self.finished.len(),
+        };
+        if all_done {
             Some(Ending::Done)
         } else if tau > self.sc.time_limit_s {
             Some(Ending::TimeLimit)
@@ -334,8 +472,9 @@ impl<'a> Player<'a> {
     fn release(&mut self, tau: f64, release: &mut Vec<AgentId>) {
         let p = self.sc.params;
         release.clear();
-        for (i, s) in self.fleet.specs.iter().enumerate() {
-            if self.rec.release_s[i].is_some() || self.finished[i] || s.t_init_s > tau + 1e-9 {
+        for i in 0..self.specs.len() {
+            let s = &self.specs[i];
+            if !self.pending[i] || self.finished[i] || s.t_init_s > tau + 1e-9 {
                 continue;
             }
             let still = StraightLine::fastest(s.start, s.start, tau, p.v_max_mps);
@@ -347,7 +486,9 @@ impl<'a> Player<'a> {
                 .on_floor
                 .iter()
                 .zip(&self.following)
-                .all(|(q, tr)| match (q, tr) {
+                .enumerate()
+                .filter(|&(j, _)| j != i)
+                .all(|(_, (q, tr))| match (q, tr) {
                     (Some(q), _) if q.dist(s.start) < room => false,
                     // A plan whose control-point box stays that far is clear
                     // without sampling (the convex-hull property): the same
@@ -359,10 +500,18 @@ impl<'a> Player<'a> {
                     _ => true,
                 });
             if clear {
+                let ideal = self.ideal_completion_s(s);
+                let start = s.start;
                 release.push(AgentId(i as u16));
+                self.pending[i] = false;
                 self.rec.release_s[i] = Some(tau);
-                self.on_floor[i] = Some(s.start);
-                self.rec.ideal_completion_s[i] = Some(self.ideal_completion_s(s));
+                self.on_floor[i] = Some(start);
+                self.rec.ideal_completion_s[i] = Some(ideal);
+                if let Some(p) = self.rec.production.as_mut() {
+                    p.released(i, tau, ideal);
+                    self.parked_at[i] = None;
+                    self.assign.push(self.specs[i]);
+                }
             }
         }
     }
@@ -397,6 +546,11 @@ impl<'a> Player<'a> {
             // A process that dies is a failure even after its agent arrived;
             // only one on the floor stays there as a body.
             self.rec.failed.push((f, cycle));
+            if let Some(p) = self.rec.production.as_mut() {
+                p.failed(i);
+                self.pending[i] = false;
+                self.parked_at[i] = None;
+            }
             if !self.finished[i] {
                 self.finished[i] = true;
                 self.dead_at[i] = self.on_floor[i];
@@ -416,8 +570,12 @@ impl<'a> Player<'a> {
             .map(|s| (AgentId(s.agent), s.from_s, s.to_s))
             .collect();
         self.check_margins(&segments);
-        for (i, q) in self.dead_at.iter().enumerate() {
-            if let Some(q) = *q {
+        let moved: Vec<u16> = segments.iter().map(|s| s.agent).collect();
+        for (i, q) in self.dead_at.iter().zip(&self.parked_at).enumerate() {
+            // A body at rest over the period (one that parked in it is
+            // already there by its own path).
+            let at_rest = q.0.or(q.1.filter(|_| !moved.contains(&(i as u16))));
+            if let Some(q) = at_rest {
                 segments.push(Segment {
                     agent: i as u16,
                     trajectory: Trajectory::hold(q, tau),
@@ -429,8 +587,9 @@ impl<'a> Player<'a> {
         let resting: Vec<(AgentId, Vec2)> = self
             .dead_at
             .iter()
+            .zip(&self.parked_at)
             .enumerate()
-            .filter_map(|(i, q)| q.map(|q| (AgentId(i as u16), q)))
+            .filter_map(|(i, (d, p))| d.or(*p).map(|q| (AgentId(i as u16), q)))
             .collect();
         self.check_separation(&segments);
         for (i, f) in self.finished.iter().enumerate() {
@@ -486,18 +645,40 @@ impl<'a> Player<'a> {
             });
         }
         rec.final_resource[i] = Some(r.resource);
-        if let Some(ta) = r.arrival_s {
-            let spec = &self.fleet.specs[i];
+        let parking = rec
+            .production
+            .as_ref()
+            .is_some_and(|p| p.is_parking(r.resource));
+        if let (Some(ta), true) = (r.arrival_s, parking) {
+            // A shift's agent at its parking place: at rest there.
+            rec.arrival_s[i] = Some(ta);
+            let q = r.state_after.position;
+            self.parked_at[i] = Some(q);
+            self.on_floor[i] = Some(q);
+            self.following[i] = Some(Trajectory::hold(q, t_next));
+            if let Some(p) = rec.production.as_mut() {
+                p.parked(i, r.resource, ta);
+            }
+        } else if let Some(ta) = r.arrival_s {
+            let spec = &self.specs[i];
             let k = spec
                 .candidates
                 .iter()
                 .position(|&c| c == r.resource)
                 .unwrap_or(0);
+            let opt = spec.opt_s[k];
+            let ct = self.morm.arrive(r.resource.index(), ta, opt);
             rec.arrival_s[i] = Some(ta);
-            rec.completion_s[i] = Some(self.morm.arrive(r.resource.index(), ta, spec.opt_s[k]));
-            self.finished[i] = true;
+            rec.completion_s[i] = Some(ct);
             self.on_floor[i] = None;
             self.following[i] = None;
+            match rec.production.as_mut() {
+                Some(p) => {
+                    p.arrived(i, r.resource, ta, ct - opt, ct, opt);
+                    self.inside[i] = Some((r.resource, ct));
+                }
+                None => self.finished[i] = true,
+            }
         } else {
             self.on_floor[i] = Some(r.state_after.position);
             self.following[i] = Some(r.trajectory);

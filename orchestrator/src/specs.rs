@@ -16,6 +16,8 @@ use crate::morm::Morm;
 pub struct Fleet {
     pub specs: Vec<JobSpec>,
     pub initial_wait_s: Vec<f64>,
+    /// The run seed the fleet was drawn with (a shift's arrivals draw from it).
+    pub seed: u64,
 }
 
 pub fn fleet(sc: &Scenario, seed: u64) -> Fleet {
@@ -41,6 +43,32 @@ pub fn fleet(sc: &Scenario, seed: u64) -> Fleet {
                 })
                 .collect(),
             initial_wait_s: sc.wait_s.clone(),
+            seed,
+        },
+        // A shift: every agent parked at its place at first (its spec only
+        // says where; M.O.R.M. gives it its legs).
+        AgentsSpec::Shift(n) => Fleet {
+            specs: (0..*n)
+                .map(|i| {
+                    let place = sc.shift.as_ref().and_then(|s| s.parking.get(i)).copied();
+                    let mut s = JobSpec {
+                        agent: AgentId(i as u16),
+                        start: place
+                            .and_then(|b| sc.resources.get(b.index()))
+                            .map_or(shared_types::Vec2::ZERO, |r| r.input),
+                        t_init_s: 0.0,
+                        due_s: crate::production::PARK_SLACK_S,
+                        candidates: FixedVec::new(),
+                        opt_s: [0.0; MAX_CANDIDATES],
+                    };
+                    if let Some(b) = place {
+                        s.candidates.push(b);
+                    }
+                    s
+                })
+                .collect(),
+            initial_wait_s: sc.wait_s.clone(),
+            seed,
         },
         AgentsSpec::Random(r) => {
             let mut rng = ChaCha8Rng::seed_from_u64(agent::mix_seed(&[seed, 0x5bec]));
@@ -91,6 +119,7 @@ pub fn fleet(sc: &Scenario, seed: u64) -> Fleet {
             Fleet {
                 specs,
                 initial_wait_s,
+                seed,
             }
         }
     }

@@ -289,7 +289,8 @@ fn layout(kind: Kind, rng: &mut ChaCha8Rng) -> Layout {
                     ));
                 }
             }
-            l.resources.truncate(shared_types::MAX_RESOURCES);
+            // 16: the capacity these layouts were generated for (kept as they were).
+            l.resources.truncate(16);
         }
         Kind::Pillars => {
             // A 3 x 3 grid of pillars every 7 m; 10 machines on the walls.

@@ -30,8 +30,9 @@ pub use world::{JobSpec, Obstacle, PlanningParams, ResourceSite};
 
 /// Largest fleet a run may have (message capacity).
 pub const MAX_AGENTS: usize = 128;
-/// Largest number of resources on a floor.
-pub const MAX_RESOURCES: usize = 16;
+/// Largest number of resources on a floor (machines, stations and parking
+/// places: a shift config names every place an agent drives to).
+pub const MAX_RESOURCES: usize = 64;
 /// Largest number of candidate resources in one job spec.
 pub const MAX_CANDIDATES: usize = 8;
 /// Largest number of B-spline control points of one trajectory.

@@ -74,9 +74,10 @@ impl Supervisor {
         &self.params
     }
 
-    /// One update at `tau_s`. `states`, `specs` are indexed by agent id; `waits_s` by
-    /// resource id (`w_b` published by M.O.R.M.); `resting` holds where agents that
-    /// no longer plan (dead) stopped. Writes one directive per agent into `out`
+    /// One update at `tau_s`. `states`, `specs` are indexed by agent id;
+    /// `published` by resource id (what M.O.R.M. published: the waits `w_b`,
+    /// and which resources are down); `resting` holds where agents that do not
+    /// plan (dead, or parked) stand. Writes one directive per agent into `out`
     /// (inactive agents get `active = 0`).
     #[allow(clippy::too_many_arguments)]
     pub fn update(
@@ -85,7 +86,7 @@ impl Supervisor {
         tau_s: f64,
         states: &[AgentState],
         specs: &[JobSpec],
-        waits_s: &[f64],
+        published: Published<'_>,
         resting: &[Vec2],
         out: &mut Vec<Directive>,
     ) -> UpdateStats {
@@ -93,7 +94,8 @@ impl Supervisor {
             tau_s,
             states,
             specs,
-            waits_s,
+            waits_s: published.waits_s,
+            down: published.down,
             resting,
         };
         let active: Vec<bool> = states.iter().map(|s| s.is_active()).collect();
@@ -227,7 +229,17 @@ impl Supervisor {
                 .then(rank[a].cmp(&rank[b]))
         });
         let mut granted: Vec<usize> = Vec::new();
-        for &i in &eligible {
+        // A breakdown [extension, algorithm.md §10]: every agent heading to a
+        // resource that is down may choose again now, whatever its neighbours
+        // do; they are resolved in priority order below, so each one's
+        // fictive wait (12) counts the choices presumed above it.
+        let heading_to_down = |i: usize| inp.is_down(states[i].resource);
+        for &i in eligible.iter().filter(|&&i| heading_to_down(i)) {
+            granted.push(i);
+            out[i].sch = 1;
+            self.waited[i] = 0;
+        }
+        for &i in eligible.iter().filter(|&&i| !heading_to_down(i)) {
             if granted
                 .iter()
                 .all(|&g| !are_neighbours(&states[i], &states[g], &p))
@@ -371,6 +383,22 @@ impl Supervisor {
     }
 }
 
+/// What M.O.R.M. published for an update, by resource id.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Published<'a> {
+    /// The waiting times `w_b`, s.
+    pub waits_s: &'a [f64],
+    /// Resources that are down (a breakdown); empty: none.
+    pub down: &'a [bool],
+}
+
+impl<'a> Published<'a> {
+    /// The waits alone: no resource is down.
+    pub fn waits(waits_s: &'a [f64]) -> Self {
+        Self { waits_s, down: &[] }
+    }
+}
+
 /// The inputs of one update, as its steps read them.
 #[derive(Clone, Copy)]
 struct Inputs<'a> {
@@ -378,10 +406,16 @@ struct Inputs<'a> {
     states: &'a [AgentState],
     specs: &'a [JobSpec],
     waits_s: &'a [f64],
+    down: &'a [bool],
     resting: &'a [Vec2],
 }
 
 impl Inputs<'_> {
+    /// Whether resource `r` is down.
+    fn is_down(&self, r: ResourceId) -> bool {
+        self.down.get(r.index()).copied().unwrap_or(false)
+    }
+
     /// The published wait `w_b` at resource `r` (0 when unknown).
     fn wait(&self, r: ResourceId) -> f64 {
         self.waits_s.get(r.index()).copied().unwrap_or(0.0)

@@ -71,8 +71,24 @@ fn run(states: &[AgentState], specs: &[JobSpec]) -> Vec<Directive> {
     let mut sup = Supervisor::new(params, &resources(), states.len());
     let mut out = Vec::new();
     // Two updates: agents may schedule from their second update on.
-    sup.update(0, 0.0, states, specs, &[1.0; 5], &[], &mut out);
-    sup.update(1, 0.0, states, specs, &[1.0; 5], &[], &mut out);
+    sup.update(
+        0,
+        0.0,
+        states,
+        specs,
+        Published::waits(&[1.0; 5]),
+        &[],
+        &mut out,
+    );
+    sup.update(
+        1,
+        0.0,
+        states,
+        specs,
+        Published::waits(&[1.0; 5]),
+        &[],
+        &mut out,
+    );
     out
 }
 
@@ -185,9 +201,25 @@ fn no_scheduling_at_the_first_update() {
     let specs = vec![spec(0, p0, 60.0, &[0, 1])];
     let mut sup = Supervisor::new(PlanningParams::default(), &resources(), 1);
     let mut out = Vec::new();
-    sup.update(0, 0.0, &states, &specs, &[1.0; 5], &[], &mut out);
+    sup.update(
+        0,
+        0.0,
+        &states,
+        &specs,
+        Published::waits(&[1.0; 5]),
+        &[],
+        &mut out,
+    );
     assert_eq!(out[0].sch, 0);
-    sup.update(1, 0.5, &states, &specs, &[1.0; 5], &[], &mut out);
+    sup.update(
+        1,
+        0.5,
+        &states,
+        &specs,
+        Published::waits(&[1.0; 5]),
+        &[],
+        &mut out,
+    );
     assert_eq!(out[0].sch, 1);
 }
 
@@ -219,7 +251,7 @@ proptest! {
         let resting: Vec<Vec2> = resting.into_iter().map(|(x, y)| Vec2::new(x, y)).collect();
         let mut sup = Supervisor::new(params, &resources(), states.len());
         let mut out = Vec::new();
-        sup.update(0, 0.0, &states, &specs, &[1.0; 5], &resting, &mut out);
+        sup.update(0, 0.0, &states, &specs, Published::waits(&[1.0; 5]), &resting, &mut out);
         let reach = params.stop_reach_m();
         for (i, d) in out.iter().enumerate() {
             let me = states[i].position;
@@ -261,7 +293,15 @@ fn hp_overflow_keeps_the_nearest() {
     }
     let mut sup = Supervisor::new(params, &resources(), n);
     let mut out = Vec::new();
-    let stats = sup.update(0, 0.0, &states, &specs, &[1.0; 5], &[], &mut out);
+    let stats = sup.update(
+        0,
+        0.0,
+        &states,
+        &specs,
+        Published::waits(&[1.0; 5]),
+        &[],
+        &mut out,
+    );
     let d = &out[0];
     assert_eq!(d.rank as usize, n - 1);
     assert_eq!(d.hp.len(), shared_types::MAX_NEIGHBOURS);

@@ -158,6 +158,29 @@ fn state_ok(s: &AgentState, n: usize, n_resources: usize) -> Result<(), MsgError
     Ok(())
 }
 
+/// A job spec of agent `i`: its id, candidates in range, finite numbers.
+fn spec_ok(s: &JobSpec, i: usize, n_resources: usize) -> Result<(), MsgError> {
+    if s.agent.index() != i {
+        return Err(MsgError::Sender {
+            got: s.agent.0,
+            expected: i as u16,
+        });
+    }
+    count_ok(&s.candidates, "specs.candidates", MAX_CANDIDATES)?;
+    for &c in &s.candidates {
+        resource_ok(c, n_resources)?;
+    }
+    if !s.start.is_finite() {
+        return Err(MsgError::NotFinite("specs.start"));
+    }
+    finite(s.t_init_s, "specs.t_init_s")?;
+    finite(s.due_s, "specs.due_s")?;
+    for &o in &s.opt_s[..s.candidates.len()] {
+        finite(o, "specs.opt_s")?;
+    }
+    Ok(())
+}
+
 // ---------------------------------------------------------------- orchestrator -> fleet
 
 /// What a [`FleetCommand`] asks.
@@ -187,7 +210,7 @@ impl CommandKind {
 /// published waiting times and where every agent is), lost agents, stop.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::FleetCommand.v3")]
+#[type_name("agv::FleetCommand.v4")]
 pub struct FleetCommand {
     /// A [`CommandKind`] as an integer.
     pub kind: u32,
@@ -211,8 +234,16 @@ pub struct FleetCommand {
     /// resource). Every plan of the update starts from here; a lost agent
     /// rests at its `position` (docs/safety.md, A3).
     pub states: [AgentState; MAX_AGENTS],
+    /// Every agent's job spec of its current leg (indexed by agent id): the
+    /// setup's, or the one M.O.R.M. gave it with its latest release (a shift's
+    /// next operation, unload or parking; docs/algorithm.md §10).
+    pub specs: [JobSpec; MAX_AGENTS],
+    /// Live agents at rest on the floor (parked): bodies every plan avoids.
+    pub resting: FixedVec<AgentId, MAX_AGENTS>,
+    /// 1 for each resource that is down (a breakdown) at `tau_k`.
+    pub down: [u8; MAX_RESOURCES],
 }
-const _: () = assert!(core::mem::size_of::<FleetCommand>() == 6584);
+const _: () = assert!(core::mem::size_of::<FleetCommand>() == 22656);
 
 impl Default for FleetCommand {
     fn default() -> Self {
@@ -230,6 +261,12 @@ impl Default for FleetCommand {
                 agent: AgentId(i as u16),
                 ..Default::default()
             }),
+            specs: core::array::from_fn(|i| JobSpec {
+                agent: AgentId(i as u16),
+                ..Default::default()
+            }),
+            resting: FixedVec::default(),
+            down: [0; MAX_RESOURCES],
         }
     }
 }
@@ -259,6 +296,18 @@ impl FleetCommand {
         &self.states[..n_agents.min(MAX_AGENTS)]
     }
 
+    /// The current job specs of the run's `n_agents` agents.
+    pub fn specs(&self, n_agents: usize) -> &[JobSpec] {
+        &self.specs[..n_agents.min(MAX_AGENTS)]
+    }
+
+    /// Whether each resource is down (a breakdown), by resource id.
+    pub fn down(&self) -> impl Iterator<Item = bool> + '_ {
+        self.down[..(self.n_resources as usize).min(MAX_RESOURCES)]
+            .iter()
+            .map(|&d| d != 0)
+    }
+
     pub fn validate(&self, size: RunSize) -> Result<(), MsgError> {
         let n_agents = size.agents;
         self.command()?;
@@ -285,6 +334,18 @@ impl FleetCommand {
                     expected: i as u16,
                 });
             }
+        }
+        if self.command()? == CommandKind::Tick {
+            for (i, s) in self.specs(n_agents).iter().enumerate() {
+                spec_ok(s, i, size.resources)?;
+            }
+        }
+        count_ok(&self.resting, "resting", n_agents)?;
+        for &a in self.resting.iter() {
+            agent_ok(a, n_agents)?;
+        }
+        for &d in &self.down {
+            flag(d, "down")?;
         }
         Ok(())
     }
@@ -326,7 +387,7 @@ const _: () = assert!(core::mem::size_of::<SolverSettings>() == 128);
 /// world, the method's parameters and every job spec.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::Setup.v3")]
+#[type_name("agv::Setup.v4")]
 pub struct Setup {
     pub run_seed: u64,
     pub stamp_ns: u64,
@@ -341,7 +402,7 @@ pub struct Setup {
     pub obstacles: FixedVec<Obstacle, MAX_OBSTACLES>,
     pub specs: FixedVec<JobSpec, MAX_AGENTS>,
 }
-const _: () = assert!(core::mem::size_of::<Setup>() == 16680);
+const _: () = assert!(core::mem::size_of::<Setup>() == 18600);
 
 impl Setup {
     pub fn validate(&self, n_agents: usize) -> Result<(), MsgError> {
@@ -402,24 +463,7 @@ impl Setup {
             }
         }
         for (i, s) in self.specs.iter().enumerate() {
-            if s.agent.index() != i {
-                return Err(MsgError::Sender {
-                    got: s.agent.0,
-                    expected: i as u16,
-                });
-            }
-            count_ok(&s.candidates, "specs.candidates", MAX_CANDIDATES)?;
-            for &c in &s.candidates {
-                resource_ok(c, nr)?;
-            }
-            if !s.start.is_finite() {
-                return Err(MsgError::NotFinite("specs.start"));
-            }
-            finite(s.t_init_s, "specs.t_init_s")?;
-            finite(s.due_s, "specs.due_s")?;
-            for &o in &s.opt_s[..s.candidates.len()] {
-                finite(o, "specs.opt_s")?;
-            }
+            spec_ok(s, i, nr)?;
         }
         Ok(())
     }

@@ -129,7 +129,7 @@ pub fn situation(
             k as f64 * params.t_c_s,
             &states,
             &specs,
-            &waits,
+            supervisor::Published::waits(&waits),
             &[],
             &mut directives,
         );
@@ -153,7 +153,7 @@ pub fn situation(
         k as f64 * params.t_c_s,
         &states,
         &specs,
-        &waits,
+        supervisor::Published::waits(&waits),
         &[],
         &mut directives,
     );

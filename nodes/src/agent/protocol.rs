@@ -366,6 +366,10 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
         self.cycle = cycle;
         let me = self.mail.me;
         let waits: Vec<f64> = tick.waits().to_vec();
+        // A new leg's spec comes with its release (a shift); then the state.
+        if let Some(spec) = tick.specs.get(me.index()) {
+            self.core.assign(*spec);
+        }
         if let Some(s) = tick.states.get(me.index()) {
             self.core.adopt(s);
         }

@@ -175,14 +175,27 @@ impl<R: Receive, P: PublishBatch> SupervisorNode<R, P> {
     fn update(&mut self, tick: &FleetCommand) -> Result<(), IpcError> {
         let cycle = tick.cycle;
         let p = place(tick, &self.mail.lost);
-        let resting: Vec<Vec2> = p.lost.iter().map(|l| l.position).collect();
+        // Bodies at rest: the dead, and the parked (a shift).
+        let parked = tick
+            .resting
+            .iter()
+            .filter(|a| !self.mail.lost.get(a.index()).copied().unwrap_or(true))
+            .filter_map(|a| p.states.get(a.index()).map(|s| s.position));
+        let resting: Vec<Vec2> = p.lost.iter().map(|l| l.position).chain(parked).collect();
+        // Every tick carries each agent's current spec (a shift's legs).
+        self.specs.clear();
+        self.specs.extend_from_slice(tick.specs(self.n));
+        let down: Vec<bool> = tick.down().collect();
         let start_ns = wire::monotonic_ns();
         self.supervisor.update(
             cycle,
             tick.tau_s,
             &p.states,
             &self.specs,
-            tick.waits(),
+            supervisor::Published {
+                waits_s: tick.waits(),
+                down: &down,
+            },
             &resting,
             &mut self.directives,
         );

@@ -463,6 +463,9 @@ impl ProcessEngine {
             c.states[i] = k.state;
             c.states[i].active = k.navigating as u8;
         }
+        for (c, s) in c.specs.iter_mut().zip(&self.world.specs) {
+            *c = *s;
+        }
         fill(&mut c);
         for s in &mut c.states[..self.n] {
             s.cycle = c.cycle;
@@ -567,6 +570,17 @@ impl ProcessEngine {
 
     /// The tick of this update: releases, waits, deadlines (realtime).
     fn tick(&mut self, input: &CycleInput<'_>) -> anyhow::Result<Stamps> {
+        for spec in input.assign {
+            let i = spec.agent.index();
+            if let (Some(k), Some(s)) = (self.known.get_mut(i), self.world.specs.get_mut(i)) {
+                // A new leg starts where its spec does, like the agent's `assign`.
+                *s = *spec;
+                k.state = AgentState {
+                    cycle: k.state.cycle,
+                    ..AgentState::initial(spec)
+                };
+            }
+        }
         for a in input.release {
             let i = a.index();
             let Some(k) = self.known.get_mut(i) else {
@@ -602,6 +616,12 @@ impl ProcessEngine {
             c.n_resources = waits.len().min(MAX_RESOURCES) as u32;
             for (w, &v) in c.waits_s.iter_mut().zip(waits) {
                 *w = v;
+            }
+            for (d, &v) in c.down.iter_mut().zip(input.down) {
+                *d = v as u8;
+            }
+            for &(a, _) in input.resting {
+                c.resting.push(a);
             }
         })?;
         Ok(Stamps {
