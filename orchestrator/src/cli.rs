@@ -594,9 +594,16 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
             Some(crate::runlog::Writer::create(&out.join("run.bin"), h)?)
         }
     };
+    // A shift streams its per-update CSVs (and keeps no record of its
+    // updates): memory stays flat over hours.
+    let mut csv = match sc.shift.is_some() {
+        true => Some(report::CsvStreams::create(&out, sc.params.t_c_s)?),
+        false => None,
+    };
     let mut observer = crate::runlog::Logging {
         inner: &mut bar,
         log: log.as_mut(),
+        csv: csv.as_mut(),
     };
     let rec = run::play(&sc, &fleet, eng.as_mut(), &stop, &mut observer)?;
     drop(bar);
@@ -622,7 +629,7 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
                 .ok()
                 .and_then(|v| v.as_str().map(str::to_string))
                 .unwrap_or_default(),
-            cycles: rec.cycles.len() as u64,
+            cycles: rec.tally.updates,
             trajectory_digest: summary.trajectory_digest.clone(),
             faults: done.iter().map(|f| (f.cycle(), f.to_string())).collect(),
         };
@@ -631,7 +638,7 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
                 .warnings
                 .push(format!("the run log run.bin is incomplete: {e}"));
         }
-        let agent_updates: usize = rec.cycles.iter().map(|c| c.agents.len()).sum();
+        let agent_updates = rec.tally.agent_updates as usize;
         summary.run_log = Some(crate::runlog::Cost {
             bytes: w.bytes,
             records: w.records,
@@ -639,14 +646,33 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
             bytes_per_agent_update: w.bytes as f64 / agent_updates.max(1) as f64,
         });
     }
+    if let Some(w) = csv {
+        if let Some(e) = &w.error {
+            summary
+                .warnings
+                .push(format!("the CSVs stopped being written: {e}"));
+        }
+        w.finish()?;
+    }
     report::write_all(&out, &summary, &rec)?;
-    trace::write(&out.join("trace.json"), &rec, &done, eng.name())?;
+    // A streamed run keeps no timeline: `orchestrator replay` draws its
+    // paths from run.bin.
+    if !rec.streamed {
+        trace::write(&out.join("trace.json"), &rec, &done, eng.name())?;
+    }
     if replay {
         let log = crate::runlog::read(&out.join("run.bin"))?;
         crate::replay::write_html(&log, Some(&out), &out)?;
     }
-    plot::trajectories(&out.join("trajectories.svg"), &sc, &rec, seed)?;
+    if !rec.streamed {
+        plot::trajectories(&out.join("trajectories.svg"), &sc, &rec, seed)?;
+    }
     plot::step_times(&out.join("step_times.svg"), &sc, &rec)?;
+    if let Some(p) = &rec.production {
+        let end = rec.tally.updates as f64 * sc.params.t_c_s;
+        plot::gantt(&out.join("gantt.svg"), &sc, p, &rec.breakdowns, end)?;
+        plot::wip(&out.join("wip.svg"), &sc, p, end)?;
+    }
     // A closed stdout (`| head`) must not turn a finished run into a panic.
     let mut stdout = std::io::stdout().lock();
     let _ = if quiet {
@@ -684,7 +710,11 @@ fn run_exit(ending: Ending, summary: &report::Summary, agents: usize, timing: Ve
         unsafe_or_unfinished: summary.collisions > 0
             || summary.obstacle_violations > 0
             || summary.floor_violations > 0
-            || summary.completed < agents,
+            || match &summary.production {
+                // A shift: every product released was delivered.
+                Some(p) => p.delivered < p.released,
+                None => summary.completed < agents,
+            },
         late: !summary.fits_t_c && timing == Verdict::Exit,
     })
 }

@@ -368,13 +368,13 @@ fn draw_agent(
 /// each update where the agent searched (OPT1 or OPT2), with `T_c` marked; the
 /// updates without search are counted in the caption.
 pub fn step_times(path: &Path, sc: &Scenario, rec: &RunRecord) -> anyhow::Result<()> {
-    let rows = || rec.cycles.iter().flat_map(|c| c.agents.iter());
-    let searched = |a: &&crate::engine::AgentReport| a.searched_step1 || a.searched_step2;
-    let times: Vec<f64> = rows()
-        .filter(searched)
-        .map(|a| (a.step1_us + a.step2_us) as f64 / 1e3)
+    let times: Vec<f64> = rec
+        .tally
+        .steps_us
+        .iter()
+        .map(|&us| us as f64 / 1e3)
         .collect();
-    let idle = rows().count() - times.len();
+    let idle = rec.tally.agent_updates as usize - times.len();
     let t_c_ms = sc.params.t_c_s * 1e3;
     let top = times.iter().copied().fold(0.0, f64::max).max(1e-3);
     let x_max = (top * 1.1).max(t_c_ms * 1.05);
@@ -632,4 +632,171 @@ mod tests {
             }
         }
     }
+}
+
+/// A shift's Gantt chart (`gantt.svg`): one row per machine and station, a bar
+/// per operation from its start to its completion coloured by product type
+/// (the queue before it in grey, from arrival to start), breakdowns in red.
+pub fn gantt(
+    path: &Path,
+    sc: &Scenario,
+    p: &crate::production::Production,
+    breakdowns: &[crate::shift::Breakdown],
+    end_s: f64,
+) -> anyhow::Result<()> {
+    use crate::shift::ResourceKind;
+    let rows: Vec<usize> = (0..sc.resources.len())
+        .filter(|&b| sc.kinds.get(b) != Some(&ResourceKind::Parking))
+        .collect();
+    let name = |b: usize| {
+        sc.resource_name(shared_types::ResourceId(b as u8))
+            .to_string()
+    };
+    let names: Vec<String> = rows.iter().map(|&b| name(b)).collect();
+    let row_of = |r: &str| names.iter().position(|n| n == r);
+    let n_rows = rows.len().max(1);
+    let root = SVGBackend::new(path, (1200, 120 + 28 * n_rows as u32)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(
+            format!(
+                "{}: operations per resource (grey: queued; red: down)",
+                sc.name
+            ),
+            ("sans-serif", 16),
+        )
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(60)
+        .build_cartesian_2d(0.0..end_s.max(1.0), -0.5..n_rows as f64 - 0.5)
+        .map_err(plot_err)?;
+    let labels = names.clone();
+    // Row k (from the top) is centred on y = n_rows - 1 - k: a label per integer.
+    chart
+        .configure_mesh()
+        .x_desc("time (s)")
+        .y_labels(n_rows)
+        .y_label_formatter(&move |y: &f64| {
+            let k = y.round();
+            if (y - k).abs() < 1e-6 && k >= 0.0 && (k as usize) < n_rows {
+                labels[n_rows - 1 - k as usize].clone()
+            } else {
+                String::new()
+            }
+        })
+        .disable_y_mesh()
+        .draw()
+        .map_err(plot_err)?;
+    let y_of = |k: usize| (n_rows - 1 - k) as f64;
+    let bar = |k: usize, a: f64, b: f64, c: RGBAColor| {
+        let y = y_of(k);
+        Rectangle::new([(a, y - 0.35), (b, y + 0.35)], c.filled())
+    };
+    let mut bars = Vec::new();
+    for l in &p.legs {
+        let (Some(r), Some(ta), Some(st), Some(ct)) = (
+            l.resource.as_deref(),
+            l.arrival_s,
+            l.start_s,
+            l.completion_s,
+        ) else {
+            continue;
+        };
+        let Some(k) = row_of(r) else { continue };
+        let kind = l.product.map_or(0, |pi| p.products[pi].kind);
+        if st > ta {
+            bars.push(bar(k, ta, st, RGBColor(190, 190, 190).mix(0.8)));
+        }
+        bars.push(bar(k, st, ct, color(kind).mix(0.85)));
+    }
+    for b in breakdowns {
+        if let Some(k) = rows.iter().position(|&r| r == b.resource.index()) {
+            bars.push(bar(k, b.at_s, b.at_s + b.for_s, RED.mix(0.45)));
+        }
+    }
+    chart.draw_series(bars).map_err(plot_err)?;
+    for (k, t) in p.shift().products.iter().enumerate() {
+        chart
+            .draw_series(std::iter::empty::<Rectangle<(f64, f64)>>())
+            .map_err(plot_err)?
+            .label(t.name.clone())
+            .legend(move |(x, y)| Rectangle::new([(x, y - 5), (x + 14, y + 5)], color(k).filled()));
+    }
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperRight)
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(plot_err)?;
+    root.present().map_err(plot_err)?;
+    Ok(())
+}
+
+/// A shift's work in progress over time (`wip.svg`): products released and
+/// not yet delivered, per type and in all, with the shift's end.
+pub fn wip(
+    path: &Path,
+    sc: &Scenario,
+    p: &crate::production::Production,
+    end_s: f64,
+) -> anyhow::Result<()> {
+    let step = 10.0;
+    let times: Vec<f64> = (0..=((end_s / step).ceil() as usize))
+        .map(|k| k as f64 * step)
+        .collect();
+    let count = |t: f64, kind: Option<usize>| {
+        p.products
+            .iter()
+            .filter(|x| kind.is_none_or(|k| x.kind == k))
+            .filter(|x| x.released_s <= t && x.delivered_s.is_none_or(|d| d > t))
+            .count() as f64
+    };
+    let total: Vec<(f64, f64)> = times.iter().map(|&t| (t, count(t, None))).collect();
+    let y_max = total.iter().map(|x| x.1).fold(1.0, f64::max) * 1.15;
+    let root = SVGBackend::new(path, (900, 420)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_err)?;
+    let mut chart = ChartBuilder::on(&root)
+        .caption(format!("{}: work in progress", sc.name), ("sans-serif", 16))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(45)
+        .build_cartesian_2d(0.0..end_s.max(1.0), 0.0..y_max)
+        .map_err(plot_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("time (s)")
+        .y_desc("products in the system")
+        .draw()
+        .map_err(plot_err)?;
+    for (k, t) in p.shift().products.iter().enumerate() {
+        let line: Vec<(f64, f64)> = times.iter().map(|&x| (x, count(x, Some(k)))).collect();
+        chart
+            .draw_series(LineSeries::new(line, color(k).stroke_width(1)))
+            .map_err(plot_err)?
+            .label(t.name.clone())
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color(k)));
+    }
+    chart
+        .draw_series(LineSeries::new(total, BLACK.stroke_width(2)))
+        .map_err(plot_err)?
+        .label("all")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.stroke_width(2)));
+    let shift_end = p.shift().duration_s;
+    chart
+        .draw_series(std::iter::once(PathElement::new(
+            vec![(shift_end, 0.0), (shift_end, y_max)],
+            RED.stroke_width(1),
+        )))
+        .map_err(plot_err)?
+        .label("end of shift")
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], RED));
+    chart
+        .configure_series_labels()
+        .background_style(WHITE.mix(0.85))
+        .border_style(BLACK)
+        .draw()
+        .map_err(plot_err)?;
+    root.present().map_err(plot_err)?;
+    Ok(())
 }

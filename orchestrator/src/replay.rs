@@ -424,6 +424,7 @@ pub fn rebuild(log: &Log) -> anyhow::Result<(crate::config::Scenario, crate::run
             executed: Vec::new(),
         });
     }
+    rec.tally = crate::report::Tally::of(&rec);
     Ok((sc, rec))
 }
 

@@ -150,12 +150,19 @@ fn per_agent(sc: &Scenario, rec: &RunRecord) -> (Vec<AgentSummary>, Vec<Option<f
     (per_agent, ps)
 }
 
-/// The timings and counts of every update and every agent report.
-#[derive(Default)]
-struct Tally {
+/// The timings and counts of every update and every agent report, kept as the
+/// run goes (a shift keeps no other record of its updates: they stream).
+#[derive(Debug, Clone, Default)]
+pub struct Tally {
+    /// Updates recorded.
+    pub updates: u64,
+    /// Agent reports (one per navigating agent per update).
+    pub agent_updates: u64,
     /// Steps that searched.
     step1_us: Vec<u64>,
     step2_us: Vec<u64>,
+    /// Step 1 + step 2 of the reports where either searched (step_times.svg).
+    pub steps_us: Vec<u64>,
     /// Steps that did not.
     step1_idle: u64,
     step2_idle: u64,
@@ -172,29 +179,40 @@ struct Tally {
 }
 
 impl Tally {
-    fn of(rec: &RunRecord, t_c_us: u64) -> Self {
+    pub fn of(rec: &RunRecord) -> Self {
         let mut t = Tally::default();
         for c in &rec.cycles {
-            t.supervisor_us.push(c.supervisor_us);
-            t.cycle_us.push(c.cycle_us);
-            t.misses += (c.cycle_us > t_c_us) as u64;
-            for a in &c.agents {
-                match a.searched_step1 {
-                    true => t.step1_us.push(a.step1_us),
-                    false => t.step1_idle += 1,
-                }
-                match a.searched_step2 {
-                    true => t.step2_us.push(a.step2_us),
-                    false => t.step2_idle += 1,
-                }
-                t.max_conflicts = t.max_conflicts.max(a.conflicts);
-                t.max_neighbours = t.max_neighbours.max(a.neighbours);
-                t.safety_stops += a.stopped as u64;
-                t.step_misses += (a.missed_step1 || a.missed_step2) as u64;
-                t.max_violation_m = t.max_violation_m.max(a.violation);
-            }
+            t.add(c, rec.t_c_s);
         }
         t
+    }
+
+    /// Counts one update.
+    pub fn add(&mut self, c: &crate::run::CycleRecord, t_c_s: f64) {
+        let t_c_us = (t_c_s * 1e6).round() as u64;
+        self.updates += 1;
+        self.agent_updates += c.agents.len() as u64;
+        self.supervisor_us.push(c.supervisor_us);
+        self.cycle_us.push(c.cycle_us);
+        self.misses += (c.cycle_us > t_c_us) as u64;
+        for a in &c.agents {
+            match a.searched_step1 {
+                true => self.step1_us.push(a.step1_us),
+                false => self.step1_idle += 1,
+            }
+            match a.searched_step2 {
+                true => self.step2_us.push(a.step2_us),
+                false => self.step2_idle += 1,
+            }
+            if a.searched_step1 || a.searched_step2 {
+                self.steps_us.push(a.step1_us + a.step2_us);
+            }
+            self.max_conflicts = self.max_conflicts.max(a.conflicts);
+            self.max_neighbours = self.max_neighbours.max(a.neighbours);
+            self.safety_stops += a.stopped as u64;
+            self.step_misses += (a.missed_step1 || a.missed_step2) as u64;
+            self.max_violation_m = self.max_violation_m.max(a.violation);
+        }
     }
 }
 
@@ -212,7 +230,7 @@ pub fn summarize(
     let (per_agent, ps) = per_agent(sc, rec);
     let done: Vec<f64> = ps.iter().flatten().copied().collect();
     let mean = (!done.is_empty()).then(|| done.iter().sum::<f64>() / done.len() as f64);
-    let t = Tally::of(rec, (sc.params.t_c_s * 1e6).round() as u64);
+    let t = &rec.tally;
     let (s1, s2, sup, cyc) = (&t.step1_us, &t.step2_us, &t.supervisor_us, &t.cycle_us);
     let (maxc, maxn, safety_stops, misses) =
         (t.max_conflicts, t.max_neighbours, t.safety_stops, t.misses);
@@ -232,8 +250,8 @@ pub fn summarize(
         },
         agents: n,
         seed,
-        cycles: rec.cycles.len(),
-        simulated_s: rec.cycles.len() as f64 * sc.params.t_c_s,
+        cycles: t.updates as usize,
+        simulated_s: t.updates as f64 * sc.params.t_c_s,
         ending: rec.ending,
         t_c_ms: sc.params.t_c_s * 1e3,
         completed: rec.completion_s.iter().flatten().count(),
@@ -551,20 +569,67 @@ pub fn write_all(dir: &Path, s: &Summary, rec: &RunRecord) -> anyhow::Result<()>
     if let Some(p) = &rec.production {
         p.write_csvs(dir)?;
     }
-    write_csvs(dir, rec)
+    match rec.streamed {
+        // Written as the run went.
+        true => Ok(()),
+        false => write_csvs(dir, rec),
+    }
 }
 
 /// Writes `timings.csv`, `cycles.csv` and `trajectories.csv` of `rec` into
 /// `dir` (also `orchestrator replay`, from a run log).
 pub fn write_csvs(dir: &Path, rec: &RunRecord) -> anyhow::Result<()> {
-    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let mut w = CsvStreams::create(dir, rec.t_c_s)?;
+    for (k, c) in rec.cycles.iter().enumerate() {
+        let t_next = rec
+            .cycles
+            .get(k + 1)
+            .map_or(c.tau_s + rec.t_c_s, |x| x.tau_s);
+        w.push(c, t_next)?;
+    }
+    w.finish()
+}
 
-    let path = dir.join("timings.csv");
-    let mut f = std::io::BufWriter::new(
-        std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
-    );
-    writeln!(f, "cycle,tau_s,agent,step1_ms,step2_ms,supervisor_ms,cycle_ms,sch,conflicts,neighbours,resource,violation_m,stopped,missed_step1,missed_step2,searched_step1,searched_step2")?;
-    for c in &rec.cycles {
+/// `timings.csv`, `cycles.csv` and `trajectories.csv` as they are written, a
+/// row (or rows) per update: at the end of a run, or as it goes (a shift).
+pub struct CsvStreams {
+    timings: std::io::BufWriter<std::fs::File>,
+    cycles: std::io::BufWriter<std::fs::File>,
+    trajectories: std::io::BufWriter<std::fs::File>,
+    t_c_us: u64,
+    /// The first write that failed (the run goes on; its summary warns).
+    pub error: Option<String>,
+}
+
+impl CsvStreams {
+    pub fn create(dir: &Path, t_c_s: f64) -> anyhow::Result<Self> {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+        let open = |name: &str| -> anyhow::Result<std::io::BufWriter<std::fs::File>> {
+            let path = dir.join(name);
+            Ok(std::io::BufWriter::new(
+                std::fs::File::create(&path)
+                    .with_context(|| format!("creating {}", path.display()))?,
+            ))
+        };
+        let mut w = Self {
+            timings: open("timings.csv")?,
+            cycles: open("cycles.csv")?,
+            trajectories: open("trajectories.csv")?,
+            t_c_us: (t_c_s * 1e6).round() as u64,
+            error: None,
+        };
+        writeln!(w.timings, "cycle,tau_s,agent,step1_ms,step2_ms,supervisor_ms,cycle_ms,sch,conflicts,neighbours,resource,violation_m,stopped,missed_step1,missed_step2,searched_step1,searched_step2")?;
+        writeln!(
+            w.cycles,
+            "cycle,tau_s,cycle_ms,supervisor_ms,agents,over_t_c"
+        )?;
+        writeln!(w.trajectories, "t_s,agent,x_m,y_m,resource")?;
+        Ok(w)
+    }
+
+    /// The rows of update `c`, whose period ends at `t_next`.
+    pub fn push(&mut self, c: &crate::run::CycleRecord, t_next: f64) -> anyhow::Result<()> {
+        let f = &mut self.timings;
         for a in &c.agents {
             writeln!(
                 f,
@@ -588,45 +653,45 @@ pub fn write_csvs(dir: &Path, rec: &RunRecord) -> anyhow::Result<()> {
                 a.searched_step2 as u8
             )?;
         }
-    }
-    f.flush()?;
-
-    let path = dir.join("cycles.csv");
-    let mut f = std::io::BufWriter::new(
-        std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
-    );
-    writeln!(f, "cycle,tau_s,cycle_ms,supervisor_ms,agents,over_t_c")?;
-    let t_c_us = (rec.t_c_s * 1e6).round() as u64;
-    for c in &rec.cycles {
         writeln!(
-            f,
+            self.cycles,
             "{},{:.3},{:.3},{:.3},{},{}",
             c.cycle,
             c.tau_s,
             c.cycle_us as f64 / 1e3,
             c.supervisor_us as f64 / 1e3,
             c.agents.len(),
-            (c.cycle_us > t_c_us) as u8
+            (c.cycle_us > self.t_c_us) as u8
         )?;
+        let f = &mut self.trajectories;
+        for (t, a, q) in crate::run::samples_of(c, t_next, 0.1) {
+            writeln!(
+                f,
+                "{:.2},{},{:.4},{:.4},{}",
+                t,
+                a.agent.0 + 1,
+                q.x,
+                q.y,
+                a.resource.0 + 1
+            )?;
+        }
+        Ok(())
     }
-    f.flush()?;
 
-    let path = dir.join("trajectories.csv");
-    let mut f = std::io::BufWriter::new(
-        std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?,
-    );
-    writeln!(f, "t_s,agent,x_m,y_m,resource")?;
-    for (t, a, q) in rec.samples(0.1) {
-        writeln!(
-            f,
-            "{:.2},{},{:.4},{:.4},{}",
-            t,
-            a.agent.0 + 1,
-            q.x,
-            q.y,
-            a.resource.0 + 1
-        )?;
+    /// [`CsvStreams::push`] as a run goes: the first error is kept, and
+    /// nothing more is written.
+    pub fn push_logged(&mut self, c: &crate::run::CycleRecord, t_next: f64) {
+        if self.error.is_none() {
+            if let Err(e) = self.push(c, t_next) {
+                self.error = Some(format!("{e:#}"));
+            }
+        }
     }
-    f.flush()?;
-    Ok(())
+
+    pub fn finish(mut self) -> anyhow::Result<()> {
+        self.timings.flush()?;
+        self.cycles.flush()?;
+        self.trajectories.flush()?;
+        Ok(())
+    }
 }

@@ -126,8 +126,13 @@ pub struct RunRecord {
     pub digest: Digest,
     /// A shift's legs and products (`None`: one operation per agent).
     pub production: Option<crate::production::Production>,
-    /// The breakdowns that happened: (resource, from, to), s.
+    /// The breakdowns that happened.
     pub breakdowns: Vec<crate::shift::Breakdown>,
+    /// Every update's timings and counts (also those no longer in `cycles`).
+    pub tally: crate::report::Tally,
+    /// Only the last update stays in `cycles`: the others went to the run
+    /// log and the CSVs as they came (a shift: memory stays flat).
+    pub streamed: bool,
 }
 
 impl RunRecord {
@@ -160,6 +165,8 @@ impl RunRecord {
             digest: Digest::default(),
             production: None,
             breakdowns: Vec::new(),
+            tally: crate::report::Tally::default(),
+            streamed: false,
         }
     }
 
@@ -184,15 +191,36 @@ impl RunRecord {
     /// The executed positions every `dt_s` of every span of [`RunRecord::executed`],
     /// plus the arrival point: `(t, report, position)`.
     pub fn samples(&self, dt_s: f64) -> impl Iterator<Item = (f64, &AgentReport, Vec2)> + '_ {
-        self.executed().flat_map(move |(a, from, end)| {
-            let steps = ((end - from) / dt_s).round().max(0.0) as usize;
-            let along = (0..steps).map(move |k| {
-                let t = from + k as f64 * dt_s;
-                (t, a, a.trajectory.position(t))
-            });
-            along.chain(a.arrival_s.map(|ta| (ta, a, a.trajectory.end())))
-        })
+        self.executed()
+            .flat_map(move |(a, from, end)| span_samples(a, from, end, dt_s))
     }
+}
+
+/// The executed positions every `dt_s` of one update `c` whose period ends at
+/// `t_next` (what [`RunRecord::samples`] gives for it).
+pub fn samples_of(
+    c: &CycleRecord,
+    t_next: f64,
+    dt_s: f64,
+) -> impl Iterator<Item = (f64, &AgentReport, Vec2)> + '_ {
+    c.agents.iter().flat_map(move |a| {
+        let end = a.arrival_s.unwrap_or(t_next).min(t_next);
+        span_samples(a, c.tau_s, end, dt_s)
+    })
+}
+
+fn span_samples(
+    a: &AgentReport,
+    from: f64,
+    end: f64,
+    dt_s: f64,
+) -> impl Iterator<Item = (f64, &AgentReport, Vec2)> + '_ {
+    let steps = ((end - from) / dt_s).round().max(0.0) as usize;
+    let along = (0..steps).map(move |k| {
+        let t = from + k as f64 * dt_s;
+        (t, a, a.trajectory.position(t))
+    });
+    along.chain(a.arrival_s.map(|ta| (ta, a, a.trajectory.end())))
 }
 
 /// Where a run stands before an update: for a progress line.
@@ -318,6 +346,9 @@ pub fn play(
         };
         pl.record_cycle(&input, out);
         progress.recorded(&pl.rec);
+        if pl.rec.streamed && pl.rec.cycles.len() > 1 {
+            pl.rec.cycles.drain(..pl.rec.cycles.len() - 1);
+        }
         cycle += 1;
         if let Some(e) = lost {
             pl.rec.ending = e;
@@ -361,6 +392,7 @@ impl<'a> Player<'a> {
         if let Some(sh) = &self.sc.shift {
             let n = self.specs.len();
             self.rec.production = Some(crate::production::Production::new(self.sc, sh, n, seed));
+            self.rec.streamed = true;
             for (i, q) in self.parked_at.iter().enumerate() {
                 self.on_floor[i] = *q;
                 self.following[i] = q.map(|q| Trajectory::hold(q, 0.0));
@@ -598,7 +630,7 @@ impl<'a> Player<'a> {
                 self.following[i] = self.dead_at[i].map(|q| Trajectory::hold(q, t_next));
             }
         }
-        self.rec.cycles.push(CycleRecord {
+        let c = CycleRecord {
             cycle,
             tau_s: tau,
             supervisor_us: out.supervisor_us,
@@ -613,7 +645,9 @@ impl<'a> Player<'a> {
             resting,
             failed,
             executed,
-        });
+        };
+        self.rec.tally.add(&c, self.sc.params.t_c_s);
+        self.rec.cycles.push(c);
     }
 
     /// One agent's report: digest, resource changes, arrival (M.O.R.M. queues

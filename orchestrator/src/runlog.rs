@@ -358,6 +358,8 @@ pub fn update(c: &CycleRecord, completion_s: &[Option<f64>]) -> UpdateRec {
 pub struct Logging<'a> {
     pub inner: &'a mut dyn Progress,
     pub log: Option<&'a mut Writer>,
+    /// A streamed run's CSVs (a shift), written as each update is recorded.
+    pub csv: Option<&'a mut crate::report::CsvStreams>,
 }
 
 impl Progress for Logging<'_> {
@@ -369,6 +371,10 @@ impl Progress for Logging<'_> {
         self.inner.recorded(rec);
         if let (Some(w), Some(c)) = (self.log.as_mut(), rec.cycles.last()) {
             w.append(&Record::Update(Box::new(update(c, &rec.completion_s))));
+        }
+        if let (Some(w), Some(c)) = (self.csv.as_mut(), rec.cycles.last()) {
+            // The next update's time, exactly as the run computes it.
+            w.push_logged(c, (c.cycle + 1) as f64 * rec.t_c_s);
         }
     }
 }
