@@ -111,6 +111,56 @@ pub fn percentiles(values_us: &[u64], scale: f64) -> Percentiles {
     }
 }
 
+/// Values counted by value: the exact percentiles of [`percentiles`] in memory
+/// bounded by the number of distinct values, not of values (a run's message
+/// latencies over a whole shift).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Counts {
+    by_value: std::collections::BTreeMap<u64, u64>,
+    n: u64,
+}
+
+impl Counts {
+    pub fn extend(&mut self, values: &[u64]) {
+        for &v in values {
+            *self.by_value.entry(v).or_insert(0) += 1;
+        }
+        self.n += values.len() as u64;
+    }
+
+    pub fn len(&self) -> u64 {
+        self.n
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.n == 0
+    }
+
+    /// Nearest-rank p50, p99 and max, as [`percentiles`] gives them.
+    pub fn percentiles(&self, scale: f64) -> Percentiles {
+        let Some((&max, _)) = self.by_value.last_key_value() else {
+            return Percentiles::default();
+        };
+        let rank = |p: u64| {
+            let r = (p * self.n).div_ceil(100).max(1);
+            let mut seen = 0;
+            for (&v, &c) in &self.by_value {
+                seen += c;
+                if seen >= r {
+                    return v as f64 / scale;
+                }
+            }
+            max as f64 / scale
+        };
+        Percentiles {
+            p50: rank(50),
+            p99: rank(99),
+            max: max as f64 / scale,
+            n: self.n,
+        }
+    }
+}
+
 /// FNV-1a, 64 bit: a stable hash for comparing runs for identity.
 #[derive(Debug, Clone, Copy)]
 pub struct Digest(u64);
@@ -237,6 +287,21 @@ mod tests {
     }
 
     proptest::proptest! {
+        /// Counting by value gives the percentiles of every value, in any
+        /// number of batches.
+        #[test]
+        fn counts_give_the_exact_percentiles(
+            v in proptest::collection::vec(0u64..400, 0..300),
+            cut in 0usize..300,
+        ) {
+            let mut c = Counts::default();
+            let cut = cut.min(v.len());
+            c.extend(&v[..cut]);
+            c.extend(&v[cut..]);
+            proptest::prop_assert_eq!(c.percentiles(1e3), percentiles(&v, 1e3));
+            proptest::prop_assert_eq!(c.len(), v.len() as u64);
+        }
+
         /// Pruning changes nothing: the least distance and every pair within
         /// `near_m` are those of measuring every pair (brute force).
         #[test]

@@ -580,60 +580,6 @@ pub fn capacity(path: &Path, c: &crate::capacity::Capacity) -> anyhow::Result<()
     Ok(())
 }
 
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// Fifty agents get fifty colours, no two closer than 40 in RGB (the
-    /// ten-colour palette's closest pair: 63).
-    #[test]
-    fn fifty_agents_have_fifty_colours() {
-        let n = 50;
-        let cs: Vec<RGBColor> = (0..n).map(|i| agent_color(i, n)).collect();
-        let d = |a: &RGBColor, b: &RGBColor| {
-            let sq = |x: u8, y: u8| (x as f64 - y as f64).powi(2);
-            (sq(a.0, b.0) + sq(a.1, b.1) + sq(a.2, b.2)).sqrt()
-        };
-        for i in 0..n {
-            for j in 0..i {
-                assert!(
-                    d(&cs[i], &cs[j]) >= 40.0,
-                    "A{} and A{}: {:?} {:?}",
-                    i + 1,
-                    j + 1,
-                    cs[i],
-                    cs[j]
-                );
-            }
-        }
-    }
-
-    /// Labels never overlap, never leave the area; one that cannot be placed
-    /// is counted.
-    #[test]
-    fn labels_neither_overlap_nor_leave_the_area() {
-        let mut l = Labels::new((0..300, 0..200));
-        let mut got = Vec::new();
-        for k in 0..200 {
-            let at = ((k * 37) % 300, (k * 53) % 200);
-            if let Some(c) = l.place(at, "A12 R1->R3 at 12.5 s", 11) {
-                got.push(c);
-            }
-        }
-        assert_eq!(got.len() + l.omitted, 200);
-        assert!(l.omitted > 0 && !got.is_empty());
-        for (i, a) in l.placed.iter().enumerate() {
-            assert!(
-                a[0] >= 0 && a[2] <= 300 && a[1] >= 0 && a[3] <= 200,
-                "{a:?}"
-            );
-            for b in &l.placed[..i] {
-                assert!(a[2] <= b[0] || b[2] <= a[0] || a[3] <= b[1] || b[3] <= a[1]);
-            }
-        }
-    }
-}
-
 /// A shift's Gantt chart (`gantt.svg`): one row per machine and station, a bar
 /// per operation from its start to its completion coloured by product type
 /// (the queue before it in grey, from arrival to start), breakdowns in red.
@@ -799,4 +745,58 @@ pub fn wip(
         .map_err(plot_err)?;
     root.present().map_err(plot_err)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Fifty agents get fifty colours, no two closer than 40 in RGB (the
+    /// ten-colour palette's closest pair: 63).
+    #[test]
+    fn fifty_agents_have_fifty_colours() {
+        let n = 50;
+        let cs: Vec<RGBColor> = (0..n).map(|i| agent_color(i, n)).collect();
+        let d = |a: &RGBColor, b: &RGBColor| {
+            let sq = |x: u8, y: u8| (x as f64 - y as f64).powi(2);
+            (sq(a.0, b.0) + sq(a.1, b.1) + sq(a.2, b.2)).sqrt()
+        };
+        for i in 0..n {
+            for j in 0..i {
+                assert!(
+                    d(&cs[i], &cs[j]) >= 40.0,
+                    "A{} and A{}: {:?} {:?}",
+                    i + 1,
+                    j + 1,
+                    cs[i],
+                    cs[j]
+                );
+            }
+        }
+    }
+
+    /// Labels never overlap, never leave the area; one that cannot be placed
+    /// is counted.
+    #[test]
+    fn labels_neither_overlap_nor_leave_the_area() {
+        let mut l = Labels::new((0..300, 0..200));
+        let mut got = Vec::new();
+        for k in 0..200 {
+            let at = ((k * 37) % 300, (k * 53) % 200);
+            if let Some(c) = l.place(at, "A12 R1->R3 at 12.5 s", 11) {
+                got.push(c);
+            }
+        }
+        assert_eq!(got.len() + l.omitted, 200);
+        assert!(l.omitted > 0 && !got.is_empty());
+        for (i, a) in l.placed.iter().enumerate() {
+            assert!(
+                a[0] >= 0 && a[2] <= 300 && a[1] >= 0 && a[3] <= 200,
+                "{a:?}"
+            );
+            for b in &l.placed[..i] {
+                assert!(a[2] <= b[0] || b[2] <= a[0] || a[3] <= b[1] || b[3] <= a[1]);
+            }
+        }
+    }
 }

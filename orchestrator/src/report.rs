@@ -290,7 +290,7 @@ pub fn summarize(
         step2_without_search: t.step2_idle,
         supervisor_ms: percentiles(sup, 1e3),
         cycle_ms: percentiles(cyc, 1e3),
-        latency_us: percentiles(&rec.latencies_us, 1.0),
+        latency_us: rec.latencies_us.percentiles(1.0),
         deadline_misses,
         step_deadline_misses: step_misses,
         fits_t_c: deadline_misses == 0,
@@ -316,7 +316,7 @@ pub fn summarize(
         production: rec.production.as_ref().map(|p| {
             p.summary(
                 sc,
-                rec.cycles.len() as f64 * sc.params.t_c_s,
+                rec.tally.updates as f64 * sc.params.t_c_s,
                 &rec.breakdowns,
             )
         }),

@@ -121,7 +121,8 @@ pub struct RunRecord {
     /// What did not fit in directives, over the run.
     pub dropped: Dropped,
     pub failed: Vec<(AgentId, u64)>,
-    pub latencies_us: Vec<u64>,
+    /// Publish-to-receive latencies, us, counted by value.
+    pub latencies_us: crate::metrics::Counts,
     pub invalid_messages: u64,
     pub digest: Digest,
     /// A shift's legs and products (`None`: one operation per agent).
@@ -160,7 +161,7 @@ impl RunRecord {
             floor_violations: Vec::new(),
             dropped: Dropped::default(),
             failed: Vec::new(),
-            latencies_us: Vec::new(),
+            latencies_us: crate::metrics::Counts::default(),
             invalid_messages: 0,
             digest: Digest::default(),
             production: None,
@@ -567,7 +568,7 @@ impl<'a> Player<'a> {
     fn record_cycle(&mut self, input: &CycleInput<'_>, out: crate::engine::CycleOutput) {
         let checks_start_ns = wire::monotonic_ns();
         let (cycle, tau, t_next) = (input.cycle, input.tau_s, input.t_next_s());
-        self.rec.latencies_us.extend_from_slice(&out.latencies_us);
+        self.rec.latencies_us.extend(&out.latencies_us);
         self.rec.invalid_messages += out.invalid_messages;
         self.rec.dropped.add(out.dropped);
         for &f in &out.failed {

@@ -377,3 +377,118 @@ fn placement_settings_are_checked() {
     );
     assert_eq!(code, Some(0), "{err}");
 }
+
+fn shift() -> String {
+    std::fs::read_to_string(config("shift.toml")).unwrap_or_default()
+}
+
+#[test]
+fn shift_config_errors() {
+    let s = shift();
+    let cases: Vec<(&str, String, Vec<&str>)> = vec![
+        (
+            "parking on an input",
+            s.replacen("    [10.0, 1.5],", "    [3.0, 13.0],", 1),
+            vec!["shift.parking[0]", "L1.input", "block"],
+        ),
+        (
+            "parking too close to another",
+            s.replacen("    [12.5, 1.5],", "    [11.0, 1.5],", 1),
+            vec!["shift.parking[1]", "shift.parking[0]"],
+        ),
+        (
+            "fewer places than agents",
+            s.replace("agents = 20", "agents = 30"),
+            vec!["shift.parking", "30 agents"],
+        ),
+        (
+            "unknown machine",
+            s.replacen("candidates = [\"M1\", \"M5\"]", "candidates = [\"M1\", \"M9\"]", 1),
+            vec!["products[0].operations[0].candidates[1]", "M9"],
+        ),
+        (
+            "a station as a machine",
+            s.replacen("candidates = [\"M1\", \"M5\"]", "candidates = [\"M1\", \"L1\"]", 1),
+            vec!["products[0].operations[0].candidates[1]", "L1"],
+        ),
+        (
+            "bad kind",
+            s.replacen("kind = \"load\"", "kind = \"dock\"", 1),
+            vec!["resources[0].kind", "dock"],
+        ),
+        (
+            "no release process",
+            s.replacen("rate_per_h = 40.0\n", "", 1),
+            vec!["products[0]", "rate_per_h", "schedule_s"],
+        ),
+        (
+            "negative rate",
+            s.replacen("rate_per_h = 40.0", "rate_per_h = -3.0", 1),
+            vec!["products[0].rate_per_h", "-3"],
+        ),
+        (
+            "times do not match",
+            s.replacen("opt_s = [40.0, 40.0]", "opt_s = [40.0]", 1),
+            vec!["products[0].operations[0].opt_s", "1 times for 2"],
+        ),
+        (
+            "no operations",
+            s.replace("[[products.operations]]", "[[products.operation]]"),
+            vec!["operation"],
+        ),
+        (
+            "a breakdown of an unknown resource",
+            format!("{s}\n[[breakdowns]]\nresource = \"M42\"\nat_s = 10.0\nfor_s = 5.0\n"),
+            vec!["breakdowns[0].resource", "M42"],
+        ),
+        (
+            "a breakdown without a duration",
+            format!("{s}\n[[breakdowns]]\nresource = \"M2\"\nat_s = 10.0\nfor_s = 0.0\n"),
+            vec!["breakdowns[0].for_s"],
+        ),
+        (
+            "products without a shift",
+            format!(
+                "{}\n[[products]]\nname = \"x\"\nrate_per_h = 1.0\ndue_allowance_s = 9.0\n[[products.operations]]\ncandidates = [\"R1\"]\n",
+                perf()
+            ),
+            vec!["products", "[shift]"],
+        ),
+        (
+            "a shift with random agents",
+            s.replace("[shift]", "[random]\nagents = 3\nrelease_gap_s = 3.0\ncandidates_min = 2\ncandidates_max = 3\nopt_s = [2.0, 5.0]\ninitial_wait_s = [0.0, 5.0]\ndue_slack_s = [10.0, 30.0]\n\n[shift]"),
+            vec!["shift", "[random]"],
+        ),
+    ];
+    for (what, text, expect) in &cases {
+        let (code, err, _) = orchestrate("check", text, &[]);
+        assert_eq!(code, Some(2), "{what}: exit code; output: {err}");
+        for e in expect {
+            assert!(err.contains(e), "{what}: expected {e:?} in: {err}");
+        }
+    }
+    // The shipped shift is valid, and bad breakdowns on the command line are
+    // refused before anything runs.
+    let (code, err, _) = orchestrate("check", &s, &[]);
+    assert_eq!(code, Some(0), "{err}");
+    for (inject, expect) in [
+        ("breakdown:resource=M9,at=1,for=2", "M9"),
+        ("breakdown:resource=M1,at=soon,for=2", "at"),
+        ("breakdown:resource=M1,at=1", "for=S is missing"),
+        ("breakdown:resource=P1,at=1,for=2", "parking"),
+        ("breakdown:resource=M1,at=1,for=0", "for"),
+        ("breakdown:resource=M1,at=1,for=2,x=3", "unknown key"),
+    ] {
+        let (code, err, produced) = orchestrate("run", &s, &["--inject", inject]);
+        assert_eq!(code, Some(2), "{inject}: {err}");
+        assert!(
+            err.contains(expect),
+            "{inject}: expected {expect:?} in {err}"
+        );
+        assert!(!produced, "{inject}: nothing may run");
+    }
+    // --agents beyond the parking places.
+    let (code, err, _) = orchestrate("run", &s, &["--agents", "25"]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("parking"), "{err}");
+}
