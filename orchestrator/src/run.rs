@@ -603,27 +603,27 @@ impl<'a> Player<'a> {
             .map(|s| (AgentId(s.agent), s.from_s, s.to_s))
             .collect();
         self.check_margins(&segments);
+        // Bodies at rest over the period: the dead, and the parked (one that
+        // parked in it is already there by its own path).
         let moved: Vec<u16> = segments.iter().map(|s| s.agent).collect();
-        for (i, q) in self.dead_at.iter().zip(&self.parked_at).enumerate() {
-            // A body at rest over the period (one that parked in it is
-            // already there by its own path).
-            let at_rest = q.0.or(q.1.filter(|_| !moved.contains(&(i as u16))));
-            if let Some(q) = at_rest {
-                segments.push(Segment {
-                    agent: i as u16,
-                    trajectory: Trajectory::hold(q, tau),
-                    from_s: tau,
-                    to_s: t_next,
-                });
-            }
-        }
         let resting: Vec<(AgentId, Vec2)> = self
             .dead_at
             .iter()
             .zip(&self.parked_at)
             .enumerate()
-            .filter_map(|(i, (d, p))| d.or(*p).map(|q| (AgentId(i as u16), q)))
+            .filter_map(|(i, (d, p))| {
+                d.or(p.filter(|_| !moved.contains(&(i as u16))))
+                    .map(|q| (AgentId(i as u16), q))
+            })
             .collect();
+        for &(a, q) in &resting {
+            segments.push(Segment {
+                agent: a.0,
+                trajectory: Trajectory::hold(q, tau),
+                from_s: tau,
+                to_s: t_next,
+            });
+        }
         self.check_separation(&segments);
         for (i, f) in self.finished.iter().enumerate() {
             if *f {

@@ -117,6 +117,17 @@ fn a_shift_plans_the_same_on_both_engines_and_delivers_every_product() {
             assert!((2..=4).contains(&ops.len()));
         }
         digests.push(digest(&out));
+        // The log re-checks the same: parked agents are bodies, not pairs.
+        let o = run_with_watchdog(
+            orchestrator(&["replay", out.to_str().unwrap_or_default(), "--check"]),
+            LIMIT,
+        );
+        assert_eq!(
+            o.status.code(),
+            Some(0),
+            "{engine}: replay --check: {}",
+            stderr(&o)
+        );
     }
     assert_eq!(digests[0], digests[1], "lockstep processes = in-process");
     assert_clean("tshift");
