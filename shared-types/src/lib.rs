@@ -45,5 +45,5 @@ pub const MAX_NEIGHBOURS: usize = 32;
 /// directive (docs/safety.md: why 32 is enough for any fleet whose agents are
 /// `d_safe` apart).
 pub const MAX_BODIES: usize = 32;
-/// Largest number of obstacles on a floor.
-pub const MAX_OBSTACLES: usize = 16;
+/// Largest number of obstacles on a floor (a wall is a row of discs).
+pub const MAX_OBSTACLES: usize = 128;

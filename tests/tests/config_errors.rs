@@ -492,3 +492,27 @@ fn shift_config_errors() {
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("parking"), "{err}");
 }
+
+#[test]
+fn a_floor_holds_128_obstacles_not_129() {
+    // Small discs on a grid in the middle of scenario C's floor (walls are
+    // rows of discs): 128 fit the messages, 129 are refused naming the count.
+    let grid = |n: usize| -> String {
+        (0..n)
+            .map(|k| {
+                let (x, y) = (
+                    8.0 + 0.9 * (k % 16) as f64,
+                    21.0 + 0.9 * (k / 16) as f64 - 12.0,
+                );
+                format!("\n[[obstacles]]\ncenter = [{x:.2}, {y:.2}]\nradius_m = 0.1\n")
+            })
+            .collect()
+    };
+    let with = |n: usize| perf().replace("\n[random]", &format!("{}\n[random]", grid(n)));
+    let (code, err, _) = orchestrate("check", &with(128), &[]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(err.contains("128 obstacles"), "{err}");
+    let (code, err, _) = orchestrate("check", &with(129), &[]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("obstacles") && err.contains("129"), "{err}");
+}

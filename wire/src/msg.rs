@@ -387,7 +387,7 @@ const _: () = assert!(core::mem::size_of::<SolverSettings>() == 128);
 /// world, the method's parameters and every job spec.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::Setup.v4")]
+#[type_name("agv::Setup.v5")]
 pub struct Setup {
     pub run_seed: u64,
     pub stamp_ns: u64,
@@ -402,7 +402,7 @@ pub struct Setup {
     pub obstacles: FixedVec<Obstacle, MAX_OBSTACLES>,
     pub specs: FixedVec<JobSpec, MAX_AGENTS>,
 }
-const _: () = assert!(core::mem::size_of::<Setup>() == 18600);
+const _: () = assert!(core::mem::size_of::<Setup>() == 21288);
 
 impl Setup {
     pub fn validate(&self, n_agents: usize) -> Result<(), MsgError> {
