@@ -101,7 +101,7 @@ pub struct RawConfig {
     pub global: RawGlobal,
     #[serde(default)]
     pub runtime: RawRuntime,
-    /// A shift (algorithm.md §10 [extension]): products with routings.
+    /// A shift (algorithm.md §10 \[extension\]): products with routings.
     pub shift: Option<crate::shift::RawShift>,
     #[serde(default)]
     pub products: Vec<crate::shift::RawProduct>,

@@ -1,4 +1,4 @@
-//! M.O.R.M. over a shift (algorithm.md §10 [extension]): products enter at load
+//! M.O.R.M. over a shift (algorithm.md §10 \[extension\]): products enter at load
 //! stations by the config's release process, wait first come first served for
 //! the nearest parked agent, which carries each through its routing (a load
 //! leg, one leg per operation, an unload leg, each planned by the paper's

@@ -1,4 +1,4 @@
-//! A shift's configuration (algorithm.md §10 [extension]): products whose
+//! A shift's configuration (algorithm.md §10 \[extension\]): products whose
 //! routings are sequences of operations, their release process, load and
 //! unload stations, parking places and resource breakdowns; read raw, then
 //! validated with every problem's path, like the rest of the config.
