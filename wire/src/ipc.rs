@@ -85,6 +85,10 @@ fn name_err<E: Into<Source>>(name: &str) -> impl FnOnce(E) -> IpcError + '_ {
     }
 }
 
+/// Samples a subscriber may still hold from publishers that left: at least
+/// the most any service lets a subscriber borrow ([`service_spec`]: 1).
+pub const EXPIRED_CONNECTION_BUFFER: usize = 2;
+
 /// The iceoryx2 configuration of a run: its prefix and root, nothing read from
 /// files (`Config::default()`, not `global_config()`), and iceoryx2's own logging
 /// quiet unless `IOX2_LOG_LEVEL` says otherwise.
@@ -108,6 +112,13 @@ pub fn config(prefix: &str, root: &Path) -> Result<Config, IpcError> {
     // run's files at the end.
     cfg.global.service.cleanup_dead_nodes_on_open = false;
     cfg.global.node.cleanup_dead_nodes_on_creation = false;
+    // Every subscriber keeps room for the samples it still holds from
+    // publishers that went away; iceoryx2's default (128) costs 460 KB of heap
+    // per subscriber, and an agent subscribes to every other agent's plans:
+    // 47 MB per agent at 100 agents, 4.7 GB for the fleet (measured in
+    // /proc/PID/smaps). A subscriber here borrows at most one sample.
+    cfg.defaults.publish_subscribe.subscriber_expired_connection_buffer =
+        EXPIRED_CONNECTION_BUFFER;
     Ok(cfg)
 }
 
@@ -651,6 +662,18 @@ mod tests {
         let a = run_prefix("x_", "p12t3");
         let b = run_prefix("x_", "p12t34");
         assert!(!b.starts_with(&a) && !a.starts_with(&b));
+    }
+
+    #[test]
+    fn the_expired_connection_buffer_holds_what_a_subscriber_may_borrow() {
+        for ep in [
+            Endpoint::Command,
+            Endpoint::Setup,
+            Endpoint::Directives,
+            Endpoint::Plan(AgentId(0)),
+        ] {
+            assert!(service_spec(ep, 128).borrowed <= EXPIRED_CONNECTION_BUFFER);
+        }
     }
 
     #[test]
