@@ -609,6 +609,7 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     drop(bar);
     let mut summary = report::summarize(&sc, &rec, eng.name(), clock.name(), seed, 0);
     let done = eng.injected();
+    summary.startup_ms = eng.startup().map(|d| d.as_secs_f64() * 1e3);
     summary.injected = done.iter().map(|f| f.to_string()).collect();
     summary.injected.extend(rec.breakdowns.iter().map(|b| {
         format!(

@@ -177,6 +177,11 @@ pub trait Engine {
     fn injected(&self) -> Vec<crate::inject::Fault> {
         Vec::new()
     }
+    /// How long the fleet took to start: spawn to every process configured
+    /// (`None`: nothing to start, in-process).
+    fn startup(&self) -> Option<std::time::Duration> {
+        None
+    }
     /// Stops every part of the fleet; idempotent.
     fn shutdown(&mut self) -> anyhow::Result<()>;
 }

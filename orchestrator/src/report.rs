@@ -114,6 +114,8 @@ pub struct Summary {
     /// A shift's production metrics (`None`: one operation per agent; then
     /// `per_agent` is each agent's job; in a shift it is its latest leg).
     pub production: Option<crate::production::ProductionSummary>,
+    /// Process engine: spawn to every process ready and configured, ms.
+    pub startup_ms: Option<f64>,
 }
 
 /// Each agent's line of the summary, and its P% (25).
@@ -313,6 +315,7 @@ pub fn summarize(
         warnings: sc.warnings.clone(),
         provenance: crate::provenance::Provenance::here(&sc.source_toml),
         run_log: None,
+        startup_ms: None,
         production: rec.production.as_ref().map(|p| {
             p.summary(
                 sc,
@@ -461,6 +464,14 @@ fn human_timing(o: &mut String, s: &Summary) {
             p.p50, p.p99, p.max, p.n
         )
     };
+    if let Some(ms) = s.startup_ms {
+        let _ = writeln!(
+            o,
+            "startup {:.2} s: {} processes spawned, ready and configured",
+            ms / 1e3,
+            s.agents + 1
+        );
+    }
     let _ = writeln!(
         o,
         "step 1 per agent per update, searches: {} (max {} conflicts); {} without search",

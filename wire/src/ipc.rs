@@ -117,8 +117,9 @@ pub fn config(prefix: &str, root: &Path) -> Result<Config, IpcError> {
     // per subscriber, and an agent subscribes to every other agent's plans:
     // 47 MB per agent at 100 agents, 4.7 GB for the fleet (measured in
     // /proc/PID/smaps). A subscriber here borrows at most one sample.
-    cfg.defaults.publish_subscribe.subscriber_expired_connection_buffer =
-        EXPIRED_CONNECTION_BUFFER;
+    cfg.defaults
+        .publish_subscribe
+        .subscriber_expired_connection_buffer = EXPIRED_CONNECTION_BUFFER;
     Ok(cfg)
 }
 

@@ -966,6 +966,10 @@ impl Engine for ProcessEngine {
         self.injector.done().to_vec()
     }
 
+    fn startup(&self) -> Option<Duration> {
+        Some(self.startup)
+    }
+
     fn cycle(&mut self, input: &CycleInput<'_>) -> anyhow::Result<CycleOutput> {
         self.pace(input.cycle, t_c_ns(input))?;
         self.detect(input.cycle)?;
