@@ -584,7 +584,13 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     } else {
         progress_bar(
             n as u64,
-            "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} agents done, {msg}",
+            match sc.shift {
+                // A shift counts its products delivered, of all it releases.
+                Some(_) => {
+                    "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} products delivered, {msg}"
+                }
+                None => "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} agents done, {msg}",
+            },
         )
     });
     let mut log = match no_log {
