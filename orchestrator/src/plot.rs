@@ -694,8 +694,7 @@ pub fn wip(
     let count = |t: f64, kind: Option<usize>| {
         p.products
             .iter()
-            .filter(|x| kind.is_none_or(|k| x.kind == k))
-            .filter(|x| x.released_s <= t && x.delivered_s.is_none_or(|d| d > t))
+            .filter(|x| kind.is_none_or(|k| x.kind == k) && x.in_progress_at(t))
             .count() as f64
     };
     let total: Vec<(f64, f64)> = times.iter().map(|&t| (t, count(t, None))).collect();

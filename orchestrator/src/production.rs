@@ -584,10 +584,14 @@ fn max(v: &[f64]) -> Option<f64> {
 
 /// Work in progress at `t`: released at or before it, not yet delivered.
 pub fn wip_at(products: &[Product], t: f64) -> usize {
-    products
-        .iter()
-        .filter(|p| p.released_s <= t && p.delivered_s.is_none_or(|d| d > t))
-        .count()
+    products.iter().filter(|p| p.in_progress_at(t)).count()
+}
+
+impl Product {
+    /// Released at or before `t`, not yet delivered: work in progress.
+    pub fn in_progress_at(&self, t: f64) -> bool {
+        self.released_s <= t && self.delivered_s.is_none_or(|d| d > t)
+    }
 }
 
 impl Production {
