@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use shared_types::AgentId;
 use wire::ipc::{self, Access, IpcError};
-use wire::node::{supervisor_dead, Deliver, Inbox, Inboxes, Node};
+use wire::node::{Deliver, Inbox, Inboxes, Node};
 use wire::process::Leave;
 
 /// How long a wait lasts at most before a child checks its parent, signals
@@ -44,42 +44,46 @@ pub trait Receive {
     /// The setup is in: every process of the run exists from now on, so one
     /// that is gone is dead.
     fn configured(&mut self) {}
+    /// Subscribes to agent `peer`'s plans if not yet (agents only); `true`:
+    /// subscribed now (what the peer sent before is not here unless it hands
+    /// over its history: a poke). Scripted receivers deliver everything.
+    fn listen(&mut self, _peer: AgentId) -> Result<bool, IpcError> {
+        Ok(false)
+    }
 }
 
-/// How often an agent asks iceoryx2's node list whether the supervisor lives
-/// (an agent that nobody tells of its death stops by itself).
+/// How often an agent asks whether the supervisor's process lives (an agent
+/// that nobody tells of its death stops by itself).
 pub const SUPERVISOR_CHECK_EVERY: Duration = Duration::from_secs(1);
 
 /// A child's receive side over iceoryx2.
 pub struct ShmReceiver {
     pub node: Node,
     inboxes: Inboxes,
+    /// Agents: the supervisor's pid, to check it lives.
+    supervisor_pid: Option<u32>,
     /// Agents, once configured: when the supervisor was last checked, ns.
     supervisor_checked_ns: Option<u64>,
 }
 
 impl ShmReceiver {
     /// Opens the command and setup services and, for agent `me`, the batch
-    /// service and the plan service of every other agent (the supervisor,
-    /// `None`, needs neither: the tick carries every state).
-    pub fn open(node: Node, me: Option<AgentId>) -> Result<Self, IpcError> {
+    /// service; the plan services of other agents are opened as they come near
+    /// ([`Receive::listen`]). The supervisor, `None`, needs neither: the tick
+    /// carries every state. An agent checks once a second, once configured,
+    /// that the process `supervisor_pid` lives.
+    pub fn open(
+        node: Node,
+        me: Option<AgentId>,
+        supervisor_pid: Option<u32>,
+    ) -> Result<Self, IpcError> {
         let n = node.size.agents;
         let o = Access::Open;
         let nd = &node.node;
-        let mut plans = Vec::with_capacity(n);
+        let mut plans = Vec::new();
         let mut directives = None;
-        if let Some(me) = me {
-            for j in 0..n {
-                let a = AgentId(j as u16);
-                plans.push(if a == me {
-                    None
-                } else {
-                    Some(Inbox::new(
-                        ipc::subscriber(&ipc::plan(nd, a, n, o)?)?,
-                        Some(a),
-                    ))
-                });
-            }
+        if me.is_some() {
+            plans = (0..n).map(|_| None).collect();
             directives = Some(Inbox::new(
                 ipc::subscriber(&ipc::directives(nd, n, o)?)?,
                 None,
@@ -94,6 +98,7 @@ impl ShmReceiver {
         Ok(Self {
             node,
             inboxes,
+            supervisor_pid,
             supervisor_checked_ns: None,
         })
     }
@@ -106,9 +111,12 @@ impl Receive for ShmReceiver {
             let now = wire::monotonic_ns();
             if now.saturating_sub(at) >= SUPERVISOR_CHECK_EVERY.as_nanos() as u64 {
                 self.supervisor_checked_ns = Some(now);
-                if supervisor_dead(&self.node.cfg) {
+                if self
+                    .supervisor_pid
+                    .is_some_and(|p| !wire::process::alive(p))
+                {
                     eprintln!(
-                        "{}: the supervisor is dead (node list): stopping",
+                        "{}: the supervisor is dead (its process is gone): stopping",
                         self.node.role.node_name()
                     );
                     return Err(Leave::SupervisorGone);
@@ -121,6 +129,22 @@ impl Receive for ShmReceiver {
     fn configured(&mut self) {
         if matches!(self.node.role, wire::node::Role::Agent(_)) {
             self.supervisor_checked_ns = Some(wire::monotonic_ns());
+        }
+    }
+
+    fn listen(&mut self, peer: AgentId) -> Result<bool, IpcError> {
+        let me = match self.node.role {
+            wire::node::Role::Agent(a) => a,
+            _ => return Ok(false),
+        };
+        let n = self.node.size.agents;
+        match self.inboxes.plans.get_mut(peer.index()) {
+            Some(slot @ None) if peer != me => {
+                let s = ipc::subscriber(&ipc::plan(&self.node.node, peer, n, Access::Open)?)?;
+                *slot = Some(Inbox::new(s, Some(peer)));
+                Ok(true)
+            }
+            _ => Ok(false),
         }
     }
 

@@ -172,6 +172,9 @@ pub struct ServiceSpec {
     pub buffer: usize,
     /// Pub-sub only: samples a subscriber may hold at once.
     pub borrowed: usize,
+    /// Pub-sub only: the newest samples a subscriber that connects late gets
+    /// (delivered when the publisher next updates its connections).
+    pub history: usize,
 }
 
 /// Event ids of the wake-up events: who sent it (`node::WakeId` is the typed
@@ -182,7 +185,10 @@ pub mod wake {
     pub const SUPERVISOR: usize = 3;
     /// A process sending on behalf of agent `i` uses `AGENT + i`.
     pub const AGENT: usize = 16;
-    pub const MAX: usize = AGENT + shared_types::MAX_AGENTS;
+    /// Agent `i` asks the woken agent to connect it now and hand it its
+    /// history (`i` subscribed late to its plans): `POKE + i`.
+    pub const POKE: usize = AGENT + shared_types::MAX_AGENTS;
+    pub const MAX: usize = POKE + shared_types::MAX_AGENTS;
 }
 
 /// THE service table: the name and limits of every service of a run of `n_agents`.
@@ -199,17 +205,29 @@ pub fn service_spec(ep: Endpoint, n_agents: usize) -> ServiceSpec {
         nodes,
         buffer,
         borrowed,
+        history: 0,
     };
     match ep {
         // Tick, lost, stop: a few may queue up while a process computes.
         Endpoint::Command => spec("agv/cmd".into(), 1, n + 1, 8, 1),
-        Endpoint::Setup => spec("agv/setup".into(), 1, n + 1, 1, 1),
+        // Published once, before the children start: each gets it as history
+        // when it connects (readiness in one round).
+        Endpoint::Setup => ServiceSpec {
+            history: 1,
+            ..spec("agv/setup".into(), 1, n + 1, 1, 1)
+        },
         // One batch per update (~370 KiB): only the newest matters, and every
         // subscriber gets at most one queued plus one held.
         Endpoint::Directives => spec("agv/directives".into(), 1, n + 1, 1, 1),
-        // Up to three messages per update (state, presumed, final); the readers
-        // look for the current update's among the newest.
-        Endpoint::Plan(a) => spec(format!("agv/plan/{}", a.0), 1, n + 1, 4, 1),
+        // Up to two messages per update (presumed, final); the readers look for
+        // the current update's among the newest. An agent subscribes to a peer
+        // only when it comes near (`nodes::peers`); one that subscribes after
+        // the peer's presumed trajectory of the update gets it as history (the
+        // last two samples: presumed and final).
+        Endpoint::Plan(a) => ServiceSpec {
+            history: 2,
+            ..spec(format!("agv/plan/{}", a.0), 1, n + 1, 4, 1)
+        },
         Endpoint::WakeOrchestrator => spec("agv/wake/orchestrator".into(), n + 1, 1, 0, 0),
         Endpoint::WakeSupervisor => spec("agv/wake/supervisor".into(), n + 1, 1, 0, 0),
         Endpoint::WakeAgent(a) => spec(format!("agv/wake/agent/{}", a.0), n + 1, 1, 0, 0),
@@ -224,7 +242,7 @@ pub fn service_spec(ep: Endpoint, n_agents: usize) -> ServiceSpec {
 pub fn shm_estimate(n_agents: usize) -> u64 {
     let bytes = |ep: Endpoint, payload: usize| {
         let s = service_spec(ep, n_agents);
-        let samples = s.receivers * (s.buffer + s.borrowed) + 2 * s.senders;
+        let samples = s.receivers * (s.buffer + s.borrowed) + s.senders * (2 + s.history);
         (samples * payload) as u64
     };
     let n = n_agents.max(1);
@@ -298,7 +316,7 @@ fn pubsub<T: Debug + ZeroCopySend>(
         .max_publishers(spec.senders + spare)
         .max_subscribers(spec.receivers)
         .max_nodes(spec.nodes)
-        .history_size(0)
+        .history_size(spec.history)
         .subscriber_max_buffer_size(spec.buffer)
         .subscriber_max_borrowed_samples(spec.borrowed)
         .enable_safe_overflow(true);
@@ -427,6 +445,22 @@ pub fn send_in_place<T: Debug + ZeroCopySend + ZeroValid>(
 /// Wakes the listener of an event service.
 pub fn notify(n: &Notifier) -> Result<(), IpcError> {
     n.notify().map(|_| ()).map_err(port_err("notifying"))
+}
+
+/// Notifies with event id `id` instead of the notifier's own.
+pub fn notify_id(n: &Notifier, id: usize) -> Result<(), IpcError> {
+    n.notify_with_custom_event_id(EventId::new(id))
+        .map(|_| ())
+        .map_err(port_err("notifying"))
+}
+
+/// Connects the subscribers that came since the last send, and hands each
+/// the publisher's history (a late subscriber's missed samples). A send does
+/// it too; an idle publisher calls this when woken.
+pub fn refresh<T: Debug + ZeroCopySend>(p: &Publisher<T>) -> Result<(), IpcError> {
+    use iceoryx2::port::update_connections::UpdateConnections;
+    p.update_connections()
+        .map_err(port_err("updating connections"))
 }
 
 /// Drains a listener without blocking (a WaitSet wakes again at once otherwise).

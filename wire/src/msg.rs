@@ -475,8 +475,7 @@ impl Setup {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
 pub enum BatchKind {
-    /// The supervisor's ports are up.
-    Ready = 1,
+    // 1 was "ports up": a bare wake-up of the orchestrator says it now.
     /// The supervisor received the setup.
     Configured = 2,
     /// The directives of update `cycle`.
@@ -486,7 +485,6 @@ pub enum BatchKind {
 impl BatchKind {
     pub fn from_u32(k: u32) -> Result<Self, MsgError> {
         match k {
-            1 => Ok(Self::Ready),
             2 => Ok(Self::Configured),
             3 => Ok(Self::Directives),
             _ => Err(MsgError::Kind(k)),
@@ -628,8 +626,7 @@ pub fn validate_directive(d: &Directive, n: usize, n_resources: usize) -> Result
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u32)]
 pub enum AgentMsgKind {
-    /// The agent's ports are up.
-    Ready = 1,
+    // 1 was "ports up": a bare wake-up of the orchestrator says it now.
     /// The agent built its planner from the setup.
     Configured = 2,
     // 3 was the agent's state for the supervisor: the tick carries every
@@ -645,7 +642,6 @@ pub enum AgentMsgKind {
 impl AgentMsgKind {
     pub fn from_u32(k: u32) -> Result<Self, MsgError> {
         match k {
-            1 => Ok(Self::Ready),
             2 => Ok(Self::Configured),
             4 => Ok(Self::Presumed),
             5 => Ok(Self::Final),
@@ -758,7 +754,7 @@ impl AgentMsg {
             return Err(MsgError::Trajectory("trajectory"));
         }
         match kind {
-            AgentMsgKind::Ready | AgentMsgKind::Configured | AgentMsgKind::Presumed => {}
+            AgentMsgKind::Configured | AgentMsgKind::Presumed => {}
             AgentMsgKind::Final => {
                 let r = &self.report;
                 for (f, name) in [
@@ -994,7 +990,7 @@ mod tests {
 
     #[test]
     fn an_agent_message_from_the_wrong_sender_is_rejected() {
-        let m = AgentMsg::new(AgentMsgKind::Ready, AgentId(2), 0);
+        let m = AgentMsg::new(AgentMsgKind::Configured, AgentId(2), 0);
         assert!(m.validate(AgentId(2), 4, 1).is_ok());
         assert!(matches!(
             m.validate(AgentId(1), 4, 1),

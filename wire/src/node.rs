@@ -20,6 +20,7 @@
 
 use std::fmt::Debug;
 use std::path::{Path, PathBuf};
+use std::rc::Rc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::time::Duration;
@@ -96,7 +97,7 @@ impl WakeId {
         match id {
             ipc::wake::ORCHESTRATOR => Some(WakeId(Role::Orchestrator)),
             ipc::wake::SUPERVISOR => Some(WakeId(Role::Supervisor)),
-            i if (ipc::wake::AGENT..ipc::wake::MAX).contains(&i) => {
+            i if (ipc::wake::AGENT..ipc::wake::POKE).contains(&i) => {
                 Some(WakeId(Role::Agent(AgentId((i - ipc::wake::AGENT) as u16))))
             }
             _ => None,
@@ -221,6 +222,8 @@ pub fn drain_plans<T: Debug + ZeroCopySend + Message + 'static>(
 pub struct Waker {
     listener: Listener,
     woken: Vec<usize>,
+    /// The agents that poked this one in the last wait (`ipc::wake::POKE`).
+    pub pokes: Vec<usize>,
 }
 
 impl Waker {
@@ -228,21 +231,27 @@ impl Waker {
         Self {
             listener,
             woken: Vec::new(),
+            pokes: Vec::new(),
         }
     }
 
     /// Sleeps until a wake-up or `timeout`; returns which plan services to
-    /// drain. A failing listener (its shared memory gone) sleeps a little
-    /// instead of spinning.
+    /// drain (and keeps the pokes in `pokes`). A failing listener (its shared
+    /// memory gone) sleeps a little instead of spinning.
     pub fn wait(&mut self, timeout: Duration) -> Woken<'_> {
         self.woken.clear();
+        self.pokes.clear();
         let woken = &mut self.woken;
+        let pokes = &mut self.pokes;
         let mut any = false;
         let r = self.listener.timed_wait(
             |a| {
                 any = true;
-                if let Some(WakeId(Role::Agent(j))) = WakeId::of(a.id.as_value()) {
+                let id = a.id.as_value();
+                if let Some(WakeId(Role::Agent(j))) = WakeId::of(id) {
                     woken.push(j.index());
+                } else if (ipc::wake::POKE..ipc::wake::MAX).contains(&id) {
+                    pokes.push(id - ipc::wake::POKE);
                 }
             },
             timeout,
@@ -323,7 +332,9 @@ pub struct Wait<'a> {
 /// A child of a run: its iceoryx2 node, its wake-up, its watch, the run's sizes.
 pub struct Node {
     pub cfg: Config,
-    pub node: iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+    /// Shared with the process's send side, which opens notifiers as peers
+    /// come near.
+    pub node: Rc<iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>>,
     pub waker: Waker,
     pub watch: Watch,
     pub size: RunSize,
@@ -357,7 +368,7 @@ impl Node {
             });
         }
         let cfg = ipc::config(prefix, root)?;
-        let node = ipc::node(&cfg, &role.node_name())?;
+        let node = Rc::new(ipc::node(&cfg, &role.node_name())?);
         let wake = ipc::event(&node, role.wake_endpoint(), n_agents, Access::Open)?;
         let waker = Waker::new(ipc::listener(&wake)?);
         Ok(Self {
@@ -417,6 +428,9 @@ pub trait Deliver {
     fn setup(&mut self, s: &Setup);
     fn batch(&mut self, _b: &DirectiveBatch, _latency_ns: u64) {}
     fn plan(&mut self, agent: usize, m: &AgentMsg, latency_ns: u64);
+    /// Agent `agent` subscribed late to this one's plans and asks to be
+    /// connected now (`ipc::wake::POKE`).
+    fn poked(&mut self, _agent: usize) {}
 }
 
 /// A child's inboxes: commands, the setup, the directive batches (agents
@@ -439,6 +453,9 @@ impl Inboxes {
     ) -> Result<(), Leave> {
         let w = node.wait(timeout)?;
         self.deliver(w.woken, w.ready_ns, to);
+        for &p in &node.waker.pokes {
+            to.poked(p);
+        }
         Ok(())
     }
 
@@ -476,19 +493,6 @@ impl Inboxes {
             |j, m, l| to.plan(j, m, l),
         );
         to.intake().invalid += invalid;
-    }
-}
-
-/// Whether iceoryx2's node list shows the supervisor dead, or gone while every
-/// node of the list could be read (`false` when the list cannot be read).
-pub fn supervisor_dead(cfg: &Config) -> bool {
-    let Ok((nodes, unknown)) = ipc::node_liveness(cfg) else {
-        return false;
-    };
-    let name = Role::Supervisor.node_name();
-    match nodes.iter().find(|(n, _)| *n == name) {
-        Some((_, alive)) => !alive,
-        None => unknown == 0,
     }
 }
 

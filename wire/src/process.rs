@@ -78,6 +78,29 @@ pub fn parent_alive(parent_pid: u32) -> bool {
     (unsafe { libc::getppid() }) as u32 == parent_pid
 }
 
+/// Whether process `pid` runs: it exists (`kill(pid, 0)`) and has not exited
+/// (a zombie, dead but not yet reaped by its parent, reads `Z` in
+/// `/proc/PID/stat`). One syscall and one small read: cheap enough for every
+/// agent to ask about the supervisor once a second, where iceoryx2's node
+/// list reads and parses every node's file (O(N) per agent, O(N^2) per
+/// second for the fleet).
+pub fn alive(pid: u32) -> bool {
+    let Ok(p) = libc::pid_t::try_from(pid) else {
+        return false;
+    };
+    // SAFETY: signal 0 only checks that the process exists; nothing is sent.
+    if p <= 0 || unsafe { libc::kill(p, 0) } != 0 {
+        return false;
+    }
+    match std::fs::read_to_string(format!("/proc/{pid}/stat")) {
+        // The state follows the command name, which is in parentheses.
+        Ok(stat) => stat
+            .rsplit_once(')')
+            .is_none_or(|(_, rest)| !rest.trim_start().starts_with(['Z', 'X'])),
+        Err(_) => true,
+    }
+}
+
 /// `mlockall(MCL_CURRENT | MCL_FUTURE)`: every page of this process, now and
 /// later, stays in RAM (`runtime.lock_memory`). Fails when the OS refuses
 /// (RLIMIT_MEMLOCK without CAP_IPC_LOCK).
@@ -87,5 +110,25 @@ pub fn lock_memory() -> std::io::Result<()> {
         Ok(())
     } else {
         Err(std::io::Error::last_os_error())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_zombie_and_a_reaped_child_are_not_alive() {
+        assert!(alive(std::process::id()));
+        let mut c = std::process::Command::new("true")
+            .spawn()
+            .expect("spawn true");
+        let pid = c.id();
+        // Exited, not yet reaped: a zombie.
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        assert!(!alive(pid), "a zombie is dead");
+        let _ = c.wait();
+        assert!(!alive(pid), "a reaped child is gone");
+        assert!(!alive(0));
     }
 }

@@ -1,4 +1,12 @@
 //! The agent's send side over iceoryx2: its plan service and the wake-ups.
+//!
+//! The wake-up notifiers of other agents are opened as they are needed (a
+//! peer that comes near, a dependent of this update), never all at start:
+//! start-up stays linear in the fleet.
+
+use std::rc::Rc;
+
+use iceoryx2::prelude::{ipc::Service, Node as IoxNode};
 
 use shared_types::AgentId;
 use wire::ipc::{self, Access, Endpoint, IpcError, Notifier, Publisher};
@@ -8,9 +16,12 @@ use wire::node::{Node, WakeId};
 use super::protocol::{Publish, Wake};
 
 pub struct ShmPublisher {
+    node: Rc<IoxNode<Service>>,
+    me: AgentId,
+    n: usize,
     plan: Publisher<AgentMsg>,
     to_orchestrator: Notifier,
-    /// Indexed by agent (None: this agent).
+    /// Indexed by agent: opened when first needed (never for this agent).
     to_agents: Vec<Option<Notifier>>,
 }
 
@@ -20,24 +31,30 @@ impl ShmPublisher {
         let o = Access::Open;
         let id = usize::from(WakeId(node.role));
         let nd = &node.node;
-        let mut to_agents = Vec::with_capacity(n);
-        for j in 0..n {
-            let a = AgentId(j as u16);
-            to_agents.push(if a == me {
-                None
-            } else {
-                Some(ipc::notifier(
-                    &ipc::event(nd, Endpoint::WakeAgent(a), n, o)?,
-                    id,
-                )?)
-            });
-        }
-        let event = |ep| ipc::event(nd, ep, n, o).and_then(|e| ipc::notifier(&e, id));
+        let to_orchestrator =
+            ipc::event(nd, Endpoint::WakeOrchestrator, n, o).and_then(|e| ipc::notifier(&e, id))?;
         Ok(Self {
+            node: Rc::clone(&node.node),
+            me,
+            n,
             plan: ipc::publisher(&ipc::plan(nd, me, n, o)?)?,
-            to_orchestrator: event(Endpoint::WakeOrchestrator)?,
-            to_agents,
+            to_orchestrator,
+            to_agents: (0..n).map(|_| None).collect(),
         })
+    }
+
+    /// The notifier of agent `j`'s wake-up, opened now if it is not yet.
+    fn notifier(&mut self, j: AgentId) -> Result<Option<&Notifier>, IpcError> {
+        if j == self.me || j.index() >= self.n {
+            return Ok(None);
+        }
+        let slot = &mut self.to_agents[j.index()];
+        if slot.is_none() {
+            let id = usize::from(WakeId(wire::node::Role::Agent(self.me)));
+            let e = ipc::event(&self.node, Endpoint::WakeAgent(j), self.n, Access::Open)?;
+            *slot = Some(ipc::notifier(&e, id)?);
+        }
+        Ok(slot.as_ref())
     }
 }
 
@@ -46,16 +63,42 @@ impl Publish for ShmPublisher {
         m.stamp_ns = wire::monotonic_ns();
         ipc::send(&self.plan, m)?;
         // A lost wake-up costs at most one poll period.
-        let notify = |n: &Notifier| {
-            let _ = ipc::notify(n);
-        };
         match wake {
-            Wake::Orchestrator => notify(&self.to_orchestrator),
-            Wake::Agents(list) => list
-                .iter()
-                .filter_map(|j| self.to_agents.get(j.index()).and_then(Option::as_ref))
-                .for_each(notify),
+            Wake::Orchestrator => {
+                let _ = ipc::notify(&self.to_orchestrator);
+            }
+            Wake::Agents(list) => {
+                for &j in list {
+                    if let Some(nt) = self.notifier(j)? {
+                        let _ = ipc::notify(nt);
+                    }
+                }
+            }
         }
         Ok(())
+    }
+
+    fn reach(&mut self, peer: AgentId) -> Result<(), IpcError> {
+        self.notifier(peer).map(|_| ())
+    }
+
+    fn poke(&mut self, peer: AgentId, answer: bool) -> Result<(), IpcError> {
+        let id = if answer {
+            usize::from(WakeId(wire::node::Role::Agent(self.me)))
+        } else {
+            ipc::wake::POKE + self.me.index()
+        };
+        if let Some(nt) = self.notifier(peer)? {
+            let _ = ipc::notify_id(nt, id);
+        }
+        Ok(())
+    }
+
+    fn refresh(&mut self) -> Result<(), IpcError> {
+        ipc::refresh(&self.plan)
+    }
+
+    fn announce(&mut self) -> Result<(), IpcError> {
+        ipc::notify(&self.to_orchestrator)
     }
 }

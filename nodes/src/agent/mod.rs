@@ -33,6 +33,9 @@ pub struct Args {
     /// This agent's id, 0-based.
     #[arg(long)]
     pub agent: u16,
+    /// The supervisor's pid: the agent stops when it is gone and nobody said so.
+    #[arg(long)]
+    pub supervisor_pid: u32,
 }
 
 /// The process's whole life: ports, ready, setup, updates until stop.
@@ -44,7 +47,10 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
         .with_context(|| format!("agent {me}: starting"))?;
     let ports = |node| {
         let tx = link::ShmPublisher::open(&node, me)?;
-        Ok::<_, wire::ipc::IpcError>((ShmReceiver::open(node, Some(me))?, tx))
+        Ok::<_, wire::ipc::IpcError>((
+            ShmReceiver::open(node, Some(me), Some(args.supervisor_pid))?,
+            tx,
+        ))
     };
     let (rx, tx) = ports(node).with_context(|| format!("agent {me}: opening ports"))?;
     protocol::run(rx, tx, me, r.agents)

@@ -54,10 +54,53 @@ pub enum Wake<'a> {
     Agents(&'a [AgentId]),
 }
 
-/// The agent protocol's send side: its plan service.
+/// The agent protocol's send side: its plan service. Scripted senders need
+/// only `publish`: everything is delivered, nobody subscribes late.
 pub trait Publish {
     /// Publishes on this agent's plan service (stamped now), then wakes `wake`.
     fn publish(&mut self, m: AgentMsg, wake: Wake<'_>) -> Result<(), IpcError>;
+    /// Makes agent `peer` wakeable now, so that waking it later opens nothing.
+    fn reach(&mut self, _peer: AgentId) -> Result<(), IpcError> {
+        Ok(())
+    }
+    /// Wakes `peer` to connect this agent (`answer = false`: a poke, this
+    /// agent subscribed late to its plans), or to say that it did
+    /// (`answer = true`: drain my plans).
+    fn poke(&mut self, _peer: AgentId, _answer: bool) -> Result<(), IpcError> {
+        Ok(())
+    }
+    /// Connects the subscribers that came since the last send and hands them
+    /// the plan service's history.
+    fn refresh(&mut self) -> Result<(), IpcError> {
+        Ok(())
+    }
+    /// Tells the orchestrator that this agent's ports are up (it then hands
+    /// over the setup).
+    fn announce(&mut self) -> Result<(), IpcError> {
+        Ok(())
+    }
+}
+
+/// The agents whose plans this one subscribes to before it needs them: those
+/// within `r_com + 2 v_max T_c + d_safe` of it now (`peers_radius_m`). A
+/// neighbour of the next update (within `r_com` then) is within it now, as
+/// neither moves more than `v_max T_c` in a period; one that appears otherwise
+/// (a resource's output, a release) is subscribed to at the directive and
+/// poked for its history.
+pub fn near<'a>(
+    me: AgentId,
+    at: shared_types::Vec2,
+    positions: impl Iterator<Item = (AgentId, shared_types::Vec2)> + 'a,
+    radius_m: f64,
+) -> impl Iterator<Item = AgentId> + 'a {
+    positions
+        .filter(move |&(j, p)| j != me && p.dist(at) <= radius_m)
+        .map(|(j, _)| j)
+}
+
+/// The radius of [`near`] for the run's parameters.
+pub fn peers_radius_m(p: &shared_types::PlanningParams) -> f64 {
+    p.r_com_m + 2.0 * p.v_max_mps * p.t_c_s + p.d_safe_m
 }
 
 /// My directive of an update, and who waits for my presumed trajectory.
@@ -92,6 +135,8 @@ pub struct Mailbox {
     setup: Option<Box<Setup>>,
     directive: Option<MyDirective>,
     presumed: Vec<Option<Presumed>>,
+    /// Agents that poked this one since the last pump.
+    pokes: Vec<AgentId>,
 }
 
 impl Mailbox {
@@ -106,6 +151,7 @@ impl Mailbox {
             setup: None,
             directive: None,
             presumed: vec![None; n],
+            pokes: Vec::new(),
         }
     }
 
@@ -174,6 +220,12 @@ impl Deliver for Mailbox {
         });
     }
 
+    fn poked(&mut self, j: usize) {
+        if j < self.lost.len() {
+            self.pokes.push(AgentId(j as u16));
+        }
+    }
+
     fn plan(&mut self, j: usize, m: &AgentMsg, latency_ns: u64) {
         if m.msg() == Ok(AgentMsgKind::Presumed) {
             if let Some(p) = self.presumed.get_mut(j) {
@@ -200,7 +252,7 @@ impl From<Leave> for Interrupt {
     }
 }
 
-/// The agent's life over `rx` and `tx`: ready, setup, updates until stop.
+/// The agent's life over `rx` and `tx`: ports up, setup, updates until stop.
 pub fn run<R: Receive, P: Publish>(
     mut rx: R,
     mut tx: P,
@@ -208,11 +260,7 @@ pub fn run<R: Receive, P: Publish>(
     n: usize,
 ) -> anyhow::Result<Leave> {
     let mut mail = Mailbox::new(me, n);
-    tx.publish(
-        AgentMsg::new(AgentMsgKind::Ready, me, 0),
-        Wake::Orchestrator,
-    )
-    .context("announcing ready")?;
+    tx.announce().context("announcing the ports")?;
     let setup = match next(&mut rx, &mut mail, |m| m.stop, |m| m.setup.take()) {
         Ok(s) => s,
         Err(l) => return Ok(l),
@@ -221,6 +269,17 @@ pub fn run<R: Receive, P: Publish>(
     let resources = setup.resources.as_slice();
     mail.intake.size.resources = resources.len().max(1);
     rx.configured();
+    let radius_m = peers_radius_m(&setup.params);
+    let specs = setup.specs.as_slice();
+    for j in near(
+        me,
+        spec.start,
+        specs.iter().map(|s| (s.agent, s.start)),
+        radius_m,
+    ) {
+        rx.listen(j).context("subscribing to a peer")?;
+        tx.reach(j).context("reaching a peer")?;
+    }
     let core = AgentCore::new(
         spec,
         setup.params,
@@ -239,6 +298,8 @@ pub fn run<R: Receive, P: Publish>(
         t_c_s: setup.params.t_c_s,
         wall_budget_ms: (setup.wall_budget_ms > 0.0).then_some(setup.wall_budget_ms),
         cycle: 0,
+        radius_m,
+        opened_in: vec![BEFORE_THE_RUN; n],
     };
     drop(setup);
     a.tx.publish(
@@ -261,7 +322,15 @@ struct AgentNode<R: Receive, P: Publish> {
     wall_budget_ms: Option<f64>,
     /// The update in progress (or the last one).
     cycle: u64,
+    /// Of [`near`].
+    radius_m: f64,
+    /// The update in which this agent subscribed to each peer's plans
+    /// ([`BEFORE_THE_RUN`]: at the setup, or never).
+    opened_in: Vec<u64>,
 }
+
+/// `AgentNode::opened_in` of a peer subscribed to at the setup (or not at all).
+const BEFORE_THE_RUN: u64 = u64::MAX;
 
 /// One update as it goes: its tick, what it will report, and where to go back
 /// to on a miss.
@@ -278,9 +347,16 @@ struct Update {
 impl<R: Receive, P: Publish> AgentNode<R, P> {
     fn run(&mut self) -> Leave {
         loop {
-            let tick = match next(&mut self.rx, &mut self.mail, |m| m.stop, |m| m.tick.take()) {
-                Ok(t) => t,
-                Err(l) => return l,
+            let tick = loop {
+                if self.mail.stop {
+                    return Leave::Stop;
+                }
+                if let Some(t) = self.mail.tick.take() {
+                    break t;
+                }
+                if let Err(Interrupt::Leave(l)) = self.pump(POLL) {
+                    return l;
+                }
             };
             match self.update(&tick) {
                 Ok(()) | Err(Interrupt::Superseded) => {}
@@ -291,6 +367,31 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
 
     fn now_ns(&self) -> u64 {
         (self.rx.clock())()
+    }
+
+    /// One wait for messages; then the send side connects whoever subscribed
+    /// meanwhile and answers the pokes.
+    fn pump(&mut self, timeout: Duration) -> Result<(), Interrupt> {
+        self.rx.pump(timeout, &mut self.mail)?;
+        self.tx.refresh().map_err(|e| self.gone(e))?;
+        for j in std::mem::take(&mut self.mail.pokes) {
+            self.tx.poke(j, true).map_err(|e| self.gone(e))?;
+        }
+        Ok(())
+    }
+
+    /// An error of the shared memory: the run is over.
+    fn gone(&self, e: IpcError) -> Interrupt {
+        eprintln!("agent {}: {e}", self.mail.me);
+        Interrupt::Leave(Leave::Orphaned)
+    }
+
+    /// Subscribes to `peer`'s plans if not yet, in update `cycle`.
+    fn listen(&mut self, peer: AgentId, cycle: u64) -> Result<(), Interrupt> {
+        if self.rx.listen(peer).map_err(|e| self.gone(e))? {
+            self.opened_in[peer.index()] = cycle;
+        }
+        Ok(())
     }
 
     /// One update. Ends early (`Superseded`) only on the realtime clock, after
@@ -372,6 +473,18 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
         }
         if let Some(s) = tick.states.get(me.index()) {
             self.core.adopt(s);
+            let states = tick.states.as_slice();
+            let near: Vec<AgentId> = near(
+                me,
+                s.position,
+                states.iter().map(|s| (s.agent, s.position)),
+                self.radius_m,
+            )
+            .collect();
+            for j in near {
+                self.listen(j, cycle)?;
+                self.tx.reach(j).map_err(|e| self.gone(e))?;
+            }
         }
         let state = self.core.state(cycle);
         Ok(Update {
@@ -410,6 +523,14 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
         let Some(d) = d else {
             return Ok(None);
         };
+        // A neighbour subscribed to in this very update may have published
+        // before: poked, it hands over its history.
+        for h in d.directive.hp.iter() {
+            self.listen(h.agent, cycle)?;
+            if self.opened_in.get(h.agent.index()) == Some(&cycle) {
+                self.tx.poke(h.agent, false).map_err(|e| self.gone(e))?;
+            }
+        }
         u.report.directive_latency_ns = d.latency_ns;
         u.report.sch = d.directive.sch;
         u.report.conflicts = d.directive.conflicts.len() as u32;
@@ -533,10 +654,7 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
 
     /// Sending fails only when the shared memory is gone: the run is over.
     fn send(&mut self, m: AgentMsg, wake: Wake<'_>) -> Result<(), Interrupt> {
-        self.tx.publish(m, wake).map_err(|e| {
-            eprintln!("agent {}: {e}", self.mail.me);
-            Interrupt::Leave(Leave::Orphaned)
-        })
+        self.tx.publish(m, wake).map_err(|e| self.gone(e))
     }
 
     /// Waits until `done(mailbox)` or, with a deadline, until the deadline
@@ -560,7 +678,7 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
                 }
                 None => POLL,
             };
-            self.rx.pump(timeout, &mut self.mail)?;
+            self.pump(timeout)?;
             if self.mail.stop {
                 return Err(Interrupt::Leave(Leave::Stop));
             }

@@ -49,4 +49,8 @@ impl PublishBatch for ShmPublisher {
         }
         Ok(())
     }
+
+    fn announce(&mut self) -> Result<(), IpcError> {
+        ipc::notify(&self.to_orchestrator)
+    }
 }

@@ -36,7 +36,7 @@ pub fn run(args: &Args) -> anyhow::Result<Leave> {
         .context("supervisor: starting")?;
     let ports = |node| {
         let tx = link::ShmPublisher::open(&node)?;
-        Ok::<_, wire::ipc::IpcError>((ShmReceiver::open(node, None)?, tx))
+        Ok::<_, wire::ipc::IpcError>((ShmReceiver::open(node, None, None)?, tx))
     };
     let (rx, tx) = ports(node).context("supervisor: opening ports")?;
     protocol::run(rx, tx, r.agents)

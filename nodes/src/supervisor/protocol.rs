@@ -35,6 +35,11 @@ pub trait PublishBatch {
         fill: &mut dyn FnMut(&mut DirectiveBatch),
         wake_agents: bool,
     ) -> Result<(), IpcError>;
+    /// Tells the orchestrator that the supervisor's ports are up (it then
+    /// hands over the setup).
+    fn announce(&mut self) -> Result<(), IpcError> {
+        Ok(())
+    }
 }
 
 /// Everything received and not yet used.
@@ -115,11 +120,10 @@ pub fn place(tick: &FleetCommand, lost: &[bool]) -> Placement {
     p
 }
 
-/// The supervisor's life over `rx` and `tx`: ready, setup, updates until stop.
+/// The supervisor's life over `rx` and `tx`: ports up, setup, updates until stop.
 pub fn run<R: Receive, P: PublishBatch>(mut rx: R, mut tx: P, n: usize) -> anyhow::Result<Leave> {
     let mut mail = Mailbox::new(n);
-    tx.publish(&mut |b| header(b, BatchKind::Ready, n), false)
-        .context("announcing ready")?;
+    tx.announce().context("announcing the ports")?;
     let setup = match next(&mut rx, &mut mail, |m| m.stop, |m| m.setup.take()) {
         Ok(s) => s,
         Err(l) => return Ok(l),

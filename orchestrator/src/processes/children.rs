@@ -71,6 +71,11 @@ pub struct Proc {
 }
 
 impl Proc {
+    /// Its process id.
+    pub fn pid(&self) -> u32 {
+        self.child.id()
+    }
+
     /// Spawns `program args.. --prefix P --root R --agents N --parent-pid PID
     /// [extra..]` in its own process group (a Ctrl-C on the terminal reaches
     /// only the orchestrator, which then stops the fleet in order), stderr to

@@ -270,6 +270,10 @@ impl ProcessEngine {
         let spare = self.injector.needs_spare_publishers();
         self.ports = Some(Ports::create(&node, n, spare).context("creating the run's services")?);
         self.node = Some(node);
+        // The setup goes out before any child exists: each gets it as the
+        // service's history when it connects (readiness in one round).
+        let setup = self.setup(sc, fleet, run_seed)?;
+        ipc::send(&self.ports()?.setup, setup)?;
         let mut common: Vec<String> = [
             "--prefix".into(),
             self.prefix.clone(),
@@ -294,6 +298,7 @@ impl ProcessEngine {
             run_dir,
             placement,
         )?;
+        common.extend(["--supervisor-pid".into(), sup.pid().to_string()]);
         self.children.supervisor = Some(sup);
         for i in 0..n {
             let role = Role::Agent(AgentId(i as u16));
@@ -301,16 +306,7 @@ impl ProcessEngine {
             self.children.agents.push(p);
         }
         let timeout = Duration::from_secs_f64(sc.runtime.startup_timeout_s);
-        self.await_all(BatchKind::Ready, AgentMsgKind::Ready, timeout, "ready")?;
-        let setup = self.setup(sc, fleet, run_seed)?;
-        ipc::send(&self.ports()?.setup, setup)?;
-        self.wake_all();
-        self.await_all(
-            BatchKind::Configured,
-            AgentMsgKind::Configured,
-            timeout,
-            "configured",
-        )
+        self.await_configured(timeout)
     }
 
     /// The setup every child gets: the world, the parameters, every job spec.
@@ -353,18 +349,16 @@ impl ProcessEngine {
         }
     }
 
-    /// Startup: waits until the supervisor and every agent said `what`,
-    /// watching for children that exit. The timeout bounds a wait without
-    /// progress: each process that reports gives the others `timeout` more,
-    /// so a busy machine that starts a large fleet slowly is not taken for a
-    /// hang, and a process that never reports still ends the wait.
-    fn await_all(
-        &mut self,
-        sup_kind: BatchKind,
-        agent_kind: AgentMsgKind,
-        timeout: Duration,
-        what: &str,
-    ) -> anyhow::Result<()> {
+    /// Startup: waits until the supervisor and every agent said it is
+    /// configured, watching for children that exit. A child whose ports are
+    /// up wakes the orchestrator, which connects it to the setup's history
+    /// and wakes it back. The timeout bounds a wait without progress: each
+    /// process that reports gives the others `timeout` more, so a busy
+    /// machine that starts a large fleet slowly is not taken for a hang, and a
+    /// process that never reports still ends the wait.
+    fn await_configured(&mut self, timeout: Duration) -> anyhow::Result<()> {
+        let what = "configured";
+        let (sup_kind, agent_kind) = (BatchKind::Configured, AgentMsgKind::Configured);
         let mut sup_ok = false;
         let mut ok = vec![false; self.n];
         let size = self.size();
@@ -373,9 +367,24 @@ impl ProcessEngine {
         loop {
             let ports = self.ports.as_mut().context("the fleet is stopped")?;
             let ready = monotonic_ns();
-            ports
+            let woken = ports
                 .waker
                 .wait(POLL.min(deadline.saturating_duration_since(Instant::now())));
+            // Who came up since the last wait is connected now, and woken
+            // (anyone still waiting, on a timeout: a lost wake-up).
+            ipc::refresh(&ports.setup)?;
+            let up: Vec<usize> = match woken {
+                Woken::Agents(a) => a.to_vec(),
+                Woken::All => (0..ok.len()).collect(),
+            };
+            for j in up {
+                if let Some(nt) = ports.to_agents.get(j).filter(|_| !ok[j]) {
+                    let _ = ipc::notify(nt);
+                }
+            }
+            if !sup_ok {
+                let _ = ipc::notify(&ports.to_supervisor);
+            }
             let invalid = &mut self.invalid;
             ports.directives.drain(size, ready, invalid, |b, _| {
                 sup_ok |= b.batch() == Ok(sup_kind);

@@ -38,7 +38,7 @@ fn finals(sent: &[(AgentMsg, String)]) -> Vec<AgentMsg> {
         .collect()
 }
 
-use AgentMsgKind::{Configured, Final, Presumed, Ready};
+use AgentMsgKind::{Configured, Final, Presumed};
 
 #[test]
 fn a_lockstep_update_sends_presumed_then_final() {
@@ -54,11 +54,11 @@ fn a_lockstep_update_sends_presumed_then_final() {
     assert_eq!(leave, Leave::Stop);
     assert_eq!(
         kinds(&sent),
-        vec![(Ready, 0), (Configured, 0), (Presumed, 0), (Final, 0)]
+        vec![(Configured, 0), (Presumed, 0), (Final, 0)]
     );
     // The presumed trajectory wakes agent 1, whose hp list holds agent 0.
-    assert_eq!(sent[2].1, "Agents([AgentId(1)])");
-    assert_eq!(sent[3].1, "Orchestrator");
+    assert_eq!(sent[1].1, "Agents([AgentId(1)])");
+    assert_eq!(sent[2].1, "Orchestrator");
     let f = finals(&sent)[0];
     assert_eq!((f.has_trajectory, f.report.has_report), (1, 1));
     assert_eq!(f.report.stopped, 0, "a free path passes the safety gate");
@@ -200,7 +200,7 @@ fn garbage_and_replays_are_dropped_counted_and_never_run() {
 fn a_stop_before_the_setup_leaves_at_once() {
     let (leave, sent) = drive(0, 2, vec![vec![In::Cmd(command(CommandKind::Stop, &[]))]]);
     assert_eq!(leave, Leave::Stop);
-    assert_eq!(kinds(&sent), vec![(Ready, 0)]);
+    assert!(kinds(&sent).is_empty(), "nothing sent before the setup");
 }
 
 #[test]

@@ -54,7 +54,6 @@ fn a_tick_gives_one_batch_out_to_everybody_at_once() {
     assert_eq!(
         kinds,
         vec![
-            (Ok(BatchKind::Ready), false),
             (Ok(BatchKind::Configured), false),
             (Ok(BatchKind::Directives), true)
         ]
