@@ -164,6 +164,9 @@ pub struct AgentCore {
     near_obstacles: Vec<Obstacle>,
     /// Every planning problem solved, when recording (benchmarks).
     recorded: Option<Vec<Recorded>>,
+    /// Step 1 skips the candidates whose lower bound cannot win (on by
+    /// default; off only to check that it changes no choice).
+    pub prune_candidates: bool,
 }
 
 impl AgentCore {
@@ -200,6 +203,7 @@ impl AgentCore {
             conflicts: Vec::new(),
             near_obstacles: Vec::new(),
             recorded: None,
+            prune_candidates: true,
         }
     }
 
@@ -338,9 +342,43 @@ impl AgentCore {
         let candidates = self.spec.candidates;
         self.keep_intentions(d);
         let intentions = std::mem::take(&mut self.intentions);
-        for (k, &b) in candidates.iter().enumerate() {
-            if !(d.may_schedule() || b == self.resource) {
-                continue;
+        // The current resource keeps a margin (`switch_margin_s`, 0 by
+        // default) against dithering.
+        let current = self.resource;
+        let keep = move |b: ResourceId| {
+            if b == current {
+                p.switch_margin_s
+            } else {
+                0.0
+            }
+        };
+        // Candidates in the order of a lower bound of their key's objective
+        // (no trajectory beats the straight line at v_max, and the tail does
+        // not depend on the plan); a candidate whose bound cannot beat a
+        // feasible choice already made is not solved. Ties go to the earlier
+        // candidate, as in spec order: the choice is the one every candidate
+        // solved would give (`pruning_candidates_chooses_what_solving_all_does`).
+        let mut order: Vec<(f64, usize)> = candidates
+            .iter()
+            .enumerate()
+            .filter(|&(_, &b)| d.may_schedule() || b == self.resource)
+            .map(|(k, &b)| {
+                let fastest = self.position.dist(self.input_of(b)) / p.v_max_mps;
+                let bound = tau + fastest * (1.0 - 1e-9) + self.tail_s(d, waits_s, k, b) - keep(b);
+                (bound, k)
+            })
+            .collect();
+        order.sort_by(|x, y| x.0.total_cmp(&y.0).then(x.1.cmp(&y.1)));
+        let mut chosen_k = usize::MAX;
+        for (bound, k) in order {
+            let b = candidates.as_slice()[k];
+            if self.prune_candidates {
+                if let Some((s, _, _, _)) = &chosen {
+                    let feasible = s.violation <= FEASIBLE_TOL;
+                    if feasible && (bound > s.objective || (bound == s.objective && k > chosen_k)) {
+                        continue;
+                    }
+                }
             }
             let (plan, tail, solved) = self.plan_to(d, k, b, waits_s, &intentions, budget);
             if solved {
@@ -348,22 +386,17 @@ impl AgentCore {
             }
             let ct = tau + plan.trajectory.duration_s + tail;
             completion[k] = ct;
-            // Feasible first, then least completion time; the current resource
-            // keeps a margin (`switch_margin_s`, 0 by default) against dithering.
-            let keep = if b == self.resource {
-                p.switch_margin_s
-            } else {
-                0.0
-            };
+            // Feasible first, then least completion time (less the margin).
             let key = Score {
-                objective: ct - keep,
+                objective: ct - keep(b),
                 violation: plan.score.violation,
             };
-            if chosen
-                .as_ref()
-                .is_none_or(|(s, _, _, _)| key.better_than(s))
-            {
+            let wins = chosen.as_ref().is_none_or(|(s, _, _, _)| {
+                key.better_than(s) || (!s.better_than(&key) && k < chosen_k)
+            });
+            if wins {
                 chosen = Some((key, ct, b, plan));
+                chosen_k = k;
             }
         }
         self.intentions = intentions;

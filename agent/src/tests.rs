@@ -120,7 +120,9 @@ fn same_seed_same_plan_other_seed_other_plan() {
 #[test]
 fn chooses_the_resource_of_least_completion_time() {
     // R1 (index 0) is 18 m away, R2 (index 1) about 17 m; a long wait at R1.
+    // Every candidate solved, so that each completion time is there to compare.
     let mut a = core(&[0, 1], 1);
+    a.prune_candidates = false;
     let r = a.step1(&directive(&[], true), &[30.0, 0.0], &mut Unlimited);
     assert_eq!(r.resource, ResourceId(1));
     assert!(r.completion_s[0] > r.completion_s[1]);
@@ -148,6 +150,7 @@ fn switch_margin_keeps_the_current_resource_for_small_gains() {
         1,
     );
     a.activate(&[0.0, 0.0]);
+    a.prune_candidates = false;
     assert_eq!(a.resource, ResourceId(1));
     // R1 about 2.5 s better: not enough.
     let r = a.step1(&directive(&[], true), &[0.0, 2.5], &mut Unlimited);
@@ -293,4 +296,75 @@ fn a_budget_cuts_panoc_short_with_a_valid_plan() {
     assert!(r.plan.stats.cut_short);
     assert!(r.plan.trajectory.respects_speed(1.5));
     assert!(r.plan.trajectory.end().dist(Vec2::new(20.0, 10.0)) < 1e-9);
+}
+
+/// Four resources around the floor, an agent anywhere with three or four
+/// candidates, random waits and processing times, conflicts on some: step 1
+/// with pruning chooses the same resource and the same presumed trajectory as
+/// step 1 solving every candidate, with either solver.
+mod pruning {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn floor() -> Vec<ResourceSite> {
+        [(20.0, 10.0), (10.0, 25.0), (3.0, 3.0), (27.0, 28.0)]
+            .iter()
+            .enumerate()
+            .map(|(i, &(x, y))| ResourceSite {
+                id: ResourceId(i as u8),
+                input: Vec2::new(x, y),
+                output: Vec2::new(x + 1.5, y),
+            })
+            .collect()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        #[test]
+        fn pruning_candidates_chooses_what_solving_all_does(
+            x in 1.0f64..29.0, y in 1.0f64..29.0,
+            n in 3usize..=4,
+            opt in proptest::collection::vec(0.0f64..20.0, 4),
+            waits in proptest::collection::vec(0.0f64..15.0, 4),
+            conflict_on in proptest::collection::vec(any::<bool>(), 4),
+            panoc in any::<bool>(),
+            seed in 0u64..1000,
+        ) {
+            let mut s = spec(&[]);
+            s.start = Vec2::new(x, y);
+            for (k, &o) in opt.iter().enumerate().take(n) {
+                s.candidates.push(ResourceId(k as u8));
+                s.opt_s[k] = o;
+            }
+            let mut solver = SolverConfig::default();
+            if panoc {
+                solver.kind = SolverKind::Panoc;
+            }
+            let mut conflicts = Vec::new();
+            for (k, _) in conflict_on.iter().enumerate().take(n).filter(|(_, &on)| on) {
+                let to = floor()[k].input;
+                let guess = StraightLine::fastest(to, s.start, 0.0, 1.5);
+                conflicts.push(Conflict {
+                    other: AgentId(0),
+                    resource: ResourceId(k as u8),
+                    degree: 1,
+                    from_s: 1.0,
+                    to_s: 1.0 + guess.duration_s,
+                    guess,
+                });
+            }
+            let d = directive(&conflicts, true);
+            let run = |prune: bool| {
+                let mut a = AgentCore::new(s, PlanningParams::default(), &floor(), &[], solver, seed);
+                a.activate(&waits);
+                a.prune_candidates = prune;
+                let r = a.step1(&d, &waits, &mut Unlimited);
+                (r.resource, r.plan.trajectory, r.solves)
+            };
+            let (all, pruned) = (run(false), run(true));
+            prop_assert_eq!(all.0, pruned.0);
+            prop_assert_eq!(all.1, pruned.1);
+            prop_assert!(pruned.2 <= all.2);
+        }
+    }
 }

@@ -29,7 +29,7 @@ pub use state::AgentState;
 pub use world::{JobSpec, Obstacle, PlanningParams, ResourceSite};
 
 /// Largest fleet a run may have (message capacity).
-pub const MAX_AGENTS: usize = 128;
+pub const MAX_AGENTS: usize = 256;
 /// Largest number of resources on a floor (machines, stations and parking
 /// places: a shift config names every place an agent drives to).
 pub const MAX_RESOURCES: usize = 64;

@@ -210,7 +210,7 @@ impl CommandKind {
 /// published waiting times and where every agent is), lost agents, stop.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::FleetCommand.v4")]
+#[type_name("agv::FleetCommand.v5")]
 pub struct FleetCommand {
     /// A [`CommandKind`] as an integer.
     pub kind: u32,
@@ -243,7 +243,7 @@ pub struct FleetCommand {
     /// 1 for each resource that is down (a breakdown) at `tau_k`.
     pub down: [u8; MAX_RESOURCES],
 }
-const _: () = assert!(core::mem::size_of::<FleetCommand>() == 22656);
+const _: () = assert!(core::mem::size_of::<FleetCommand>() == 44672);
 
 impl Default for FleetCommand {
     fn default() -> Self {
@@ -387,7 +387,7 @@ const _: () = assert!(core::mem::size_of::<SolverSettings>() == 128);
 /// world, the method's parameters and every job spec.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::Setup.v5")]
+#[type_name("agv::Setup.v6")]
 pub struct Setup {
     pub run_seed: u64,
     pub stamp_ns: u64,
@@ -402,7 +402,7 @@ pub struct Setup {
     pub obstacles: FixedVec<Obstacle, MAX_OBSTACLES>,
     pub specs: FixedVec<JobSpec, MAX_AGENTS>,
 }
-const _: () = assert!(core::mem::size_of::<Setup>() == 21288);
+const _: () = assert!(core::mem::size_of::<Setup>() == 36648);
 
 impl Setup {
     pub fn validate(&self, n_agents: usize) -> Result<(), MsgError> {
@@ -507,7 +507,7 @@ const _: () = assert!(core::mem::size_of::<LostAgent>() == 24);
 /// zero-copy sample (one publication per update).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::DirectiveBatch.v5")]
+#[type_name("agv::DirectiveBatch.v6")]
 pub struct DirectiveBatch {
     /// A [`BatchKind`] as an integer.
     pub kind: u32,
@@ -527,7 +527,7 @@ pub struct DirectiveBatch {
     pub lost: FixedVec<LostAgent, MAX_AGENTS>,
 }
 const _: () = assert!(core::mem::size_of::<Directive>() == 3488);
-const _: () = assert!(core::mem::size_of::<DirectiveBatch>() == 449600);
+const _: () = assert!(core::mem::size_of::<DirectiveBatch>() == 899136);
 
 impl DirectiveBatch {
     pub fn batch(&self) -> Result<BatchKind, MsgError> {
@@ -697,7 +697,7 @@ const _: () = assert!(core::mem::size_of::<FinalReport>() == 104);
 /// agent's own `plan/i` service.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::AgentMsg.v3")]
+#[type_name("agv::AgentMsg.v4")]
 pub struct AgentMsg {
     /// An [`AgentMsgKind`] as an integer.
     pub kind: u32,
