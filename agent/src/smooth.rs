@@ -200,8 +200,7 @@ fn soft_hinge(z: f64, w: f64) -> (f64, f64) {
 /// `|e|` and its gradient (zero at `e = 0`).
 #[inline]
 fn norm_and_unit(e: Vec2) -> (f64, Vec2) {
-    // Not `Vec2::norm` (`hypot`, several times slower; no overflow risk here).
-    let d = e.norm_sq().sqrt();
+    let d = e.norm();
     if d > 1e-12 {
         (d, e / d)
     } else {

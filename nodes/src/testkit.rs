@@ -30,6 +30,8 @@ pub enum In {
     Batch(Box<DirectiveBatch>),
     /// A message on agent `.0`'s plan service.
     Plan(usize, AgentMsg),
+    /// Agent `.0` pokes this one (it subscribed late to its plans).
+    Poke(usize),
 }
 
 /// A scripted receive side.
@@ -39,6 +41,8 @@ pub struct Script {
     setup: Gatekeeper,
     batch: Gatekeeper,
     plans: Vec<Gatekeeper>,
+    /// The peers subscribed to, in order ([`Receive::listen`]).
+    pub subscribed: Vec<AgentId>,
 }
 
 impl Script {
@@ -51,6 +55,7 @@ impl Script {
             plans: (0..n)
                 .map(|j| Gatekeeper::new(Some(AgentId(j as u16))))
                 .collect(),
+            subscribed: Vec::new(),
         }
     }
 }
@@ -70,6 +75,7 @@ impl Receive for &mut Script {
                 In::Setup(s) if self.setup.admit(&*s, size, inv) => to.setup(&s),
                 In::Batch(b) if self.batch.admit(&*b, size, inv) => to.batch(&b, 1),
                 In::Plan(j, m) if self.plans[j].admit(&m, size, inv) => to.plan(j, &m, 1),
+                In::Poke(j) => to.poked(j),
                 _ => {}
             }
         }
@@ -78,6 +84,14 @@ impl Receive for &mut Script {
     }
 
     fn drain_plans<D: Deliver>(&mut self, _: &mut D) {}
+
+    fn listen(&mut self, peer: AgentId) -> Result<bool, wire::ipc::IpcError> {
+        let new = !self.subscribed.contains(&peer);
+        if new {
+            self.subscribed.push(peer);
+        }
+        Ok(new)
+    }
 
     fn clock(&self) -> fn() -> u64 {
         now

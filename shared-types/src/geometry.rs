@@ -29,8 +29,12 @@ impl Vec2 {
         self.dot(self)
     }
 
+    /// `sqrt(x^2 + y^2)`, not `hypot`: hypot guards against overflow (none
+    /// here: coordinates are metres on a validated floor) at several times the
+    /// cost, and the planners' scores call this for every sample of every
+    /// candidate (`perf record`: hypot was a third of an agent's time).
     pub fn norm(self) -> f64 {
-        self.x.hypot(self.y)
+        self.norm_sq().sqrt()
     }
 
     pub fn dist(self, o: Vec2) -> f64 {

@@ -18,8 +18,12 @@ fn same_digest(n: &str, prefix: &str) {
 }
 
 fn same_digest_with(n: &str, prefix: &str, extra: &[&str]) {
+    same_digest_on("performance.toml", n, prefix, extra);
+}
+
+fn same_digest_on(config: &str, n: &str, prefix: &str, extra: &[&str]) {
     let dir = Scratch::new(prefix);
-    let cfg = with_prefix(&dir, "performance.toml", prefix);
+    let cfg = with_prefix(&dir, config, prefix);
     let mut digests = Vec::new();
     for engine in ["inprocess", "processes"] {
         let out = dir.path(engine);
@@ -54,6 +58,14 @@ fn processes_match_inprocess_with_5_agents() {
 #[test]
 fn processes_match_inprocess_with_25_agents() {
     same_digest("25", "agvt25_");
+}
+
+/// The largest fleet, 256 agent processes on the large floor: each subscribes
+/// only to the agents near it (and late ones through a poke), yet plans
+/// exactly what the in-process reference plans.
+#[test]
+fn processes_match_inprocess_with_256_agents_on_the_warehouse() {
+    same_digest_on("warehouse.toml", "256", "agvt256_", &["--solver", "panoc"]);
 }
 
 /// The gradient solver's settings travel in the setup message: same digest too.

@@ -388,6 +388,9 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
 
     /// Subscribes to `peer`'s plans if not yet, in update `cycle`.
     fn listen(&mut self, peer: AgentId, cycle: u64) -> Result<(), Interrupt> {
+        if peer.index() >= self.opened_in.len() {
+            return Ok(());
+        }
         if self.rx.listen(peer).map_err(|e| self.gone(e))? {
             self.opened_in[peer.index()] = cycle;
         }
@@ -473,7 +476,7 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
         }
         if let Some(s) = tick.states.get(me.index()) {
             self.core.adopt(s);
-            let states = tick.states.as_slice();
+            let states = &tick.states.as_slice()[..tick.states.len().min(self.opened_in.len())];
             let near: Vec<AgentId> = near(
                 me,
                 s.position,

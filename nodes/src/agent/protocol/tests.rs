@@ -7,13 +7,18 @@ use wire::msg::{AgentMsgKind, CommandKind};
 use super::*;
 use crate::testkit::{self, batch, command, plan, tick, In, Script};
 
-/// What the agent published, and whom it woke.
+/// What the agent published, and whom it woke; its pokes (`true`: an answer).
 #[derive(Default)]
-struct Sent(Vec<(AgentMsg, String)>);
+struct Sent(Vec<(AgentMsg, String)>, Vec<(AgentId, bool)>);
 
 impl Publish for &mut Sent {
     fn publish(&mut self, m: AgentMsg, wake: Wake<'_>) -> Result<(), IpcError> {
         self.0.push((m, format!("{wake:?}")));
+        Ok(())
+    }
+
+    fn poke(&mut self, peer: AgentId, answer: bool) -> Result<(), IpcError> {
+        self.1.push((peer, answer));
         Ok(())
     }
 }
@@ -249,4 +254,47 @@ fn a_release_comes_with_the_tick_that_says_so() {
     assert_eq!(f.len(), 2);
     assert_eq!((f[0].has_trajectory, f[0].report.has_report), (0, 0));
     assert_eq!((f[1].has_trajectory, f[1].report.has_report), (1, 1));
+}
+
+/// Four agents 3 m apart: agent 0 subscribes at the setup to the agents
+/// within `r_com + 2 v_max T_c + d_safe` (7.5 m: agents 1 and 2), not agent 3
+/// at 9 m. When a directive names agent 3 in its hp list, it subscribes then
+/// and pokes it (agent 3 may have published already); a poke it receives is
+/// answered after the wait.
+#[test]
+fn a_far_neighbour_is_subscribed_to_late_and_poked() {
+    let radius = peers_radius_m(&shared_types::PlanningParams::default());
+    assert!(
+        (6.0..9.0).contains(&radius),
+        "the test's geometry: {radius}"
+    );
+    let steps = vec![
+        vec![In::Setup(testkit::setup(4))],
+        vec![In::Cmd(tick(0, &[0], None))],
+        vec![In::Batch(batch(0, &[&[3], &[], &[], &[]])), In::Poke(2)],
+        vec![In::Plan(3, plan(AgentMsgKind::Presumed, 3, 0))],
+    ];
+    let (mut rx, mut tx) = (Script::new(4, steps), Sent::default());
+    let leave = run(&mut rx, &mut tx, AgentId(0), 4).expect("the scripted link never fails");
+    assert_eq!(leave, Leave::Stop);
+    assert_eq!(rx.subscribed, vec![AgentId(1), AgentId(2), AgentId(3)]);
+    // The poke that came with the batch is answered after that wait, before
+    // the directive is read.
+    assert_eq!(tx.1, vec![(AgentId(2), true), (AgentId(3), false)]);
+    assert_eq!(
+        kinds(&tx.0),
+        vec![(Configured, 0), (Presumed, 0), (Final, 0)]
+    );
+}
+
+#[test]
+fn near_is_within_the_radius_and_never_oneself() {
+    let at = |x| Vec2::new(x, 0.0);
+    let all = [
+        (AgentId(0), at(0.0)),
+        (AgentId(1), at(2.0)),
+        (AgentId(2), at(5.0)),
+    ];
+    let got: Vec<AgentId> = near(AgentId(0), at(0.0), all.iter().copied(), 2.0).collect();
+    assert_eq!(got, vec![AgentId(1)]);
 }
