@@ -19,6 +19,8 @@
 //! `dC/dP_i` over all points and its explicit `dC/dT`; the chain through `P_1` is
 //! applied once at the end. Checked against finite differences in the tests.
 
+use std::cell::Cell;
+
 use shared_types::spline::{delta, eval_derivative, knot, DEGREE};
 use shared_types::{Obstacle, PlanningParams, StraightLine, Trajectory, Vec2, MAX_CONTROL_POINTS};
 
@@ -84,13 +86,18 @@ pub fn basis(n: usize, s: f64) -> (usize, [f64; 4]) {
 }
 
 /// A position of the candidate with what its gradient needs.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct Sample {
     q: Vec2,
     i0: usize,
     n: [f64; 4],
-    /// `dq/dT` at fixed absolute time, without the route through `P_1`.
-    q_t: Vec2,
+    /// The normalized time of a sample at a fixed absolute time (`None`: at a
+    /// fixed normalized time, or past the end), for `dq/dT`.
+    s: Option<f64>,
+    /// `dq/dT` at fixed absolute time, without the route through `P_1`:
+    /// computed when a gradient first needs it (most samples carry no
+    /// penalty, and a cost-only evaluation needs none).
+    q_t: Cell<Option<Vec2>>,
 }
 
 /// The candidate `x` as control points, with gradient accumulators.
@@ -134,7 +141,8 @@ impl Candidate {
             q,
             i0,
             n,
-            q_t: Vec2::ZERO,
+            s: None,
+            q_t: Cell::new(None),
         }
     }
 
@@ -146,12 +154,13 @@ impl Candidate {
                 q: self.pts[self.n - 1],
                 i0: self.n - 4,
                 n: [0.0, 0.0, 0.0, 1.0],
-                q_t: Vec2::ZERO,
+                s: None,
+                q_t: Cell::new(None),
             };
         }
         let s = s.max(0.0);
         let mut sm = self.at_s(s);
-        sm.q_t = eval_derivative(self.points(), s) * (-s / self.duration_s);
+        sm.s = Some(s);
         sm
     }
 
@@ -160,7 +169,16 @@ impl Candidate {
         for (r, w) in sm.n.iter().enumerate() {
             self.grad_points[sm.i0 + r] += g * *w;
         }
-        self.grad_t += g.dot(sm.q_t);
+        let q_t = match (sm.q_t.get(), sm.s) {
+            (Some(q_t), _) => q_t,
+            (None, None) => Vec2::ZERO,
+            (None, Some(s)) => {
+                let q_t = eval_derivative(self.points(), s) * (-s / self.duration_s);
+                sm.q_t.set(Some(q_t));
+                q_t
+            }
+        };
+        self.grad_t += g.dot(q_t);
     }
 
     /// Writes `dC/dx` (chain through `P_1 = p_i + v_i T delta_0`).
