@@ -21,7 +21,7 @@
 
 use std::cell::Cell;
 
-use shared_types::spline::{delta, eval_derivative, knot, DEGREE};
+use shared_types::spline::{delta, eval_derivative, knot, knot_inverse, DEGREE};
 use shared_types::{Obstacle, PlanningParams, StraightLine, Trajectory, Vec2, MAX_CONTROL_POINTS};
 
 use crate::problem::{
@@ -75,8 +75,8 @@ pub fn basis(n: usize, s: f64) -> (usize, [f64; 4]) {
         right[j] = knot(n, l + j) - s;
         let mut saved = 0.0;
         for r in 0..j {
-            let den = right[r + 1] + left[j - r];
-            let temp = if den > 0.0 { nb[r] / den } else { 0.0 };
+            // right[r + 1] + left[j - r] = u_{l+r+1} - u_{l+r+1-j}.
+            let temp = nb[r] * knot_inverse(n, l + r + 1, j);
             nb[r] = saved + right[r + 1] * temp;
             saved = left[j - r] * temp;
         }

@@ -94,6 +94,41 @@ pub fn knot(n: usize, j: usize) -> f64 {
     KNOT_TABLE[n][j]
 }
 
+/// `1 / (u_m - u_{m-w})` for every `n`, `m` and width `w = 1..=DEGREE` (0 for an
+/// empty span): the recurrences multiply by it instead of dividing (a
+/// division costs several multiplications, and they run for every sample of
+/// every candidate).
+const fn knot_inverse_table() -> [[[f64; DEGREE + 1]; KNOTS]; MAX_CONTROL_POINTS + 1] {
+    let t = knot_table();
+    let mut inv = [[[0.0; DEGREE + 1]; KNOTS]; MAX_CONTROL_POINTS + 1];
+    let mut n = DEGREE + 1;
+    while n <= MAX_CONTROL_POINTS {
+        let mut m = 0;
+        while m < KNOTS {
+            let mut w = 1;
+            while w <= DEGREE && w <= m {
+                let d = t[n][m] - t[n][m - w];
+                if d > 0.0 {
+                    inv[n][m][w] = 1.0 / d;
+                }
+                w += 1;
+            }
+            m += 1;
+        }
+        n += 1;
+    }
+    inv
+}
+
+static KNOT_INVERSE: [[[f64; DEGREE + 1]; KNOTS]; MAX_CONTROL_POINTS + 1] = knot_inverse_table();
+
+/// `1 / (u_m - u_{m-w})` of the knots of `n` control points, 0 for an empty
+/// span (`w` in `1..=DEGREE`).
+#[inline]
+pub fn knot_inverse(n: usize, m: usize, w: usize) -> f64 {
+    KNOT_INVERSE[n][m][w]
+}
+
 /// The knot span containing normalized time `s`: `l` with `u_l <= s < u_{l+1}`
 /// (the last span for `s = 1`).
 #[inline]
@@ -265,9 +300,7 @@ pub fn eval_position(pts: &[Vec2], s: f64) -> Vec2 {
     for r in 1..=DEGREE {
         for j in (r..=DEGREE).rev() {
             let lo = knot(n, j + l - DEGREE);
-            let hi = knot(n, j + 1 + l - r);
-            let den = hi - lo;
-            let a = if den > 0.0 { (s - lo) / den } else { 0.0 };
+            let a = (s - lo) * knot_inverse(n, j + 1 + l - r, 1 + DEGREE - r);
             d[j] = d[j - 1] * (1.0 - a) + d[j] * a;
         }
     }
@@ -288,9 +321,8 @@ pub fn eval_derivative(pts: &[Vec2], s: f64) -> Vec2 {
     for r in 1..=2 {
         for j in (r..=2).rev() {
             let lo = kn(j + l - 2);
-            let hi = kn(j + 1 + l - r);
-            let den = hi - lo;
-            let a = if den > 0.0 { (s - lo) / den } else { 0.0 };
+            // kn(j + 1 + l - r) - lo, in the unshifted indexing.
+            let a = (s - lo) * knot_inverse(n, j + 2 + l - r, 3 - r);
             d[j] = d[j - 1] * (1.0 - a) + d[j] * a;
         }
     }
@@ -300,6 +332,23 @@ pub fn eval_derivative(pts: &[Vec2], s: f64) -> Vec2 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn knot_inverses_are_the_inverse_widths_or_zero() {
+        for n in DEGREE + 1..=MAX_CONTROL_POINTS {
+            for m in 1..n + DEGREE + 1 {
+                for w in 1..=DEGREE.min(m) {
+                    let d = knot(n, m) - knot(n, m - w);
+                    let inv = knot_inverse(n, m, w);
+                    if d > 0.0 {
+                        assert!((inv * d - 1.0).abs() < 1e-15, "n {n} m {m} w {w}");
+                    } else {
+                        assert_eq!(inv, 0.0);
+                    }
+                }
+            }
+        }
+    }
     use proptest::prelude::*;
 
     fn pts_strategy() -> impl Strategy<Value = Vec<Vec2>> {
