@@ -18,6 +18,8 @@ use super::protocol::{Publish, Wake};
 pub struct ShmPublisher {
     node: Rc<IoxNode<Service>>,
     me: AgentId,
+    /// The event id of this agent's wake-ups (`WakeId`).
+    id: usize,
     n: usize,
     plan: Publisher<AgentMsg>,
     to_orchestrator: Notifier,
@@ -36,6 +38,7 @@ impl ShmPublisher {
         Ok(Self {
             node: Rc::clone(&node.node),
             me,
+            id,
             n,
             plan: ipc::publisher(&ipc::plan(nd, me, n, o)?)?,
             to_orchestrator,
@@ -50,9 +53,8 @@ impl ShmPublisher {
         }
         let slot = &mut self.to_agents[j.index()];
         if slot.is_none() {
-            let id = usize::from(WakeId(wire::node::Role::Agent(self.me)));
             let e = ipc::event(&self.node, Endpoint::WakeAgent(j), self.n, Access::Open)?;
-            *slot = Some(ipc::notifier(&e, id)?);
+            *slot = Some(ipc::notifier(&e, self.id)?);
         }
         Ok(slot.as_ref())
     }
@@ -84,7 +86,7 @@ impl Publish for ShmPublisher {
 
     fn poke(&mut self, peer: AgentId, answer: bool) -> Result<(), IpcError> {
         let id = if answer {
-            usize::from(WakeId(wire::node::Role::Agent(self.me)))
+            self.id
         } else {
             ipc::wake::POKE + self.me.index()
         };

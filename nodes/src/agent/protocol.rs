@@ -269,17 +269,6 @@ pub fn run<R: Receive, P: Publish>(
     let resources = setup.resources.as_slice();
     mail.intake.size.resources = resources.len().max(1);
     rx.configured();
-    let radius_m = peers_radius_m(&setup.params);
-    let specs = setup.specs.as_slice();
-    for j in near(
-        me,
-        spec.start,
-        specs.iter().map(|s| (s.agent, s.start)),
-        radius_m,
-    ) {
-        rx.listen(j).context("subscribing to a peer")?;
-        tx.reach(j).context("reaching a peer")?;
-    }
     let core = AgentCore::new(
         spec,
         setup.params,
@@ -298,9 +287,13 @@ pub fn run<R: Receive, P: Publish>(
         t_c_s: setup.params.t_c_s,
         wall_budget_ms: (setup.wall_budget_ms > 0.0).then_some(setup.wall_budget_ms),
         cycle: 0,
-        radius_m,
+        radius_m: peers_radius_m(&setup.params),
         opened_in: vec![BEFORE_THE_RUN; n],
     };
+    let starts = setup.specs.as_slice().iter().map(|s| (s.agent, s.start));
+    if a.meet(spec.start, starts, BEFORE_THE_RUN).is_err() {
+        anyhow::bail!("subscribing to the peers near the start");
+    }
     drop(setup);
     a.tx.publish(
         AgentMsg::new(AgentMsgKind::Configured, me, 0),
@@ -384,6 +377,23 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
     fn gone(&self, e: IpcError) -> Interrupt {
         eprintln!("agent {}: {e}", self.mail.me);
         Interrupt::Leave(Leave::Orphaned)
+    }
+
+    /// Subscribes to the plans of, and makes wakeable, every agent [`near`]
+    /// `at`, in update `cycle`.
+    fn meet(
+        &mut self,
+        at: shared_types::Vec2,
+        positions: impl Iterator<Item = (AgentId, shared_types::Vec2)>,
+        cycle: u64,
+    ) -> Result<(), Interrupt> {
+        for j in near(self.mail.me, at, positions, self.radius_m) {
+            self.listen(j, cycle)?;
+            if j.index() < self.opened_in.len() {
+                self.tx.reach(j).map_err(|e| self.gone(e))?;
+            }
+        }
+        Ok(())
     }
 
     /// Subscribes to `peer`'s plans if not yet, in update `cycle`.
@@ -476,18 +486,8 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
         }
         if let Some(s) = tick.states.get(me.index()) {
             self.core.adopt(s);
-            let states = &tick.states.as_slice()[..tick.states.len().min(self.opened_in.len())];
-            let near: Vec<AgentId> = near(
-                me,
-                s.position,
-                states.iter().map(|s| (s.agent, s.position)),
-                self.radius_m,
-            )
-            .collect();
-            for j in near {
-                self.listen(j, cycle)?;
-                self.tx.reach(j).map_err(|e| self.gone(e))?;
-            }
+            let states = tick.states.as_slice().iter();
+            self.meet(s.position, states.map(|s| (s.agent, s.position)), cycle)?;
         }
         let state = self.core.state(cycle);
         Ok(Update {

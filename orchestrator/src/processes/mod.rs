@@ -3,11 +3,11 @@
 //! only module of the orchestrator that touches iceoryx2 or spawns processes.
 //!
 //! Life of a run: create every service of the run (`wire::ipc`, per-run prefix
-//! and root; `ports`) -> spawn `supervisor` and N `agent` processes
-//! (`children`) -> wait until each reports ready, against
-//! `runtime.startup_timeout_s`, polling `try_wait()` -> inject the setup (world,
-//! parameters, job specs) and wait until each is configured -> one tick per
-//! update -> stop -> wait for every child (then kill what is left) -> remove the
+//! and root; `ports`) -> publish the setup (world, parameters, job specs) as
+//! the setup service's history -> spawn `supervisor` and N `agent` processes
+//! (`children`) -> connect each to that history as its ports come up, and wait
+//! until each is configured, against `runtime.startup_timeout_s`, polling
+//! `try_wait()` -> one tick per update -> stop -> wait for every child (then kill what is left) -> remove the
 //! run's `/dev/shm/<prefix>*` files and root directory. `Drop` does the stop and
 //! cleanup too, so error paths leave nothing behind either.
 //!
@@ -357,8 +357,6 @@ impl ProcessEngine {
     /// machine that starts a large fleet slowly is not taken for a hang, and a
     /// process that never reports still ends the wait.
     fn await_configured(&mut self, timeout: Duration) -> anyhow::Result<()> {
-        let what = "configured";
-        let (sup_kind, agent_kind) = (BatchKind::Configured, AgentMsgKind::Configured);
         let mut sup_ok = false;
         let mut ok = vec![false; self.n];
         let size = self.size();
@@ -373,11 +371,7 @@ impl ProcessEngine {
             // Who came up since the last wait is connected now, and woken
             // (anyone still waiting, on a timeout: a lost wake-up).
             ipc::refresh(&ports.setup)?;
-            let up: Vec<usize> = match woken {
-                Woken::Agents(a) => a.to_vec(),
-                Woken::All => (0..ok.len()).collect(),
-            };
-            for j in up {
+            for j in woken.agents(ok.len()) {
                 if let Some(nt) = ports.to_agents.get(j).filter(|_| !ok[j]) {
                     let _ = ipc::notify(nt);
                 }
@@ -387,7 +381,7 @@ impl ProcessEngine {
             }
             let invalid = &mut self.invalid;
             ports.directives.drain(size, ready, invalid, |b, _| {
-                sup_ok |= b.batch() == Ok(sup_kind);
+                sup_ok |= b.batch() == Ok(BatchKind::Configured);
             });
             drain_plans(
                 &mut ports.plans,
@@ -396,7 +390,7 @@ impl ProcessEngine {
                 ready,
                 invalid,
                 |j, m, _| {
-                    ok[j] |= m.msg() == Ok(agent_kind);
+                    ok[j] |= m.msg() == Ok(AgentMsgKind::Configured);
                 },
             );
             if sup_ok && ok.iter().all(|&b| b) {
@@ -410,7 +404,7 @@ impl ProcessEngine {
             for p in self.children.all() {
                 if let Some(st) = p.poll_exit() {
                     bail!(
-                        "{} exited during startup ({st}) before it was {what}: {}",
+                        "{} exited during startup ({st}) before it was configured: {}",
                         p.name,
                         p.stderr_tail()
                     );
@@ -420,12 +414,12 @@ impl ProcessEngine {
                 bail!("interrupted during startup");
             }
             if Instant::now() >= deadline {
-                bail!("{}", self.startup_timeout(sup_ok, &ok, what));
+                bail!("{}", self.startup_timeout(sup_ok, &ok));
             }
         }
     }
 
-    fn startup_timeout(&self, sup_ok: bool, ok: &[bool], what: &str) -> String {
+    fn startup_timeout(&self, sup_ok: bool, ok: &[bool]) -> String {
         let mut late: Vec<String> = Vec::new();
         if !sup_ok {
             late.push(Role::Supervisor.node_name());
@@ -447,7 +441,7 @@ impl ProcessEngine {
             .map(|p| format!("; stderr of {}: {}", p.name, p.stderr_tail()))
             .unwrap_or_default();
         format!(
-            "startup timeout: {} of {} processes not {what}, none for runtime.startup_timeout_s ({}){tail}",
+            "startup timeout: {} of {} processes not configured, none for runtime.startup_timeout_s ({}){tail}",
             late.len(),
             self.n + 1,
             late.iter().take(8).cloned().collect::<Vec<_>>().join(", "),
