@@ -66,6 +66,21 @@ pub enum Command {
         #[arg(long, value_name = "KEY=VALUE")]
         set: Vec<String>,
     },
+    /// Run the agents an orchestrator on another machine places on this one
+    /// (`[[hosts]]` in its config; needs a build with `--features net`):
+    /// one run after the other, until Ctrl-C.
+    Host {
+        /// zenoh endpoint to listen on, `tcp/HOST:PORT` (the config's
+        /// `hosts[k].endpoint`).
+        #[arg(long, value_name = "ENDPOINT")]
+        listen: String,
+        /// This host's name, as in the config's `[[hosts]]`.
+        #[arg(long)]
+        name: String,
+        /// Serve one run, then exit.
+        #[arg(long)]
+        once: bool,
+    },
     /// Internal: an agent process, when the `agent` binary is not built.
     #[command(hide = true)]
     Agent(nodes::agent::Args),
@@ -370,6 +385,7 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Supervisor(args) => Ok(supervisor_cmd(&args)),
         Command::Stress(plan) => stress_cmd(&plan),
         Command::Check { config, set } => check_cmd(&config, &set),
+        Command::Host { listen, name, once } => host_cmd(&listen, &name, once),
         Command::Run(opts) => run_cmd(opts),
         Command::Sweep(opts) => sweep_cmd(opts),
         Command::Capacity(opts) => capacity_cmd(opts),
@@ -378,6 +394,35 @@ pub fn main_with(cli: Cli) -> anyhow::Result<ExitCode> {
             check,
             out,
         } => replay_cmd(&run_dir, check, out),
+    }
+}
+
+/// `orchestrator host`: serves runs split over hosts (feature `net`).
+fn host_cmd(listen: &str, name: &str, once: bool) -> anyhow::Result<ExitCode> {
+    let bad = |m: String| {
+        eprintln!("error: {m}");
+        Ok(ExitCode::from(exit::BAD_INPUT))
+    };
+    if let Err(e) = crate::hosts::check_name(name) {
+        return bad(format!("--name {name:?}: {e}"));
+    }
+    if let Err(e) = crate::hosts::check_endpoint(listen) {
+        return bad(format!("--listen {e}"));
+    }
+    #[cfg(feature = "net")]
+    {
+        let stop = stop_flag()?;
+        crate::hosts::serve::serve(listen, name, once, &stop)?;
+        Ok(ExitCode::from(exit::OK))
+    }
+    #[cfg(not(feature = "net"))]
+    {
+        let _ = once;
+        bad(
+            "this orchestrator was built without the network transport: \
+             cargo build --release --features net"
+                .into(),
+        )
     }
 }
 

@@ -107,6 +107,9 @@ pub struct RawConfig {
     pub products: Vec<crate::shift::RawProduct>,
     #[serde(default)]
     pub breakdowns: Vec<crate::shift::RawBreakdown>,
+    /// Agents on other hosts (feature `net`).
+    #[serde(default)]
+    pub hosts: Vec<crate::hosts::RawHost>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -422,6 +425,8 @@ pub struct Scenario {
     pub shift: Option<crate::shift::Shift>,
     /// Resource breakdowns (`[[breakdowns]]`, `--inject breakdown:...`).
     pub breakdowns: Vec<crate::shift::Breakdown>,
+    /// Where the agents run (`[[hosts]]`; empty: all on this machine).
+    pub hosts: Vec<crate::hosts::HostSpec>,
 }
 
 impl Scenario {
@@ -829,6 +834,7 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
     let queue = queue_mode(&raw.queue, &mut c);
     let prefix = global_prefix(&raw.global, &mut c);
     let runtime = runtime_settings(&raw.runtime, &mut c);
+    let hosts = crate::hosts::check(&raw.hosts, &mut c);
 
     if !c.errors.is_empty() {
         return Err(c.errors);
@@ -855,6 +861,7 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
         kinds,
         shift,
         breakdowns,
+        hosts,
     })
 }
 

@@ -7,6 +7,7 @@ pub mod capacity;
 pub mod cli;
 pub mod config;
 pub mod engine;
+pub mod hosts;
 pub mod inject;
 pub mod inprocess;
 pub mod launch;

@@ -270,8 +270,10 @@ pub fn shm_available() -> Option<u64> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Access {
     Create,
-    /// Create with one more publisher than the table says, for a fault injector
-    /// that sends bad messages on the run's own services (`--inject garbage`).
+    /// Create with one more publisher and subscriber (or notifier and
+    /// listener) and two more nodes than the table says: for a fault injector
+    /// that sends bad messages on the run's own services (`--inject garbage`),
+    /// and for the two nodes of a bridge to other hosts (feature `net`).
     /// Openers still ask for the table's limits, which are lower: allowed.
     CreateWithSpare,
     Open,
@@ -314,8 +316,8 @@ fn pubsub<T: Debug + ZeroCopySend>(
         .service_builder(&service_name(&spec)?)
         .publish_subscribe::<T>()
         .max_publishers(spec.senders + spare)
-        .max_subscribers(spec.receivers)
-        .max_nodes(spec.nodes)
+        .max_subscribers(spec.receivers + spare)
+        .max_nodes(spec.nodes + 2 * spare)
         .history_size(spec.history)
         .subscriber_max_buffer_size(spec.buffer)
         .subscriber_max_borrowed_samples(spec.borrowed)
@@ -380,8 +382,8 @@ pub fn event(
         .service_builder(&service_name(&spec)?)
         .event()
         .max_notifiers(spec.senders + spare)
-        .max_listeners(spec.receivers)
-        .max_nodes(spec.nodes)
+        .max_listeners(spec.receivers + spare)
+        .max_nodes(spec.nodes + 2 * spare)
         .event_id_max_value(wake::MAX);
     let r: Result<_, Source> = match access {
         Access::Create | Access::CreateWithSpare => b.create().map_err(Into::into),

@@ -62,18 +62,49 @@ pub fn launcher() -> anyhow::Result<Launcher> {
     )
 }
 
-/// One child process.
+/// A process another host runs for this run (feature `net`): what its host
+/// reports of it.
+pub trait Remote {
+    /// Its exit status, and in words why, once its host reported it gone (or
+    /// the host itself is gone).
+    fn exit(&self) -> Option<(ExitStatus, String)>;
+    /// Asks its host to send it `sig`.
+    fn signal(&self, sig: libc::c_int);
+    /// The end of its stderr, as its host sent it.
+    fn stderr_tail(&self) -> String;
+}
+
+/// One process of the fleet: a child of this process, or run by another host.
 pub struct Proc {
     pub name: String,
-    child: Child,
-    log: PathBuf,
+    kind: Kind,
     exited: Option<ExitStatus>,
+    /// A remote process's end in words (its host's report).
+    remote_why: Option<String>,
+}
+
+enum Kind {
+    Local { child: Child, log: PathBuf },
+    Remote(Box<dyn Remote>),
 }
 
 impl Proc {
-    /// Its process id.
+    /// Its process id (0 for a remote process).
     pub fn pid(&self) -> u32 {
-        self.child.id()
+        match &self.kind {
+            Kind::Local { child, .. } => child.id(),
+            Kind::Remote(_) => 0,
+        }
+    }
+
+    /// A process another host runs.
+    pub fn remote(name: String, remote: Box<dyn Remote>) -> Proc {
+        Proc {
+            name,
+            kind: Kind::Remote(remote),
+            exited: None,
+            remote_why: None,
+        }
     }
 
     /// Spawns `program args.. --prefix P --root R --agents N --parent-pid PID
@@ -118,15 +149,19 @@ impl Proc {
         })?;
         Ok(Proc {
             name,
-            child,
-            log,
+            kind: Kind::Local { child, log },
             exited: None,
+            remote_why: None,
         })
     }
 
     /// The end of the child's stderr, for error messages.
     pub fn stderr_tail(&self) -> String {
-        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
+        let log = match &self.kind {
+            Kind::Local { log, .. } => log,
+            Kind::Remote(r) => return r.stderr_tail(),
+        };
+        let text = std::fs::read_to_string(log).unwrap_or_default();
         let t = text.trim();
         let start = t.len().saturating_sub(2000);
         let start = (start..t.len())
@@ -142,8 +177,18 @@ impl Proc {
     /// The exit status once the child has exited (checked without blocking).
     pub fn poll_exit(&mut self) -> Option<ExitStatus> {
         if self.exited.is_none() {
-            if let Ok(Some(s)) = self.child.try_wait() {
-                self.exited = Some(s);
+            match &mut self.kind {
+                Kind::Local { child, .. } => {
+                    if let Ok(Some(s)) = child.try_wait() {
+                        self.exited = Some(s);
+                    }
+                }
+                Kind::Remote(r) => {
+                    if let Some((s, why)) = r.exit() {
+                        self.exited = Some(s);
+                        self.remote_why = Some(why);
+                    }
+                }
             }
         }
         self.exited
@@ -154,21 +199,34 @@ impl Proc {
         if self.poll_exit().is_some() {
             return false;
         }
-        // SAFETY: kill(2) on the pid of our own unreaped child (it cannot have
-        // been recycled before we wait for it).
-        unsafe { libc::kill(self.child.id() as libc::pid_t, sig) };
+        match &self.kind {
+            // SAFETY: kill(2) on the pid of our own unreaped child (it cannot
+            // have been recycled before we wait for it).
+            Kind::Local { child, .. } => unsafe {
+                libc::kill(child.id() as libc::pid_t, sig);
+            },
+            Kind::Remote(r) => r.signal(sig),
+        }
         true
     }
 
     /// SIGKILL and reap.
     pub fn kill(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
+        match &mut self.kind {
+            Kind::Local { child, .. } => {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+            Kind::Remote(r) => r.signal(libc::SIGKILL),
+        }
     }
 
     /// How an exited child ended (`"exit status: 1"`, `"signal: 9 (SIGKILL)"`,
     /// `"left by itself: the supervisor is dead"`).
     pub fn why(&self) -> String {
+        if let Some(w) = &self.remote_why {
+            return w.clone();
+        }
         match self.left() {
             Some(l) => format!("left by itself: {}", l.reason()),
             None => self.exited.map(|s| s.to_string()).unwrap_or_default(),

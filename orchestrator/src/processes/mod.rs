@@ -30,7 +30,7 @@
 //! received goes through the node runtime's gatekeepers (`wire::node`);
 //! `invalid_messages` counts the drops of every process.
 
-mod children;
+pub(crate) mod children;
 mod ports;
 
 use std::path::PathBuf;
@@ -56,7 +56,7 @@ use crate::engine::{AgentReport, CycleInput, CycleOutput, Decision, Dropped, Eng
 use crate::inject::{self, Fault, Injector};
 use crate::specs::Fleet;
 
-pub use children::{launcher, Launcher};
+pub use children::{launcher, Launcher, Remote};
 use children::{Children, Proc};
 use ports::Ports;
 
@@ -133,6 +133,11 @@ pub struct ProcessEngine {
     shut_down: bool,
     /// Startup time: spawn to every process configured.
     pub startup: Duration,
+    /// The host of every agent when the run is split over hosts (`[[hosts]]`).
+    placement: Option<Vec<u8>>,
+    /// The link to the other hosts (feature `net`); dropped before the ports.
+    #[cfg(feature = "net")]
+    remote: Option<crate::hosts::link::RemoteRun>,
 }
 
 /// What one update's collection gathered.
@@ -179,6 +184,16 @@ impl ProcessEngine {
         if sc.resources.len() > MAX_RESOURCES {
             bail!("{} resources exceed MAX_RESOURCES", sc.resources.len());
         }
+        let placement = if sc.hosts.is_empty() {
+            None
+        } else if cfg!(feature = "net") {
+            Some(crate::hosts::place(&sc.hosts, n).map_err(anyhow::Error::msg)?)
+        } else {
+            bail!(
+                "the scenario places agents on other hosts ([[hosts]]), but this orchestrator \
+                 was built without the network transport: cargo build --release --features net"
+            );
+        };
         let bins = launcher()?;
         let stale = ipc::clean_stale_runs(&sc.prefix);
         if !stale.is_empty() {
@@ -188,7 +203,8 @@ impl ProcessEngine {
                 stale.join(", ")
             );
         }
-        let prefix = ipc::run_prefix(&sc.prefix, &ipc::run_id());
+        let run_id = ipc::run_id();
+        let prefix = ipc::run_prefix(&sc.prefix, &run_id);
         let run_dir = ipc::run_dir(&prefix);
         let iox_root = run_dir.join("x");
         private_dirs(&[&run_dir, &run_dir.join("logs")])
@@ -228,9 +244,12 @@ impl ProcessEngine {
             fault: None,
             shut_down: false,
             startup: Duration::ZERO,
+            placement,
+            #[cfg(feature = "net")]
+            remote: None,
         };
         let t = Instant::now();
-        eng.start(sc, fleet, run_seed, &bins)?;
+        eng.start(sc, fleet, run_seed, &bins, &run_id)?;
         eng.startup = t.elapsed();
         // iceoryx2 creates one management file world-writable (0666): the
         // run's files are nobody else's (every process of the run is ours).
@@ -263,17 +282,21 @@ impl ProcessEngine {
         fleet: &Fleet,
         run_seed: u64,
         bins: &Launcher,
+        run_id: &str,
     ) -> anyhow::Result<()> {
         let n = self.n;
         let cfg = ipc::config(&self.prefix, &self.iox_root)?;
         let node = ipc::node(&cfg, &Role::Orchestrator.node_name())?;
         let spare = self.injector.needs_spare_publishers();
-        self.ports = Some(Ports::create(&node, n, spare).context("creating the run's services")?);
+        let bridged = self.placement.is_some();
+        self.ports =
+            Some(Ports::create(&node, n, spare, bridged).context("creating the run's services")?);
         self.node = Some(node);
         // The setup goes out before any child exists: each gets it as the
         // service's history when it connects (readiness in one round).
         let setup = self.setup(sc, fleet, run_seed)?;
         ipc::send(&self.ports()?.setup, setup)?;
+        self.connect_hosts(sc, run_id)?;
         let mut common: Vec<String> = [
             "--prefix".into(),
             self.prefix.clone(),
@@ -302,11 +325,55 @@ impl ProcessEngine {
         self.children.supervisor = Some(sup);
         for i in 0..n {
             let role = Role::Agent(AgentId(i as u16));
-            let p = Proc::spawn(role, &bins.agent, &common, &self.run_dir, placement)?;
+            let p = match self.remote_agent(AgentId(i as u16)) {
+                Some(r) => Proc::remote(role.node_name(), r),
+                None => Proc::spawn(role, &bins.agent, &common, &self.run_dir, placement)?,
+            };
             self.children.agents.push(p);
         }
         let timeout = Duration::from_secs_f64(sc.runtime.startup_timeout_s);
         self.await_configured(timeout)
+    }
+
+    /// A run split over hosts: asks every other host to start its agents and
+    /// starts this host's bridge (feature `net`).
+    #[cfg(feature = "net")]
+    fn connect_hosts(&mut self, sc: &Scenario, run_id: &str) -> anyhow::Result<()> {
+        let Some(placement) = self.placement.clone() else {
+            return Ok(());
+        };
+        let domain = crate::hosts::link::Domain {
+            prefix: &self.prefix,
+            root: &self.iox_root,
+            run_id,
+        };
+        self.remote = Some(crate::hosts::link::RemoteRun::start(
+            &sc.hosts,
+            placement,
+            domain,
+            &sc.prefix,
+            sc.runtime.placement.lock_memory,
+            sc.params.t_c_s,
+            Duration::from_secs_f64(sc.runtime.startup_timeout_s),
+        )?);
+        Ok(())
+    }
+
+    #[cfg(not(feature = "net"))]
+    fn connect_hosts(&mut self, _sc: &Scenario, _run_id: &str) -> anyhow::Result<()> {
+        Ok(())
+    }
+
+    /// The handle of agent `a` when another host runs it.
+    #[cfg(feature = "net")]
+    fn remote_agent(&self, a: AgentId) -> Option<Box<dyn Remote>> {
+        let r = self.remote.as_ref()?;
+        (r.host_of(a) != 0).then(|| r.agent(a))
+    }
+
+    #[cfg(not(feature = "net"))]
+    fn remote_agent(&self, _a: AgentId) -> Option<Box<dyn Remote>> {
+        None
     }
 
     /// The setup every child gets: the world, the parameters, every job spec.
@@ -1019,6 +1086,16 @@ impl Engine for ProcessEngine {
             let _ = self.send_command(CommandKind::Stop, |_| {});
         }
         let killed = self.await_exits();
+        #[cfg(feature = "net")]
+        if let Some(r) = self.remote.take() {
+            let silent = r.end();
+            if !silent.is_empty() {
+                eprintln!(
+                    "warning: hosts {} did not confirm the end of the run",
+                    silent.join(", ")
+                );
+            }
+        }
         self.ports = None;
         self.node = None;
         let purged = ipc::purge(&self.prefix, &self.iox_root);

@@ -30,13 +30,20 @@ struct Factories {
 }
 
 impl Ports {
-    /// Creates every service of a run of `n` agents and the orchestrator's ports.
+    /// Creates every service of a run of `n` agents and the orchestrator's
+    /// ports (`spare`: for `--inject garbage`; `bridged`: for a bridge).
     pub fn create(
         node: &iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
         n: usize,
         spare: bool,
+        bridged: bool,
     ) -> Result<Self, ipc::IpcError> {
-        let c = Access::Create;
+        // A bridge to other hosts opens two more nodes and a port more.
+        let c = if bridged {
+            Access::CreateWithSpare
+        } else {
+            Access::Create
+        };
         let cs = if spare { Access::CreateWithSpare } else { c };
         let id = usize::from(WakeId(Role::Orchestrator));
         let cmd_f = ipc::command(node, n, c)?;
