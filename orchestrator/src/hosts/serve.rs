@@ -111,6 +111,14 @@ fn run_one(
         );
     }
     let bins = launcher()?;
+    // What runs of this base left when this host was killed before.
+    let stale = ipc::clean_stale_runs(&s.prefix_base);
+    if !stale.is_empty() {
+        eprintln!(
+            "host: removed the shared memory of {} dead runs",
+            stale.len()
+        );
+    }
     let prefix = ipc::run_prefix(&s.prefix_base, &format!("{}h{}", s.run, s.host));
     let run_dir = ipc::run_dir(&prefix);
     let root = run_dir.join("x");
