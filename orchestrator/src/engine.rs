@@ -82,6 +82,12 @@ pub struct CycleOutput {
     pub stamps: Stamps,
     /// Publish-to-receive latencies observed (process engine), us.
     pub latencies_us: Vec<u64>,
+    /// A run split over hosts: those of `latencies_us` that crossed hosts
+    /// (ticks and directives to, finals from, agents on other hosts), us.
+    pub remote_latencies_us: Vec<u64>,
+    /// A run split over hosts: the network round trips to the other hosts
+    /// measured during this update (the bridges' echo), us.
+    pub round_trips_us: Vec<u64>,
     /// Agents the engine lost (process died or fell silent) in this update.
     pub failed: Vec<AgentId>,
     /// Messages received and dropped as invalid.

@@ -90,6 +90,14 @@ pub struct Summary {
     pub supervisor_ms: Percentiles,
     pub cycle_ms: Percentiles,
     pub latency_us: Percentiles,
+    /// A run split over hosts (`[[hosts]]`): the latencies of the messages
+    /// that crossed hosts (ticks and directives to, finals from, agents on
+    /// other hosts; publish and receive stamps on each host's monotonic
+    /// clock, comparable only on one machine), us.
+    pub latency_remote_us: Percentiles,
+    /// The network round trip from the orchestrator's host to the others,
+    /// measured on its own clock by the bridges' echo, us.
+    pub network_round_trip_us: Percentiles,
     pub deadline_misses: u64,
     /// Agent steps (step 1 or 2) that missed their deadline (realtime clock).
     pub step_deadline_misses: u64,
@@ -293,6 +301,8 @@ pub fn summarize(
         supervisor_ms: percentiles(sup, 1e3),
         cycle_ms: percentiles(cyc, 1e3),
         latency_us: rec.latencies_us.percentiles(1.0),
+        latency_remote_us: rec.remote_latencies_us.percentiles(1.0),
+        network_round_trip_us: rec.round_trips_us.percentiles(1.0),
         deadline_misses,
         step_deadline_misses: step_misses,
         fits_t_c: deadline_misses == 0,
@@ -492,6 +502,14 @@ fn human_timing(o: &mut String, s: &Summary) {
             o,
             "message latency p50 {:.0} / p99 {:.0} / max {:.0} us (n {})",
             s.latency_us.p50, s.latency_us.p99, s.latency_us.max, s.latency_us.n
+        );
+    }
+    if s.network_round_trip_us.n > 0 {
+        let (l, r) = (&s.latency_remote_us, &s.network_round_trip_us);
+        let _ = writeln!(
+            o,
+            "across hosts: message latency p50 {:.0} / p99 {:.0} / max {:.0} us (n {}); network round trip p50 {:.0} / p99 {:.0} / max {:.0} us (n {})",
+            l.p50, l.p99, l.max, l.n, r.p50, r.p99, r.max, r.n
         );
     }
     let _ = writeln!(

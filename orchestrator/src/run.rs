@@ -123,6 +123,10 @@ pub struct RunRecord {
     pub failed: Vec<(AgentId, u64)>,
     /// Publish-to-receive latencies, us, counted by value.
     pub latencies_us: crate::metrics::Counts,
+    /// Of those, the messages that crossed hosts (a run split over hosts).
+    pub remote_latencies_us: crate::metrics::Counts,
+    /// The network round trips to the other hosts, us.
+    pub round_trips_us: crate::metrics::Counts,
     pub invalid_messages: u64,
     pub digest: Digest,
     /// A shift's legs and products (`None`: one operation per agent).
@@ -162,6 +166,8 @@ impl RunRecord {
             dropped: Dropped::default(),
             failed: Vec::new(),
             latencies_us: crate::metrics::Counts::default(),
+            remote_latencies_us: crate::metrics::Counts::default(),
+            round_trips_us: crate::metrics::Counts::default(),
             invalid_messages: 0,
             digest: Digest::default(),
             production: None,
@@ -569,6 +575,10 @@ impl<'a> Player<'a> {
         let checks_start_ns = wire::monotonic_ns();
         let (cycle, tau, t_next) = (input.cycle, input.tau_s, input.t_next_s());
         self.rec.latencies_us.extend(&out.latencies_us);
+        self.rec
+            .remote_latencies_us
+            .extend(&out.remote_latencies_us);
+        self.rec.round_trips_us.extend(&out.round_trips_us);
         self.rec.invalid_messages += out.invalid_messages;
         self.rec.dropped.add(out.dropped);
         for &f in &out.failed {

@@ -164,7 +164,18 @@ pub enum FrameError {
 
 const MAGIC: u32 = 0x4256_4741; // "AGVB" little-endian
 pub const VERSION: u16 = 1;
-const HEADER: usize = 12;
+const HEADER: usize = 36;
+
+/// A frame's header beyond its sender: the sender's clock when it sent the
+/// frame, and the round-trip echo (the `sent_ns` of the last frame it got
+/// from host 0, and how long it held it): host 0 measures the network's round
+/// trip to every other host on its own clock.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Stamp {
+    pub sent_ns: u64,
+    pub echo_ns: u64,
+    pub held_ns: u64,
+}
 
 /// Builds one frame.
 #[derive(Debug, Default)]
@@ -174,7 +185,7 @@ pub struct Encoder {
 }
 
 impl Encoder {
-    pub fn start(&mut self, from: u8) {
+    pub fn start(&mut self, from: u8, stamp: Stamp) {
         self.buf.clear();
         self.items = 0;
         self.buf.extend_from_slice(&MAGIC.to_le_bytes());
@@ -182,6 +193,9 @@ impl Encoder {
         self.buf.push(from);
         self.buf.push(0);
         self.buf.extend_from_slice(&0u32.to_le_bytes());
+        for v in [stamp.sent_ns, stamp.echo_ns, stamp.held_ns] {
+            self.buf.extend_from_slice(&v.to_le_bytes());
+        }
     }
 
     pub fn is_empty(&self) -> bool {
@@ -220,8 +234,17 @@ impl Encoder {
     }
 }
 
-/// A frame's sender and items, checked against the run (`n_agents`, `hosts`).
-pub fn decode(frame: &[u8], n_agents: usize, hosts: u8) -> Result<(u8, Vec<Item<'_>>), FrameError> {
+/// A frame as received.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Frame<'a> {
+    pub from: u8,
+    pub stamp: Stamp,
+    pub items: Vec<Item<'a>>,
+}
+
+/// A frame's sender, stamp and items, checked against the run (`n_agents`,
+/// `hosts`).
+pub fn decode(frame: &[u8], n_agents: usize, hosts: u8) -> Result<Frame<'_>, FrameError> {
     if frame.len() < HEADER {
         return Err(FrameError::Short(frame.len()));
     }
@@ -241,6 +264,12 @@ pub fn decode(frame: &[u8], n_agents: usize, hosts: u8) -> Result<(u8, Vec<Item<
         return Err(FrameError::Host(from));
     }
     let count = u32_at(8) as usize;
+    let u64_at = |i: usize| u64::from(u32_at(i)) | (u64::from(u32_at(i + 4)) << 32);
+    let stamp = Stamp {
+        sent_ns: u64_at(12),
+        echo_ns: u64_at(20),
+        held_ns: u64_at(28),
+    };
     let mut items = Vec::with_capacity(count.min(4096));
     let mut at = HEADER;
     for k in 0..count {
@@ -290,7 +319,7 @@ pub fn decode(frame: &[u8], n_agents: usize, hosts: u8) -> Result<(u8, Vec<Item<
             _ => return Err(FrameError::Kind(k, tag)),
         }
     }
-    Ok((from, items))
+    Ok(Frame { from, stamp, items })
 }
 
 /// Where frames go: every other host of the run.
@@ -316,6 +345,11 @@ pub struct Shared {
     pub frames_in: AtomicU64,
     pub frames_out: AtomicU64,
     pub stop: AtomicBool,
+    /// The last frame from host 0: its `sent_ns` and when it came (this
+    /// host's clock), echoed by the sending half.
+    pub echo_of_0: (AtomicU64, AtomicU64),
+    /// Host 0: round trips measured since the last take, (host, ns).
+    pub round_trips: std::sync::Mutex<Vec<(u8, u64)>>,
 }
 
 impl Shared {
@@ -327,7 +361,17 @@ impl Shared {
             frames_in: AtomicU64::new(0),
             frames_out: AtomicU64::new(0),
             stop: AtomicBool::new(false),
+            echo_of_0: (AtomicU64::new(0), AtomicU64::new(0)),
+            round_trips: std::sync::Mutex::new(Vec::new()),
         })
+    }
+
+    /// The round trips measured since the last call (host 0), (host, ns).
+    pub fn take_round_trips(&self) -> Vec<(u8, u64)> {
+        self.round_trips
+            .lock()
+            .map(|mut v| std::mem::take(&mut *v))
+            .unwrap_or_default()
     }
 
     /// Nanoseconds since `host` was last heard from.
@@ -555,14 +599,28 @@ pub fn send_loop(
         if !wakes.is_empty() {
             let _ = refresh.send(Input::Refresh);
         }
-        out.start(run.me);
+        let now = monotonic_ns();
+        let stamp = if run.me == 0 {
+            Stamp {
+                sent_ns: now,
+                ..Stamp::default()
+            }
+        } else {
+            let echo_ns = shared.echo_of_0.0.load(Ordering::Relaxed);
+            let rx_ns = shared.echo_of_0.1.load(Ordering::Relaxed);
+            Stamp {
+                sent_ns: now,
+                echo_ns,
+                held_ns: now.saturating_sub(rx_ns),
+            }
+        };
+        out.start(run.me, stamp);
         for t in &taps {
             t.drain(&mut out);
         }
         for &(r, id) in &wakes {
             out.wake(r, id);
         }
-        let now = monotonic_ns();
         if !out.is_empty() || now.saturating_sub(last_sent) >= HEARTBEAT.as_nanos() as u64 {
             link.send(out.finish());
             shared.frames_out.fetch_add(1, Ordering::Relaxed);
@@ -593,6 +651,8 @@ pub fn receive_loop(run: &Run, input: &Receiver<Input>, shared: &Shared) -> Resu
             }
         }
     }
+    // The last echo counted per host (one round trip per frame of host 0).
+    let mut echoed = vec![0u64; run.hosts.count as usize];
     let mirror = |s: Source| mirrors.iter().find(|(m, _)| *m == s).map(|(_, m)| m);
     let notifier = |r: Role| notifiers.iter().find(|(m, _)| *m == r).map(|(_, m)| m);
     while !shared.stop.load(Ordering::Relaxed) {
@@ -606,10 +666,30 @@ pub fn receive_loop(run: &Run, input: &Receiver<Input>, shared: &Shared) -> Resu
             match i {
                 Input::Refresh => refresh = true,
                 Input::Frame(f) => match decode(&f, n, run.hosts.count) {
-                    Ok((from, items)) => {
+                    Ok(Frame { from, stamp, items }) => {
                         shared.frames_in.fetch_add(1, Ordering::Relaxed);
+                        let now = monotonic_ns();
                         if let Some(t) = shared.last_heard_ns.get(from as usize) {
-                            t.store(monotonic_ns(), Ordering::Relaxed);
+                            t.store(now, Ordering::Relaxed);
+                        }
+                        if from == 0 {
+                            shared.echo_of_0.0.store(stamp.sent_ns, Ordering::Relaxed);
+                            shared.echo_of_0.1.store(now, Ordering::Relaxed);
+                        } else if run.me == 0
+                            && stamp.echo_ns != 0
+                            && echoed.get(from as usize) != Some(&stamp.echo_ns)
+                        {
+                            if let Some(e) = echoed.get_mut(from as usize) {
+                                *e = stamp.echo_ns;
+                            }
+                            let rtt = now
+                                .saturating_sub(stamp.echo_ns)
+                                .saturating_sub(stamp.held_ns);
+                            if let Ok(mut v) = shared.round_trips.lock() {
+                                if v.len() < 100_000 {
+                                    v.push((from, rtt));
+                                }
+                            }
                         }
                         for it in items {
                             match it {
@@ -648,15 +728,25 @@ mod tests {
     #[test]
     fn a_frame_decodes_to_what_was_encoded_without_trailing_zeros() {
         let mut e = Encoder::default();
-        e.start(1);
+        let stamp = Stamp {
+            sent_ns: 5,
+            echo_ns: u64::MAX - 1,
+            held_ns: 1 << 40,
+        };
+        e.start(1, stamp);
         let mut payload = vec![0u8; std::mem::size_of::<AgentMsg>()];
         payload[..3].copy_from_slice(&[7, 0, 9]);
         e.sample(Source::Plan(AgentId(4)), &payload);
         e.wake(Role::Agent(AgentId(2)), 21);
         e.wake(Role::Orchestrator, 1);
         let f = e.finish().to_vec();
-        let (from, items) = decode(&f, 5, 2).expect("a good frame");
+        let Frame {
+            from,
+            stamp: got,
+            items,
+        } = decode(&f, 5, 2).expect("a good frame");
         assert_eq!(from, 1);
+        assert_eq!(got, stamp);
         assert_eq!(
             items,
             vec![
@@ -679,7 +769,7 @@ mod tests {
     #[test]
     fn bad_frames_are_refused_with_the_reason() {
         let mut e = Encoder::default();
-        e.start(0);
+        e.start(0, Stamp::default());
         e.sample(Source::Plan(AgentId(9)), &[1, 2, 3]);
         let f = e.finish().to_vec();
         assert_eq!(decode(&f, 5, 2), Err(FrameError::Agent(0, 9)));
@@ -697,7 +787,7 @@ mod tests {
         assert_eq!(decode(&g, 10, 2), Err(FrameError::Version(9)));
         // A sample longer than its payload type.
         let mut e = Encoder::default();
-        e.start(0);
+        e.start(0, Stamp::default());
         let big = vec![1u8; std::mem::size_of::<AgentMsg>() + 1];
         e.sample(Source::Plan(AgentId(0)), &big);
         let f = e.finish().to_vec();
@@ -707,7 +797,7 @@ mod tests {
         ));
         // An event id beyond the runtime's.
         let mut e = Encoder::default();
-        e.start(0);
+        e.start(0, Stamp::default());
         e.wake(Role::Supervisor, ipc::wake::MAX as u32 + 1);
         let f = e.finish().to_vec();
         assert!(matches!(decode(&f, 10, 2), Err(FrameError::EventId(0, _))));

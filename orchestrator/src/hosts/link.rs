@@ -342,9 +342,19 @@ impl RemoteRun {
         })
     }
 
-    /// Frames the bridge dropped as malformed.
-    pub fn bad_frames(&self) -> u64 {
-        self.inner.shared.bad_frames.load(Ordering::Relaxed)
+    /// Frames the bridge dropped as malformed since the last call.
+    pub fn take_bad_frames(&self) -> u64 {
+        self.inner.shared.bad_frames.swap(0, Ordering::Relaxed)
+    }
+
+    /// The network round trips measured since the last call, us.
+    pub fn take_round_trips_us(&self) -> Vec<u64> {
+        self.inner
+            .shared
+            .take_round_trips()
+            .into_iter()
+            .map(|(_, ns)| ns / 1000)
+            .collect()
     }
 
     /// Tells every host the run is over, waits (a few seconds at most) until

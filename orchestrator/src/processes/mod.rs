@@ -768,6 +768,7 @@ impl ProcessEngine {
         let woken = ports.waker.wait(timeout);
         let any = woken != Woken::All;
         let invalid = &mut self.invalid;
+        let remote: &[u8] = self.placement.as_deref().unwrap_or(&[]);
         ports.directives.drain(size, ready, invalid, |b, l| {
             if b.batch() != Ok(BatchKind::Directives) {
                 return;
@@ -789,6 +790,9 @@ impl ProcessEngine {
             }
             if m.msg() == Ok(AgentMsgKind::Final) && m.cycle == cycle {
                 c.out.latencies_us.push(l / 1000);
+                if remote.get(j).is_some_and(|&h| h != 0) {
+                    c.out.remote_latencies_us.push(l / 1000);
+                }
                 c.finals[j] = Some(*m);
                 c.last_rx_ns = monotonic_ns();
                 c.last_progress = Instant::now();
@@ -878,6 +882,11 @@ impl ProcessEngine {
     /// The reports of an update from what was collected; an agent silent for
     /// the whole period (realtime) is recorded stopped where it was.
     fn assemble(&mut self, input: &CycleInput<'_>, mut c: Collected) -> CycleOutput {
+        #[cfg(feature = "net")]
+        if let Some(r) = &self.remote {
+            c.out.round_trips_us = r.take_round_trips_us();
+            c.out.invalid_messages += r.take_bad_frames();
+        }
         let t_c_ns = c.t_c_ns;
         c.out.cycle_us = c.last_rx_ns.saturating_sub(c.tick_ns) / 1000;
         c.out.stamps.end_ns = c.last_rx_ns;
@@ -922,6 +931,12 @@ impl ProcessEngine {
                     c.out
                         .latencies_us
                         .extend(ls.iter().filter(|&&l| l > 0).map(|&l| l / 1000));
+                    let remote = self.placement.as_ref().and_then(|p| p.get(i));
+                    if remote.is_some_and(|&h| h != 0) {
+                        c.out
+                            .remote_latencies_us
+                            .extend(ls[..2].iter().filter(|&&l| l > 0).map(|&l| l / 1000));
+                    }
                     k.state = m.state;
                     if r.has_report == 0 {
                         continue;
