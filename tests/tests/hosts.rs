@@ -166,3 +166,159 @@ fn a_host_that_dies_mid_run_loses_exactly_its_agents() {
     stop(b);
     assert_clean(prefix);
 }
+
+/// `scripts/netns-hosts.sh ARGS`.
+fn netns(args: &[&str]) -> std::process::Output {
+    Command::new(tests::root().join("scripts/netns-hosts.sh"))
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("netns-hosts.sh {args:?}: {e}"))
+}
+
+fn netns_ok(args: &[&str]) {
+    let o = netns(args);
+    assert!(
+        o.status.success(),
+        "netns-hosts.sh {args:?}: {}",
+        stderr(&o)
+    );
+}
+
+/// `orchestrator ARGS` on emulated host `h` (its network namespace, its own
+/// /dev/shm).
+fn on_host(h: &str, args: &[&str]) -> Command {
+    let mut c = Command::new(tests::root().join("scripts/netns-hosts.sh"));
+    c.args(["exec", h]).arg(bin("orchestrator")).args(args);
+    c.current_dir(tests::root());
+    c
+}
+
+/// Two emulated hosts (network namespaces joined by a veth pair, each with
+/// its own /dev/shm): the same digest as one host; with a Wi-Fi-like link
+/// (netem 5 ms +- 2 ms, 1 % loss, where the kernel has netem) a realtime run
+/// completes and reports the remote latencies; cutting host b's link mid-run
+/// loses exactly its agents. Needs root: runs when AGV_NETNS_TESTS=1 (.ci/run).
+#[test]
+fn emulated_hosts_over_a_real_link() {
+    if std::env::var("AGV_NETNS_TESTS").ok().as_deref() != Some("1") {
+        eprintln!("skipped: set AGV_NETNS_TESTS=1, as root, to run the network-namespace test");
+        return;
+    }
+    let prefix = "agvtn_";
+    let dir = Scratch::new(prefix);
+    let _ = netns(&["down"]);
+    netns_ok(&["up"]);
+    let mut b = on_host(
+        "b",
+        &["host", "--listen", "tcp/10.77.0.2:7448", "--name", "b"],
+    )
+    .stdout(Stdio::null())
+    .stderr(Stdio::null())
+    .spawn()
+    .unwrap_or_else(|e| panic!("host b: {e}"));
+    let p = with_prefix(&dir, "performance.toml", prefix);
+    let mut text = std::fs::read_to_string(&p).unwrap_or_default();
+    text.push_str(
+        "\n[[hosts]]\nname = \"a\"\n\n[[hosts]]\nname = \"b\"\nendpoint = \"tcp/10.77.0.2:7448\"\nagents = \"2,4,6,8,10\"\n",
+    );
+    let split = dir.path("split.toml");
+    std::fs::write(&split, text).unwrap_or_else(|e| panic!("write: {e}"));
+    let lockstep = ["--agents", "10", "--seed", "5", "--clock", "lockstep"];
+    let one = dir.path("one");
+    let o = run_with_watchdog(
+        orchestrator(&run_args(&p, &one, "processes", &lockstep)),
+        LIMIT,
+    );
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(3)),
+        "{}",
+        stderr(&o)
+    );
+    let two = dir.path("two");
+    let o = run_with_watchdog(
+        on_host("a", &run_args(&split, &two, "processes", &lockstep)),
+        LIMIT,
+    );
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(3)),
+        "{}",
+        stderr(&o)
+    );
+    assert_eq!(
+        digest(&one),
+        digest(&two),
+        "two emulated hosts plan otherwise than one"
+    );
+
+    let realtime = [
+        "--agents",
+        "10",
+        "--seed",
+        "5",
+        "--clock",
+        "realtime",
+        "--set",
+        "scenario.time_limit_s=20",
+    ];
+    let netem = netns(&["netem", "5ms", "2ms", "1%"]);
+    if netem.status.success() {
+        let wifi = dir.path("wifi");
+        let o = run_with_watchdog(
+            on_host("a", &run_args(&split, &wifi, "processes", &realtime)),
+            LIMIT,
+        );
+        assert!(
+            matches!(o.status.code(), Some(0) | Some(3) | Some(5)),
+            "{}",
+            stderr(&o)
+        );
+        let s = summary(&wifi);
+        assert_eq!(s["collisions"].as_u64(), Some(0));
+        assert!(s["latency_remote_us"]["n"].as_u64().unwrap_or(0) > 0);
+        assert!(s["network_round_trip_us"]["n"].as_u64().unwrap_or(0) > 0);
+        assert!(s["fits_t_c"].is_boolean());
+        netns_ok(&["clear"]);
+    } else {
+        eprintln!(
+            "netem is not available on this kernel ({}): the Wi-Fi-like run was not made",
+            stderr(&netem).trim()
+        );
+    }
+
+    let cut = dir.path("cut");
+    let mut run = on_host("a", &run_args(&split, &cut, "processes", &realtime))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("spawn: {e}"));
+    std::thread::sleep(Duration::from_secs(6));
+    netns_ok(&["cut"]);
+    let (code, err) = tests::wait_child(&mut run, LIMIT);
+    netns_ok(&["restore"]);
+    assert_eq!(code, Some(4), "stderr: {err}");
+    let s = summary(&cut);
+    let failed: Vec<u64> = s["failed_agents"]
+        .as_array()
+        .map(|v| v.iter().filter_map(|f| f["agent"].as_u64()).collect())
+        .unwrap_or_default();
+    assert_eq!(failed, vec![2, 4, 6, 8, 10], "{}", s["failed_agents"]);
+    assert_eq!(s["collisions"].as_u64(), Some(0));
+    // Host b found its orchestrator silent and stopped its agents by itself.
+    let mut gone = false;
+    for _ in 0..200 {
+        if tests::live_children(prefix).is_empty() {
+            gone = true;
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let _ = b.kill();
+    let _ = b.wait();
+    netns_ok(&["down"]);
+    assert!(
+        gone,
+        "host b's agents outlived their cut link: {:?}",
+        tests::live_children(prefix)
+    );
+    assert_clean(prefix);
+}
