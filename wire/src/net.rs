@@ -13,6 +13,7 @@ use std::sync::mpsc::Sender;
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
+pub use zenoh::liveliness::LivelinessToken;
 pub use zenoh::Session;
 
 /// A zenoh subscriber whose callback runs until it is dropped.
@@ -149,4 +150,36 @@ pub fn receive_frames(
             }
         }
     })
+}
+
+/// While it lives, says that `host` serves run `run` (zenoh withdraws it when
+/// the session closes or its link's lease expires).
+pub fn declare_alive(session: &Session, run: &str, host: u8) -> Result<LivelinessToken, NetError> {
+    session
+        .liveliness()
+        .declare_token(format!("agv/run/{run}/alive/{host}"))
+        .wait()
+        .map_err(z)
+}
+
+/// Calls `gone(host)` when a host of `run` withdraws its liveliness token
+/// (its process ended, or its link's lease expired).
+pub fn watch_alive(
+    session: &Session,
+    run: &str,
+    gone: impl Fn(u8) + Send + Sync + 'static,
+) -> Result<Subscriber, NetError> {
+    session
+        .liveliness()
+        .declare_subscriber(format!("agv/run/{run}/alive/*"))
+        .callback(move |s| {
+            if s.kind() == zenoh::sample::SampleKind::Delete {
+                let host = s.key_expr().as_str().rsplit('/').next();
+                if let Some(h) = host.and_then(|h| h.parse::<u8>().ok()) {
+                    gone(h);
+                }
+            }
+        })
+        .wait()
+        .map_err(z)
 }

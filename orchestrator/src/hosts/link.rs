@@ -4,9 +4,13 @@
 //! handle per agent another host runs, which the process engine keeps among
 //! its children.
 //!
-//! A host that falls silent (no bridge frame, heartbeats included, for the
-//! lease: `T_c`, at least 250 ms) is lost: every agent it ran counts as dead
-//! from then on, exactly like an agent process that died here.
+//! A host is lost when zenoh withdraws its liveliness token (its process
+//! ended: at once; its link cut: when zenoh's link lease of 1 s expires), or
+//! when it falls silent (no bridge frame, heartbeats included) for the
+//! lease, `max(4 T_c, 2 s)` (a host whose bridge cannot run at all; long
+//! enough that a fleet starving the cores is not taken for a dead host):
+//! every agent it ran counts as dead from then on, exactly like an agent
+//! process that died here.
 
 use std::collections::HashMap;
 use std::os::unix::process::ExitStatusExt;
@@ -80,6 +84,8 @@ pub fn decode(b: &[u8]) -> Option<Control> {
 #[derive(Debug, Default)]
 struct State {
     started: Vec<bool>,
+    /// Hosts whose liveliness token was withdrawn.
+    closed: Vec<bool>,
     failed: Vec<Option<String>>,
     exits: HashMap<u16, (i32, String, String)>,
     ended: Vec<bool>,
@@ -107,6 +113,11 @@ impl Inner {
         if let Ok(s) = self.state.lock() {
             if let Some(Some(e)) = s.failed.get(host as usize) {
                 return Some(format!("its host {name} failed: {e}"));
+            }
+            if s.closed.get(host as usize) == Some(&true) {
+                return Some(format!(
+                    "its host {name} is gone (its zenoh session closed or its link's lease expired)"
+                ));
             }
         }
         let silent = self.shared.silent_ns(host);
@@ -167,6 +178,7 @@ pub struct RemoteRun {
     hosts: Hosts,
     threads: Vec<JoinHandle<()>>,
     _subscribers: Vec<wire::net::Subscriber>,
+    _alive: wire::net::LivelinessToken,
 }
 
 /// Where this host's domain is, for the bridge.
@@ -195,13 +207,14 @@ impl RemoteRun {
             .filter_map(|h| h.endpoint.clone())
             .collect();
         let session = net::open(&listen, &connect).context("opening the zenoh session")?;
-        let lease_ms = ((t_c_s * 1000.0) as u64).max(250);
+        let lease_ms = ((4000.0 * t_c_s) as u64).max(2000);
         let inner = Arc::new(Inner {
             session: session.clone(),
             run: domain.run_id.to_string(),
             names: specs.iter().map(|h| h.name.clone()).collect(),
             state: Mutex::new(State {
                 started: vec![false; specs.len()],
+                closed: vec![false; specs.len()],
                 failed: vec![None; specs.len()],
                 ended: vec![false; specs.len()],
                 ..State::default()
@@ -242,6 +255,17 @@ impl RemoteRun {
                 }
             })?
         };
+        let watch = {
+            let inner = Arc::clone(&inner);
+            net::watch_alive(&session, domain.run_id, move |h| {
+                if let Ok(mut s) = inner.state.lock() {
+                    if let Some(c) = s.closed.get_mut(h as usize) {
+                        *c = true;
+                    }
+                }
+            })?
+        };
+        let alive = net::declare_alive(&session, domain.run_id, 0)?;
         let hosts = Hosts {
             agents: placement.clone(),
             count,
@@ -324,7 +348,8 @@ impl RemoteRun {
             inner,
             hosts,
             threads,
-            _subscribers: vec![answers, frames],
+            _subscribers: vec![answers, frames, watch],
+            _alive: alive,
         })
     }
 

@@ -190,6 +190,16 @@ fn run_one(
             pid: std::process::id(),
         },
     );
+    let _alive = net::declare_alive(session, &s.run, s.host)?;
+    let orchestrator_gone = Arc::new(AtomicBool::new(false));
+    let _watch = {
+        let gone = Arc::clone(&orchestrator_gone);
+        net::watch_alive(session, &s.run, move |h| {
+            if h == 0 {
+                gone.store(true, Ordering::Relaxed);
+            }
+        })?
+    };
     let lease = Duration::from_millis(s.lease_ms.max(100));
     loop {
         for (a, p, reported) in part.agents.iter_mut() {
@@ -221,6 +231,13 @@ fn run_one(
         }
         if stop.load(Ordering::Relaxed) {
             eprintln!("host: interrupted; stopping run {}", s.run);
+            break;
+        }
+        if orchestrator_gone.load(Ordering::Relaxed) {
+            eprintln!(
+                "host: the orchestrator of run {} is gone (its session closed or its link's lease expired); stopping its agents",
+                s.run
+            );
             break;
         }
         if Duration::from_nanos(shared.silent_ns(0)) > lease {
