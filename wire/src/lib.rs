@@ -10,13 +10,9 @@
 //! The model types (`shared_types`) travel inside the messages unchanged; this
 //! crate turns on their `zero-copy` feature.
 
-#[cfg(feature = "net")]
-pub mod bridge;
 pub mod clock;
 pub mod ipc;
 pub mod msg;
-#[cfg(feature = "net")]
-pub mod net;
 pub mod node;
 pub mod process;
 

@@ -24,9 +24,9 @@ use std::time::{Duration, Instant};
 use anyhow::{bail, Context};
 use serde::{Deserialize, Serialize};
 
+use bridge::net::{self, Session, ZenohLink};
+use bridge::{self, Hosts, Input, Run, Shared};
 use shared_types::AgentId;
-use wire::bridge::{self, Hosts, Input, Run, Shared};
-use wire::net::{self, Session, ZenohLink};
 
 use super::HostSpec;
 use crate::processes::Remote;
@@ -177,8 +177,8 @@ pub struct RemoteRun {
     inner: Arc<Inner>,
     hosts: Hosts,
     threads: Vec<JoinHandle<()>>,
-    _subscribers: Vec<wire::net::Subscriber>,
-    _alive: wire::net::LivelinessToken,
+    _subscribers: Vec<bridge::net::Subscriber>,
+    _alive: bridge::net::LivelinessToken,
 }
 
 /// Where this host's domain is, for the bridge.

@@ -13,10 +13,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::Context;
 
+use bridge::net::{self, Session};
+use bridge::{Hosts, Input, Run, Services, Shared};
 use shared_types::AgentId;
-use wire::bridge::{Hosts, Input, Run, Services, Shared};
 use wire::ipc;
-use wire::net::{self, Session};
 use wire::node::Role;
 
 use super::link::{bridge_threads, decode, encode, Control, Start};

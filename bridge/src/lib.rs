@@ -1,8 +1,9 @@
 //! The bridge between the iceoryx2 domains of one run split over hosts
-//! (feature `net`): every host has its own domain (prefix and root), and one
+//! (the orchestrator's feature `net`; agents and the supervisor never link
+//! it): every host has its own domain (prefix and root), and one
 //! bridge per host stands in, inside that domain, for every process that runs
 //! elsewhere. Transport-agnostic: frames go out through a [`Link`] and come in
-//! as [`Input`]s (`crate::net` carries them over zenoh).
+//! as [`Input`]s ([`net`] carries them over zenoh).
 //!
 //! For every process `X` on another host, the bridge of host `H`:
 //!
@@ -26,6 +27,8 @@
 //! make the receiving side refresh its mirrors, which connects the late
 //! subscriber and hands it the mirror's history.
 
+pub mod net;
+
 use std::fmt::Debug;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
@@ -36,10 +39,10 @@ use iceoryx2::prelude::{ipc::Service as Ipc, CallbackProgression, Node, ZeroCopy
 
 use shared_types::AgentId;
 
-use crate::clock::monotonic_ns;
-use crate::ipc::{self, Access, Endpoint, IpcError, Notifier, Publisher, Subscriber};
-use crate::msg::{AgentMsg, DirectiveBatch, FleetCommand, Setup, ZeroValid};
-use crate::node::Role;
+use wire::ipc::{self, Access, Endpoint, IpcError, Notifier, Publisher, Subscriber};
+use wire::monotonic_ns;
+use wire::msg::{AgentMsg, DirectiveBatch, FleetCommand, Setup, ZeroValid};
+use wire::node::Role;
 
 /// Which host runs which process: the orchestrator and the supervisor on host
 /// 0, agent `i` on `agents[i]`.
@@ -311,7 +314,7 @@ pub fn decode(frame: &[u8], n_agents: usize, hosts: u8) -> Result<Frame<'_>, Fra
                     2 => Role::Agent(AgentId(agent)),
                     _ => return Err(FrameError::Kind(k, kind)),
                 };
-                if value as usize > ipc::wake::MAX {
+                if value as usize > wire::ipc::wake::MAX {
                     return Err(FrameError::EventId(k, value));
                 }
                 items.push(Item::Wake { to, id: value });
@@ -798,7 +801,7 @@ mod tests {
         // An event id beyond the runtime's.
         let mut e = Encoder::default();
         e.start(0, Stamp::default());
-        e.wake(Role::Supervisor, ipc::wake::MAX as u32 + 1);
+        e.wake(Role::Supervisor, wire::ipc::wake::MAX as u32 + 1);
         let f = e.finish().to_vec();
         assert!(matches!(decode(&f, 10, 2), Err(FrameError::EventId(0, _))));
     }

@@ -1,4 +1,4 @@
-//! zenoh as the bridge's transport (feature `net`): a session with explicit
+//! zenoh as the bridge's transport: a session with explicit
 //! endpoints only (multicast and gossip scouting off, so a session talks to
 //! the endpoints it is given and to nobody else), reliable and blocking under
 //! congestion (a frame is never dropped to make room).
@@ -19,7 +19,7 @@ pub use zenoh::Session;
 /// A zenoh subscriber whose callback runs until it is dropped.
 pub type Subscriber = zenoh::pubsub::Subscriber<()>;
 
-use crate::bridge::{Input, Link};
+use crate::{Input, Link};
 
 /// The transport's errors, with zenoh's message.
 #[derive(Debug, thiserror::Error)]
