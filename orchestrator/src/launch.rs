@@ -79,9 +79,22 @@ pub fn make_engine(
 }
 
 /// What a process fleet of `sc` with `n_agents` needs from this machine, asked
-/// before anything of the run exists: room in `/dev/shm` ([`check_room`]) and
-/// the cores and scheduler of `runtime` ([`crate::placement::Placement::probe`]).
+/// before anything of the run exists: a placement of its agents on the hosts
+/// (`[[hosts]]`) that this build can run, room in `/dev/shm` ([`check_room`])
+/// and the cores and scheduler of `runtime`
+/// ([`crate::placement::Placement::probe`]).
 pub fn preflight(sc: &Scenario, n_agents: usize) -> Result<(), String> {
+    if !sc.hosts.is_empty() {
+        if !cfg!(feature = "net") {
+            return Err(
+                "error: the scenario places agents on other hosts ([[hosts]]), but this \
+                 orchestrator was built without the network transport: cargo build --release \
+                 --workspace --features orchestrator/net\n"
+                    .into(),
+            );
+        }
+        crate::hosts::place(&sc.hosts, n_agents).map_err(|e| format!("error: {e}\n"))?;
+    }
     check_room(n_agents)?;
     let bins = processes::launcher().map_err(|e| format!("error: {e:#}\n"))?;
     sc.runtime

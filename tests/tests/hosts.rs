@@ -322,3 +322,50 @@ fn emulated_hosts_over_a_real_link() {
     );
     assert_clean(prefix);
 }
+
+#[test]
+fn bad_hosts_input_is_refused_before_anything_runs() {
+    let prefix = "agvtb_";
+    let dir = Scratch::new(prefix);
+    // Host b would run A12 of a fleet of 10.
+    let split = split_config(&dir, prefix, free_port(), "2,12");
+    let out = dir.path("bad");
+    let o = run_with_watchdog(
+        orchestrator(&run_args(&split, &out, "processes", &["--agents", "10"])),
+        LIMIT,
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("hosts[1].agents: A12 is beyond the fleet of 10 agents"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.join("summary.json").exists());
+    // A host that nobody runs: the start fails naming it, within the timeout.
+    let lonely = split_config(&dir, prefix, free_port(), "2");
+    let out = dir.path("lonely");
+    let o = run_with_watchdog(
+        orchestrator(&run_args(
+            &lonely,
+            &out,
+            "processes",
+            &["--agents", "3", "--set", "runtime.startup_timeout_s=2"],
+        )),
+        LIMIT,
+    );
+    assert_eq!(o.status.code(), Some(1), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("no answer from host b"),
+        "{}",
+        stderr(&o)
+    );
+    for args in [
+        &["host", "--listen", "udp/127.0.0.1:1", "--name", "b"][..],
+        &["host", "--listen", "tcp/127.0.0.1:7448", "--name", "b c"][..],
+    ] {
+        let o = run_with_watchdog(orchestrator(args), LIMIT);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains("--"), "{}", stderr(&o));
+    }
+    assert_clean(prefix);
+}

@@ -262,6 +262,39 @@ mod tests {
     }
 
     #[test]
+    fn bad_hosts_are_named_with_their_field_and_value() {
+        let with = |hosts: &str| {
+            let text = format!("{}\n{hosts}", crate::config::DEFAULT_CONFIG);
+            match crate::config::parse(&text, "t") {
+                Ok(_) => String::new(),
+                Err(e) => e.to_string(),
+            }
+        };
+        let ok = "[[hosts]]\nname = \"a\"\n[[hosts]]\nname = \"b\"\nendpoint = \"tcp/10.0.0.2:7448\"\nagents = \"1-3\"\n";
+        assert_eq!(with(ok), "");
+        let e = with("[[hosts]]\nname = \"a\"\n");
+        assert!(e.contains("hosts: one host is the default"), "{e}");
+        let e = with(&ok.replace("tcp/10.0.0.2:7448", "udp/x:1"));
+        assert!(e.contains("hosts[1].endpoint: \"udp/x:1\""), "{e}");
+        let e = with(&ok.replace("\"1-3\"", "\"3-1\""));
+        assert!(
+            e.contains("hosts[1].agents: \"3-1\" is an empty range"),
+            "{e}"
+        );
+        let e = with(&ok.replace("name = \"b\"", "name = \"a\""));
+        assert!(e.contains("hosts[1].name: \"a\" is given twice"), "{e}");
+        let e = with(&ok.replace("agents = \"1-3\"\n", ""));
+        assert!(
+            e.contains("hosts[1].agents: only the first host takes the rest"),
+            "{e}"
+        );
+        let e = with(&ok.replace("endpoint = \"tcp/10.0.0.2:7448\"\n", ""));
+        assert!(e.contains("hosts[1].endpoint: missing"), "{e}");
+        let e = with(&ok.replace("name = \"b\"", "name = \"b c\""));
+        assert!(e.contains("hosts[1].name: \"b c\""), "{e}");
+    }
+
+    #[test]
     fn agent_lists_are_one_based_ranges() {
         assert_eq!(parse_list("1-3, 9"), Ok(vec![0, 1, 2, 8]));
         assert_eq!(parse_list("A2"), Ok(vec![1]));
