@@ -1,6 +1,6 @@
 //! The orchestrator's side of a run split over hosts: one zenoh session to
 //! every other host, the run's control messages ([`Control`]), the bridge of
-//! this host's domain ([`wire::bridge`]) on two threads, and a [`Remote`]
+//! this host's domain ([`bridge`]) on two threads, and a [`Remote`]
 //! handle per agent another host runs, which the process engine keeps among
 //! its children.
 //!
