@@ -422,6 +422,7 @@ pub fn rebuild(log: &Log) -> anyhow::Result<(crate::config::Scenario, crate::run
             resting: Vec::new(),
             failed: Vec::new(),
             executed: Vec::new(),
+            network_us: (0, 0),
         });
     }
     rec.tally = crate::report::Tally::of(&rec);

@@ -63,6 +63,9 @@ pub struct CycleRecord {
     pub failed: Vec<AgentId>,
     /// What each navigating agent executed of its final trajectory: `[from, to)`.
     pub executed: Vec<(AgentId, f64, f64)>,
+    /// A run split over hosts: this update's longest network round trip and
+    /// longest latency of a message that crossed hosts, us (0: none).
+    pub network_us: (u64, u64),
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -656,6 +659,10 @@ impl<'a> Player<'a> {
             resting,
             failed,
             executed,
+            network_us: (
+                out.round_trips_us.iter().copied().max().unwrap_or(0),
+                out.remote_latencies_us.iter().copied().max().unwrap_or(0),
+            ),
         };
         self.rec.tally.add(&c, self.sc.params.t_c_s);
         self.rec.cycles.push(c);

@@ -7,6 +7,10 @@
 //! Every time comes from `CLOCK_MONOTONIC`, which all processes of a machine
 //! share: `ts` is microseconds since the first tick, with nanosecond decimals.
 //! A step's `dur` is its `step1_ms` / `step2_ms` of timings.csv, in us.
+//! A run split over hosts adds to each cycle span the update's longest
+//! network round trip and longest latency across hosts (the agents of
+//! another machine stamp on its own clock: their spans line up only when
+//! the hosts share one, as emulated hosts do).
 
 use std::io::Write;
 use std::path::Path;
@@ -172,12 +176,17 @@ pub fn write(path: &Path, rec: &RunRecord, faults: &[Fault], engine: &str) -> an
         }
         let at = json!({ "cycle": c.cycle, "tau_s": c.tau_s });
         t.instant(ORCHESTRATOR_PID, "tick", s.tick_ns, false, at.clone())?;
-        let cycle_args = json!({
+        let mut cycle_args = json!({
             "cycle": c.cycle,
             "tau_s": c.tau_s,
             "cycle_ms": c.cycle_us as f64 / 1e3,
             "agents": c.agents.len(),
         });
+        if c.network_us != (0, 0) {
+            // A run split over hosts: what the network took in this update.
+            cycle_args["network_round_trip_us_max"] = json!(c.network_us.0);
+            cycle_args["latency_remote_us_max"] = json!(c.network_us.1);
+        }
         t.span(
             ORCHESTRATOR_PID,
             "cycle",
