@@ -27,6 +27,7 @@
 //! make the receiving side refresh its mirrors, which connects the late
 //! subscriber and hands it the mirror's history.
 
+#[cfg(feature = "net")]
 pub mod net;
 
 use std::fmt::Debug;

@@ -195,8 +195,9 @@ fn on_host(h: &str, args: &[&str]) -> Command {
 
 /// Two emulated hosts (network namespaces joined by a veth pair, each with
 /// its own /dev/shm): the same digest as one host; with a Wi-Fi-like link
-/// (netem 5 ms +- 2 ms, 1 % loss, where the kernel has netem) a realtime run
-/// completes and reports the remote latencies; cutting host b's link mid-run
+/// (netem 5 ms +- 2 ms, 1 % loss; where the kernel has no netem, the relay of
+/// scripts/wifi-relay.py) a realtime run completes and reports the remote
+/// latencies and the verdict; cutting host b's link mid-run
 /// loses exactly its agents. Needs root: runs when AGV_NETNS_TESTS=1 (.ci/run).
 #[test]
 fn emulated_hosts_over_a_real_link() {
@@ -260,30 +261,52 @@ fn emulated_hosts_over_a_real_link() {
         "--set",
         "scenario.time_limit_s=20",
     ];
+    // The Wi-Fi-like link: netem where the kernel has it, else the relay
+    // that shapes what TCP shows of such a link (scripts/wifi-relay.py).
     let netem = netns(&["netem", "5ms", "2ms", "1%"]);
-    if netem.status.success() {
-        let wifi = dir.path("wifi");
-        let o = run_with_watchdog(
-            on_host("a", &run_args(&split, &wifi, "processes", &realtime)),
-            LIMIT,
-        );
-        assert!(
-            matches!(o.status.code(), Some(0) | Some(3) | Some(5)),
-            "{}",
-            stderr(&o)
-        );
-        let s = summary(&wifi);
-        assert_eq!(s["collisions"].as_u64(), Some(0));
-        assert!(s["latency_remote_us"]["n"].as_u64().unwrap_or(0) > 0);
-        assert!(s["network_round_trip_us"]["n"].as_u64().unwrap_or(0) > 0);
-        assert!(s["fits_t_c"].is_boolean());
-        netns_ok(&["clear"]);
+    let (wifi_cfg, mut relay) = if netem.status.success() {
+        (split.clone(), None)
     } else {
         eprintln!(
-            "netem is not available on this kernel ({}): the Wi-Fi-like run was not made",
+            "netem is not available on this kernel ({}): the Wi-Fi-like run goes through scripts/wifi-relay.py",
             stderr(&netem).trim()
         );
+        let relay = Command::new(tests::root().join("scripts/netns-hosts.sh"))
+            .args(["exec", "b", "python3"])
+            .arg(tests::root().join("scripts/wifi-relay.py"))
+            .args(["10.77.0.2:7449", "10.77.0.2:7448"])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("relay: {e}"));
+        let text = std::fs::read_to_string(&split).unwrap_or_default();
+        let via = dir.path("via-relay.toml");
+        std::fs::write(&via, text.replace("10.77.0.2:7448", "10.77.0.2:7449"))
+            .unwrap_or_else(|e| panic!("write: {e}"));
+        std::thread::sleep(Duration::from_millis(500));
+        (via, Some(relay))
+    };
+    let wifi = dir.path("wifi");
+    let o = run_with_watchdog(
+        on_host("a", &run_args(&wifi_cfg, &wifi, "processes", &realtime)),
+        LIMIT,
+    );
+    if let Some(r) = relay.as_mut() {
+        let _ = r.kill();
+        let _ = r.wait();
     }
+    let _ = netns(&["clear"]);
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(3) | Some(5)),
+        "{}",
+        stderr(&o)
+    );
+    let s = summary(&wifi);
+    assert_eq!(s["collisions"].as_u64(), Some(0));
+    assert_eq!(s["failed_agents"].as_array().map(Vec::len), Some(0));
+    assert!(s["latency_remote_us"]["n"].as_u64().unwrap_or(0) > 0);
+    assert!(s["network_round_trip_us"]["n"].as_u64().unwrap_or(0) > 0);
+    assert!(s["fits_t_c"].is_boolean());
 
     let cut = dir.path("cut");
     let mut run = on_host("a", &run_args(&split, &cut, "processes", &realtime))
