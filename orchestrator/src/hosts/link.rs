@@ -75,8 +75,11 @@ pub fn encode(c: &Control) -> Vec<u8> {
     bincode::serde::encode_to_vec(c, bincode::config::standard()).unwrap_or_default()
 }
 
+/// A control message, or `None` for bytes that are not one (at most 64 KiB
+/// are ever decoded: a message cannot make its reader allocate more).
 pub fn decode(b: &[u8]) -> Option<Control> {
-    bincode::serde::decode_from_slice::<Control, _>(b, bincode::config::standard())
+    let cfg = bincode::config::standard().with_limit::<65536>();
+    bincode::serde::decode_from_slice::<Control, _>(b, cfg)
         .ok()
         .map(|(c, _)| c)
 }
@@ -460,4 +463,29 @@ pub fn bridge_threads(
         })
         .context("starting the bridge")?;
     Ok(vec![rx, tx])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn control_messages_round_trip_and_garbage_is_refused() {
+        let c = Control::Start(Start {
+            run: "123t4ab".into(),
+            host: 1,
+            placement: vec![0, 1, 1],
+            hosts: 2,
+            prefix_base: "agvfleet".into(),
+            lock_memory: false,
+            lease_ms: 2000,
+        });
+        assert_eq!(decode(&encode(&c)), Some(c));
+        assert_eq!(decode(&[0xff; 7]), None);
+        // A length prefix that claims a huge vector is refused, not allocated.
+        let mut huge = encode(&Control::End { run: "x".into() });
+        huge.truncate(1);
+        huge.extend_from_slice(&[0xfd, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0xff, 0x0f]);
+        assert_eq!(decode(&huge), None);
+    }
 }

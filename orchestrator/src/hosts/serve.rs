@@ -110,6 +110,24 @@ fn run_one(
             s.hosts
         );
     }
+    // Both name files under /dev/shm and zenoh keys: what a config's
+    // `global.prefix` and a run id may be, nothing else.
+    let prefix_ok = !s.prefix_base.is_empty()
+        && s.prefix_base.len() <= crate::config::MAX_PREFIX_LEN
+        && s.prefix_base.starts_with(|c: char| c.is_ascii_alphabetic())
+        && s.prefix_base
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-');
+    let run_ok =
+        !s.run.is_empty() && s.run.len() <= 24 && s.run.chars().all(|c| c.is_ascii_alphanumeric());
+    if !prefix_ok || !run_ok || s.placement.iter().any(|&h| h >= s.hosts) {
+        anyhow::bail!(
+            "a malformed start (prefix {:?}, run {:?}, or a host beyond {})",
+            s.prefix_base,
+            s.run,
+            s.hosts
+        );
+    }
     let bins = launcher()?;
     // What runs of this base left when this host was killed before.
     let stale = ipc::clean_stale_runs(&s.prefix_base);
