@@ -447,12 +447,95 @@ unsafe fn bytes_of<T: ZeroValid>(t: &T) -> &[u8] {
     unsafe { std::slice::from_raw_parts(t as *const T as *const u8, std::mem::size_of::<T>()) }
 }
 
+/// A message's instants on the monotonic clock of the host that sent it,
+/// moved by `by` ns onto this host's (0 stays 0: "none").
+pub trait Clocked {
+    fn shift(&mut self, by: i64);
+}
+
+fn shift(t: &mut u64, by: i64) {
+    if *t != 0 {
+        *t = t.saturating_add_signed(by);
+    }
+}
+
+impl Clocked for FleetCommand {
+    fn shift(&mut self, by: i64) {
+        shift(&mut self.stamp_ns, by);
+        shift(&mut self.step1_deadline_ns, by);
+        shift(&mut self.step2_deadline_ns, by);
+    }
+}
+
+impl Clocked for Setup {
+    fn shift(&mut self, by: i64) {
+        shift(&mut self.stamp_ns, by);
+    }
+}
+
+impl Clocked for DirectiveBatch {
+    fn shift(&mut self, by: i64) {
+        shift(&mut self.stamp_ns, by);
+        shift(&mut self.supervisor_start_ns, by);
+    }
+}
+
+impl Clocked for AgentMsg {
+    fn shift(&mut self, by: i64) {
+        shift(&mut self.stamp_ns, by);
+        shift(&mut self.report.step1_start_ns, by);
+        shift(&mut self.report.step2_start_ns, by);
+    }
+}
+
+/// This host's monotonic clock minus another host's, estimated as the least
+/// `receive - send` of its frames over the last 5 to 10 s: the true offset
+/// plus the least one-way delay (monotonic clocks count from each machine's
+/// boot; on one machine the estimate is that least delay). Windows follow
+/// the clocks' drift.
+#[derive(Debug, Clone, Copy)]
+pub struct Offset {
+    cur: i64,
+    prev: i64,
+    window_start_ns: u64,
+}
+
+impl Default for Offset {
+    fn default() -> Self {
+        Self {
+            cur: i64::MAX,
+            prev: i64::MAX,
+            window_start_ns: 0,
+        }
+    }
+}
+
+impl Offset {
+    const WINDOW_NS: u64 = 5_000_000_000;
+
+    /// Takes one frame (`sent_ns` on its sender's clock, `rx_ns` on ours) and
+    /// returns the estimate.
+    pub fn observe(&mut self, rx_ns: u64, sent_ns: u64) -> i64 {
+        let d = (i128::from(rx_ns) - i128::from(sent_ns)).clamp(i64::MIN as i128, i64::MAX as i128)
+            as i64;
+        if rx_ns.saturating_sub(self.window_start_ns) > Self::WINDOW_NS {
+            self.prev = self.cur;
+            self.cur = i64::MAX;
+            self.window_start_ns = rx_ns;
+        }
+        self.cur = self.cur.min(d);
+        self.prev.min(self.cur)
+    }
+}
+
 /// Publishes `bytes` (a sample without its trailing zeros) as a `T`: the sample
-/// is zeroed in shared memory and the bytes copied over it. `T`'s fields are
-/// integers and floats (`ZeroValid`), for which every bit pattern is a value.
-fn publish_bytes<T: Debug + ZeroCopySend + ZeroValid>(
+/// is zeroed in shared memory and the bytes copied over it, then its instants
+/// moved onto this host's clock (`by`). `T`'s fields are integers and floats
+/// (`ZeroValid`), for which every bit pattern is a value.
+fn publish_bytes<T: Debug + ZeroCopySend + ZeroValid + Clocked>(
     p: &Publisher<T>,
     bytes: &[u8],
+    by: i64,
 ) -> Result<(), IpcError> {
     let n = bytes.len().min(std::mem::size_of::<T>());
     ipc::send_in_place(p, |t| {
@@ -460,6 +543,7 @@ fn publish_bytes<T: Debug + ZeroCopySend + ZeroValid>(
         // does not exceed that; every bit pattern of its integer and float
         // fields is a value of `T`.
         unsafe { std::ptr::copy_nonoverlapping(bytes.as_ptr(), t as *mut T as *mut u8, n) };
+        t.shift(by);
     })
     .map(|_| ())
 }
@@ -521,12 +605,12 @@ impl Mirror {
         })
     }
 
-    fn publish(&self, bytes: &[u8]) -> Result<(), IpcError> {
+    fn publish(&self, bytes: &[u8], by: i64) -> Result<(), IpcError> {
         match self {
-            Mirror::Command(p) => publish_bytes(p, bytes),
-            Mirror::Setup(p) => publish_bytes(p, bytes),
-            Mirror::Directives(p) => publish_bytes(p, bytes),
-            Mirror::Plan(p) => publish_bytes(p, bytes),
+            Mirror::Command(p) => publish_bytes(p, bytes, by),
+            Mirror::Setup(p) => publish_bytes(p, bytes, by),
+            Mirror::Directives(p) => publish_bytes(p, bytes, by),
+            Mirror::Plan(p) => publish_bytes(p, bytes, by),
         }
     }
 
@@ -657,6 +741,7 @@ pub fn receive_loop(run: &Run, input: &Receiver<Input>, shared: &Shared) -> Resu
     }
     // The last echo counted per host (one round trip per frame of host 0).
     let mut echoed = vec![0u64; run.hosts.count as usize];
+    let mut offsets = vec![Offset::default(); run.hosts.count as usize];
     let mirror = |s: Source| mirrors.iter().find(|(m, _)| *m == s).map(|(_, m)| m);
     let notifier = |r: Role| notifiers.iter().find(|(m, _)| *m == r).map(|(_, m)| m);
     while !shared.stop.load(Ordering::Relaxed) {
@@ -676,6 +761,9 @@ pub fn receive_loop(run: &Run, input: &Receiver<Input>, shared: &Shared) -> Resu
                         if let Some(t) = shared.last_heard_ns.get(from as usize) {
                             t.store(now, Ordering::Relaxed);
                         }
+                        let by = offsets
+                            .get_mut(from as usize)
+                            .map_or(0, |o| o.observe(now, stamp.sent_ns));
                         if from == 0 {
                             shared.echo_of_0.0.store(stamp.sent_ns, Ordering::Relaxed);
                             shared.echo_of_0.1.store(now, Ordering::Relaxed);
@@ -699,7 +787,7 @@ pub fn receive_loop(run: &Run, input: &Receiver<Input>, shared: &Shared) -> Resu
                             match it {
                                 Item::Sample { source, bytes } => {
                                     if let Some(m) = mirror(source) {
-                                        let _ = m.publish(bytes);
+                                        let _ = m.publish(bytes, by);
                                     }
                                 }
                                 Item::Wake { to, id } => {
@@ -805,6 +893,43 @@ mod tests {
         e.wake(Role::Supervisor, wire::ipc::wake::MAX as u32 + 1);
         let f = e.finish().to_vec();
         assert!(matches!(decode(&f, 10, 2), Err(FrameError::EventId(0, _))));
+    }
+
+    #[test]
+    fn the_offset_is_the_least_delay_and_follows_the_windows() {
+        let s = 1_000_000_000u64;
+        let mut o = Offset::default();
+        // This host's clock is 100 s ahead; one-way delays 3, 1, 2 ms.
+        let ahead = 100 * s;
+        assert_eq!(
+            o.observe(ahead + 10 * s + 3_000_000, 10 * s),
+            (ahead + 3_000_000) as i64
+        );
+        assert_eq!(
+            o.observe(ahead + 11 * s + 1_000_000, 11 * s),
+            (ahead + 1_000_000) as i64
+        );
+        assert_eq!(
+            o.observe(ahead + 12 * s + 2_000_000, 12 * s),
+            (ahead + 1_000_000) as i64
+        );
+        // Two windows later the 1 ms frame is forgotten.
+        o.observe(ahead + 17 * s + 2_000_000, 17 * s);
+        assert_eq!(
+            o.observe(ahead + 23 * s + 2_000_000, 23 * s),
+            (ahead + 2_000_000) as i64
+        );
+        // A clock behind ours: negative.
+        let mut o = Offset::default();
+        assert_eq!(o.observe(5 * s, 105 * s), -(100 * s as i64));
+        let mut m = AgentMsg::new(wire::msg::AgentMsgKind::Final, AgentId(0), 3);
+        m.stamp_ns = 10;
+        m.report.step1_start_ns = 20;
+        m.shift(-5);
+        assert_eq!(
+            (m.stamp_ns, m.report.step1_start_ns, m.report.step2_start_ns),
+            (5, 15, 0)
+        );
     }
 
     #[test]

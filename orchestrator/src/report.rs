@@ -92,8 +92,9 @@ pub struct Summary {
     pub latency_us: Percentiles,
     /// A run split over hosts (`[[hosts]]`): the latencies of the messages
     /// that crossed hosts (ticks and directives to, finals from, agents on
-    /// other hosts; publish and receive stamps on each host's monotonic
-    /// clock, comparable only on one machine), us.
+    /// other hosts), us. The bridge moves a message's instants onto the
+    /// receiving host's clock by the least-delay offset, so this is what a
+    /// message took beyond the least one-way delay, whatever the clocks.
     pub latency_remote_us: Percentiles,
     /// The network round trip from the orchestrator's host to the others,
     /// measured on its own clock by the bridges' echo, us.
