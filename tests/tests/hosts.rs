@@ -5,6 +5,7 @@
 //! exactly its agents; nothing left behind. No test asserts a timing.
 #![cfg(feature = "net")]
 
+use std::os::unix::process::CommandExt;
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
@@ -390,5 +391,89 @@ fn bad_hosts_input_is_refused_before_anything_runs() {
         assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
         assert!(stderr(&o).contains("--"), "{}", stderr(&o));
     }
+    assert_clean(prefix);
+}
+
+/// Host b's monotonic clock 100,000 s ahead of the orchestrator's (a time
+/// namespace): the bridge moves every instant onto the receiver's clock, so
+/// host b's agents get deadlines on their own clock and their steps line up
+/// with the run in trace.json. Without the move they would sit 1e11 us away.
+/// Needs root (time namespaces): runs when AGV_NETNS_TESTS=1 (.ci/run).
+#[test]
+fn a_host_whose_clock_differs_plans_on_the_run_s_time() {
+    if std::env::var("AGV_NETNS_TESTS").ok().as_deref() != Some("1") {
+        eprintln!("skipped: set AGV_NETNS_TESTS=1, as root, to run the time-namespace test");
+        return;
+    }
+    let prefix = "agvtc_";
+    let dir = Scratch::new(prefix);
+    let port = free_port();
+    let log = std::fs::File::create(dir.path("host-b.log")).unwrap_or_else(|e| panic!("{e}"));
+    // Its own process group: unshare waits for its child, and the stop below
+    // goes to both.
+    let mut b = Command::new("unshare")
+        .args(["--time", "--monotonic", "100000", "--fork", "--kill-child"])
+        .arg(bin("orchestrator"))
+        .args([
+            "host",
+            "--listen",
+            &format!("tcp/127.0.0.1:{port}"),
+            "--name",
+            "b",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::from(log))
+        .process_group(0)
+        .spawn()
+        .unwrap_or_else(|e| panic!("unshare: {e}"));
+    let split = split_config(&dir, prefix, port, "2,4,6,8,10");
+    let out = dir.path("clock");
+    let flags = [
+        "--agents",
+        "10",
+        "--seed",
+        "5",
+        "--clock",
+        "realtime",
+        "--set",
+        "scenario.time_limit_s=10",
+    ];
+    let o = run_with_watchdog(
+        orchestrator(&run_args(&split, &out, "processes", &flags)),
+        LIMIT,
+    );
+    let _ = Command::new("kill")
+        .args(["-TERM", "--", &format!("-{}", b.id())])
+        .status();
+    let _ = b.wait();
+    assert!(
+        matches!(o.status.code(), Some(0) | Some(3) | Some(5)),
+        "{}",
+        stderr(&o)
+    );
+    let s = summary(&out);
+    assert_eq!(s["collisions"].as_u64(), Some(0));
+    assert_eq!(s["failed_agents"].as_array().map(Vec::len), Some(0));
+    let trace: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("trace.json")).unwrap_or_default())
+            .unwrap_or_else(|e| panic!("trace.json: {e}"));
+    let steps: Vec<f64> = trace["traceEvents"]
+        .as_array()
+        .map(|v| {
+            v.iter()
+                .filter(|e| {
+                    e["name"] == "step 1" && e["pid"].as_u64().is_some_and(|p| p % 2 == 0 && p > 2)
+                })
+                .filter_map(|e| e["ts"].as_f64())
+                .collect()
+        })
+        .unwrap_or_default();
+    assert!(!steps.is_empty(), "no step of host b's agents in the trace");
+    // Every step of host b's agents within the run's 10 s (plus start-up).
+    assert!(
+        steps.iter().all(|&ts| (-5e6..60e6).contains(&ts)),
+        "host b's steps are not on the run's clock: {:?}",
+        &steps[..steps.len().min(5)]
+    );
     assert_clean(prefix);
 }
