@@ -522,6 +522,31 @@ fn check_cmd(config: &Path, sets: &[String]) -> anyhow::Result<ExitCode> {
                 sc.obstacles.len(),
                 sc.params.t_c_s
             );
+            if !sc.hosts.is_empty() {
+                match crate::hosts::place(&sc.hosts, sc.agent_count()) {
+                    Ok(p) => {
+                        for (k, h) in sc.hosts.iter().enumerate() {
+                            let agents: Vec<String> = (0..p.len())
+                                .filter(|&i| p[i] as usize == k)
+                                .map(|i| format!("A{}", i + 1))
+                                .collect();
+                            let role = if k == 0 {
+                                "orchestrator, supervisor, "
+                            } else {
+                                ""
+                            };
+                            println!(
+                                "host {} ({}): {role}{} agents: {}",
+                                h.name,
+                                h.endpoint.as_deref().unwrap_or("no endpoint"),
+                                agents.len(),
+                                agents.join(" ")
+                            );
+                        }
+                    }
+                    Err(e) => return bad_input(format!("error: {e}\n")),
+                }
+            }
             for w in &sc.warnings {
                 println!("warning: {w}");
             }

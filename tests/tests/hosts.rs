@@ -365,6 +365,23 @@ fn bad_hosts_input_is_refused_before_anything_runs() {
         stderr(&o)
     );
     assert!(!out.join("summary.json").exists());
+    // `check` says the same, and shows a good placement.
+    let o = run_with_watchdog(
+        orchestrator(&["check", split.to_str().unwrap_or_default()]),
+        LIMIT,
+    );
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    let good = split_config(&dir, prefix, 7448, "2,4");
+    let o = run_with_watchdog(
+        orchestrator(&["check", good.to_str().unwrap_or_default()]),
+        LIMIT,
+    );
+    assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    assert!(
+        tests::stdout(&o).contains("host b (tcp/127.0.0.1:7448): 2 agents: A2 A4"),
+        "{}",
+        tests::stdout(&o)
+    );
     // A host that nobody runs: the start fails naming it, within the timeout.
     let lonely = split_config(&dir, prefix, free_port(), "2");
     let out = dir.path("lonely");
