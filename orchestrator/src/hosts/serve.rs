@@ -41,11 +41,12 @@ pub fn serve(listen: &str, name: &str, once: bool, stop: &AtomicBool) -> anyhow:
         }
     })?;
     eprintln!("host {name}: listening on {listen}");
-    let mut last_run = String::new();
+    // The last run served, and this host's index in it.
+    let mut last = (String::new(), 0u8);
     while !stop.load(Ordering::Relaxed) {
         match rx.recv_timeout(Duration::from_millis(100)) {
-            Ok(Control::Start(s)) if s.run != last_run => {
-                last_run = s.run.clone();
+            Ok(Control::Start(s)) if s.run != last.0 => {
+                last = (s.run.clone(), s.host);
                 eprintln!(
                     "host {name}: run {} ({} agents here)",
                     s.run,
@@ -66,13 +67,14 @@ pub fn serve(listen: &str, name: &str, once: bool, stop: &AtomicBool) -> anyhow:
                     break;
                 }
             }
-            Ok(Control::End { run }) => {
-                // A run that ended here already: say so again.
+            Ok(Control::End { run }) if run == last.0 => {
+                // The run ended here already (its orchestrator fell silent,
+                // or the answer was lost): say so again.
                 reply(
                     &session,
                     &run,
                     &Control::Ended {
-                        host: 0,
+                        host: last.1,
                         leftovers: 0,
                     },
                 );
