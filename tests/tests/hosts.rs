@@ -64,6 +64,21 @@ fn split_config(dir: &Scratch, prefix: &str, port: u16, agents: &str) -> std::pa
     split
 }
 
+/// 10 agents, seed 5, realtime, with `limit` (`scenario.time_limit_s=S`).
+fn realtime(limit: &'static str) -> [&'static str; 8] {
+    [
+        "--agents", "10", "--seed", "5", "--clock", "realtime", "--set", limit,
+    ]
+}
+
+/// The agents a run lost (1-based), in order.
+fn failed(s: &serde_json::Value) -> Vec<u64> {
+    s["failed_agents"]
+        .as_array()
+        .map(|v| v.iter().filter_map(|f| f["agent"].as_u64()).collect())
+        .unwrap_or_default()
+}
+
 #[test]
 fn two_domains_joined_by_zenoh_plan_what_one_host_plans() {
     let prefix = "agvth_";
@@ -111,16 +126,7 @@ fn a_host_that_dies_mid_run_loses_exactly_its_agents() {
     let b = host("b", port, &dir);
     let split = split_config(&dir, prefix, port, "2,4,6,8,10");
     let out = dir.path("killed");
-    let flags = [
-        "--agents",
-        "10",
-        "--seed",
-        "5",
-        "--clock",
-        "realtime",
-        "--set",
-        "scenario.time_limit_s=20",
-    ];
+    let flags = realtime("scenario.time_limit_s=20");
     let mut run = orchestrator(&run_args(&split, &out, "processes", &flags));
     let mut run = run
         .stdout(Stdio::null())
@@ -136,11 +142,7 @@ fn a_host_that_dies_mid_run_loses_exactly_its_agents() {
     let (code, err) = tests::wait_child(&mut run, LIMIT);
     assert_eq!(code, Some(4), "stderr: {err}");
     let s = summary(&out);
-    let failed: Vec<u64> = s["failed_agents"]
-        .as_array()
-        .map(|v| v.iter().filter_map(|f| f["agent"].as_u64()).collect())
-        .unwrap_or_default();
-    assert_eq!(failed, vec![2, 4, 6, 8, 10], "{}", s["failed_agents"]);
+    assert_eq!(failed(&s), vec![2, 4, 6, 8, 10], "{}", s["failed_agents"]);
     assert_eq!(s["collisions"].as_u64(), Some(0));
     // The survivors planned on to the end (lost agents rest where they were,
     // in everyone's way: not every survivor may reach its resource).
@@ -252,16 +254,7 @@ fn emulated_hosts_over_a_real_link() {
         "two emulated hosts plan otherwise than one"
     );
 
-    let realtime = [
-        "--agents",
-        "10",
-        "--seed",
-        "5",
-        "--clock",
-        "realtime",
-        "--set",
-        "scenario.time_limit_s=20",
-    ];
+    let realtime = realtime("scenario.time_limit_s=20");
     // The Wi-Fi-like link: netem where the kernel has it, else the relay
     // that shapes what TCP shows of such a link (scripts/wifi-relay.py).
     let netem = netns(&["netem", "5ms", "2ms", "1%"]);
@@ -321,11 +314,7 @@ fn emulated_hosts_over_a_real_link() {
     netns_ok(&["restore"]);
     assert_eq!(code, Some(4), "stderr: {err}");
     let s = summary(&cut);
-    let failed: Vec<u64> = s["failed_agents"]
-        .as_array()
-        .map(|v| v.iter().filter_map(|f| f["agent"].as_u64()).collect())
-        .unwrap_or_default();
-    assert_eq!(failed, vec![2, 4, 6, 8, 10], "{}", s["failed_agents"]);
+    assert_eq!(failed(&s), vec![2, 4, 6, 8, 10], "{}", s["failed_agents"]);
     assert_eq!(s["collisions"].as_u64(), Some(0));
     // Host b found its orchestrator silent and stopped its agents by itself.
     let mut gone = false;
@@ -445,16 +434,7 @@ fn a_host_whose_clock_differs_plans_on_the_run_s_time() {
         .unwrap_or_else(|e| panic!("unshare: {e}"));
     let split = split_config(&dir, prefix, port, "2,4,6,8,10");
     let out = dir.path("clock");
-    let flags = [
-        "--agents",
-        "10",
-        "--seed",
-        "5",
-        "--clock",
-        "realtime",
-        "--set",
-        "scenario.time_limit_s=10",
-    ];
+    let flags = realtime("scenario.time_limit_s=10");
     let o = run_with_watchdog(
         orchestrator(&run_args(&split, &out, "processes", &flags)),
         LIMIT,
