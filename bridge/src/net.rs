@@ -34,25 +34,11 @@ fn z<E: std::fmt::Display>(e: E) -> NetError {
     NetError::Zenoh(e.to_string())
 }
 
-/// An endpoint as zenoh spells it (`tcp/HOST:PORT`), checked.
-pub fn check_endpoint(ep: &str) -> Result<(), NetError> {
-    let bad = |why: &str| Err(NetError::Endpoint(ep.into(), why.into()));
-    let Some(rest) = ep.strip_prefix("tcp/") else {
-        return bad("only tcp/HOST:PORT endpoints are built in");
-    };
-    match rest.rsplit_once(':') {
-        Some((host, port)) if !host.is_empty() && port.parse::<u16>().is_ok() => Ok(()),
-        _ => bad("expected tcp/HOST:PORT"),
-    }
-}
-
 /// Opens a session that listens on `listen` and connects to `connect`, and
 /// nothing else (no scouting). A connection that cannot be made is retried
-/// by zenoh in the background.
+/// by zenoh in the background. The endpoints are checked by the caller
+/// (`orchestrator::hosts::check_endpoint`: the config and the command line).
 pub fn open(listen: &[String], connect: &[String]) -> Result<Session, NetError> {
-    for ep in listen.iter().chain(connect) {
-        check_endpoint(ep)?;
-    }
     let list = |v: &[String]| {
         format!(
             "[{}]",

@@ -103,10 +103,6 @@ pub fn check_name(name: &str) -> Result<(), String> {
 
 /// A zenoh endpoint this build speaks: `tcp/HOST:PORT`.
 pub fn check_endpoint(ep: &str) -> Result<(), String> {
-    endpoint_ok(ep)
-}
-
-fn endpoint_ok(ep: &str) -> Result<(), String> {
     let rest = ep
         .strip_prefix("tcp/")
         .ok_or_else(|| format!("{ep:?}: only tcp/HOST:PORT endpoints are built in"))?;
@@ -132,7 +128,7 @@ pub(crate) fn check(raw: &[RawHost], c: &mut Check) -> Vec<HostSpec> {
         }
         match &h.endpoint {
             Some(ep) => {
-                if let Err(e) = endpoint_ok(ep) {
+                if let Err(e) = check_endpoint(ep) {
                     c.err(at("endpoint"), e);
                 }
             }
@@ -301,8 +297,8 @@ mod tests {
         assert!(parse_list("0").is_err());
         assert!(parse_list("5-2").is_err());
         assert!(parse_list("").is_err());
-        assert!(endpoint_ok("tcp/127.0.0.1:7448").is_ok());
-        assert!(endpoint_ok("udp/127.0.0.1:7448").is_err());
-        assert!(endpoint_ok("tcp/127.0.0.1").is_err());
+        assert!(check_endpoint("tcp/127.0.0.1:7448").is_ok());
+        assert!(check_endpoint("udp/127.0.0.1:7448").is_err());
+        assert!(check_endpoint("tcp/127.0.0.1").is_err());
     }
 }
