@@ -40,7 +40,11 @@ pub struct PanocConfig {
     /// First penalty weight, per m^2.
     pub weight: f64,
     pub weight_growth: f64,
-    /// PANOC's tolerance on the fixed-point residual.
+    /// PANOC's tolerance on the fixed-point residual `|x - T_gamma(x)|` (the
+    /// length of its projected gradient step, in the decision vector's units, m
+    /// and s) in the first penalty round: 0.1 mm / 0.1 ms by default, far below
+    /// what the exact score's sampling resolves. Later rounds divide it by
+    /// `sqrt(weight / first weight)` ([`round_tolerance`]).
     pub tolerance: f64,
     /// L-BFGS memory.
     pub lbfgs_memory: usize,
@@ -61,7 +65,7 @@ impl Default for PanocConfig {
             rounds: 6,
             weight: 100.0,
             weight_growth: 10.0,
-            tolerance: 1e-8,
+            tolerance: 1e-4,
             lbfgs_memory: 8,
             margin_m: 0.1,
             proximal: 0.5,
@@ -275,7 +279,7 @@ impl Rounds<'_> {
         };
         let pb = Problem::new(self.rect, grad, cost);
         let mut opt = PANOCOptimizer::new(pb, cache)
-            .with_tolerance(cfg.tolerance)
+            .with_tolerance(round_tolerance(cfg, sm.weight))
             .with_max_iter(cfg.iterations.max(1));
         cand.copy_from_slice(x);
         match opt.solve(cand) {
@@ -287,6 +291,19 @@ impl Rounds<'_> {
             Err(_) => false,
         }
     }
+}
+
+/// The tolerance of a round at penalty weight `weight`. The step PANOC measures
+/// is `gamma` times its gradient mapping, and `gamma` shrinks like `1 / weight`
+/// once the penalties dominate the Lipschitz constant: a fixed tolerance would
+/// stop the stiff last rounds, the ones that make a plan feasible, long before
+/// they converge (measured: 770 safety stops on the 256-agent warehouse against
+/// 42 with the old 1e-8), and a tolerance divided by the whole weight ratio
+/// (a fixed tolerance on the gradient mapping) costs the tail (step 1 + step 2
+/// p99 at 25 agents 5.8 against 5.4 ms). Dividing by its square root keeps
+/// both: 19 safety stops there, and the 25-agent tail of docs/performance.md.
+pub fn round_tolerance(cfg: &PanocConfig, weight: f64) -> f64 {
+    cfg.tolerance * (cfg.weight / weight).sqrt()
 }
 
 /// `mu/2 |u - centre|^2`, adding its gradient to `grad` when given.

@@ -33,6 +33,21 @@ impl Default for PsoConfig {
     }
 }
 
+impl PsoConfig {
+    /// The swarm of the gradient solver's rescue: half the particles for a
+    /// quarter of the iterations (an eighth of the evaluations). Measured on
+    /// the recorded OPT2 problems (`cargo bench -p agent --bench solvers`), it
+    /// leaves as many of them feasible as the whole swarm did (98.6 % at 25
+    /// agents, 88.8 % against 88.9 % at 100) at an eighth of the cost.
+    pub fn rescue(&self) -> Self {
+        Self {
+            particles: self.particles.div_ceil(2).max(2),
+            iterations: self.iterations.div_ceil(4).max(1),
+            ..*self
+        }
+    }
+}
+
 #[derive(Debug, Clone, Default)]
 pub struct Pso {
     pos: Vec<f64>,

@@ -191,15 +191,19 @@ impl Workspace {
             &mut self.best,
         );
         // A local method can miss the feasible region where it is small or far
-        // from every start: then the swarm searches globally (the rescue), and
-        // the better of the two by Deb's rules is kept.
+        // from every start: then a small swarm searches globally (the rescue),
+        // and the better of the two by Deb's rules is kept.
         if cfg.kind == SolverKind::Panoc
             && rescue
             && score.violation > FEASIBLE_TOL
             && !stats.cut_short
         {
+            let small = SolverConfig {
+                pso: cfg.pso.rescue(),
+                ..*cfg
+            };
             let (rescue_score, rescue_stats) = self.pso.solve(
-                cfg,
+                &small,
                 problem,
                 &self.search_box,
                 &self.starts,
