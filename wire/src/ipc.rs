@@ -110,8 +110,12 @@ pub fn config(prefix: &str, root: &Path) -> Result<Config, IpcError> {
     // (100 agents did not start in 20 s with it). The orchestrator owns a run's
     // lifetime instead: it cleans up after a child it saw die, and purges the
     // run's files at the end.
+    // Nor when a node goes (iceoryx2's default): a process leaving after its
+    // peers would scan all of them, and the orchestrator, leaving after every
+    // child, would scan the whole fleet (minutes at 256 agents).
     cfg.global.service.cleanup_dead_nodes_on_open = false;
     cfg.global.node.cleanup_dead_nodes_on_creation = false;
+    cfg.global.node.cleanup_dead_nodes_on_destruction = false;
     // Every subscriber keeps room for the samples it still holds from
     // publishers that went away; iceoryx2's default (128) costs 460 KB of heap
     // per subscriber, and an agent subscribes to every other agent's plans:
@@ -623,8 +627,7 @@ fn run_id_pid(run_id: &str) -> Option<u32> {
 /// files and, until iceoryx2 cleans them, its dead nodes. A run counts as dead
 /// only when its orchestrator's pid (in the run id) no longer exists AND
 /// iceoryx2's node list of the run shows no alive node (an orphaned child that
-/// still runs keeps the run's files). Dead nodes are cleaned through iceoryx2
-/// (`try_remove_stale_resources`), then everything left is purged. Returns the
+/// still runs keeps the run's files); the run's files are then purged. Returns the
 /// prefixes of the runs removed. Entries that are not a run of this base (no run
 /// id after it) are never touched.
 pub fn clean_stale_runs(base: &str) -> Vec<String> {
@@ -653,21 +656,17 @@ pub fn clean_stale_runs(base: &str) -> Vec<String> {
     for prefix in runs {
         let root = run_dir(&prefix).join("x");
         if let Ok(cfg) = config(&prefix, &root) {
-            if root.is_dir() {
-                match node_liveness(&cfg) {
-                    Ok((nodes, unknown)) if unknown > 0 || nodes.iter().any(|(_, a)| *a) => {
-                        continue
-                    }
-                    _ => {}
-                }
-                let _ = Node::<ipc::Service>::list(&cfg, |state| {
-                    if let NodeState::Dead(view) = state {
-                        let _ = view.try_remove_stale_resources();
-                    }
-                    CallbackProgression::Continue
-                });
+            let alive = root.is_dir()
+                && node_liveness(&cfg).is_ok_and(|(nodes, _)| nodes.iter().any(|(_, a)| *a));
+            if alive {
+                continue;
             }
         }
+        // Nothing of the run is alive: its files go as they are. iceoryx2's own
+        // stale-resource removal first would visit every dead node's ports in
+        // every service (minutes for a 256-agent run), and a node it cannot
+        // read (one half removed when its orchestrator was killed) is no sign
+        // of life.
         if purge(&prefix, &root).is_ok() {
             removed.push(prefix);
         }
