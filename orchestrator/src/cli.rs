@@ -99,12 +99,10 @@ pub enum SolverArg {
 }
 
 fn set_solver(sc: &mut Scenario, k: SolverArg) {
-    let kind = match k {
+    sc.set_solver(match k {
         SolverArg::Pso => agent::solver::SolverKind::Pso,
         SolverArg::Panoc => agent::solver::SolverKind::Panoc,
-    };
-    sc.solver.kind = kind;
-    sc.solver_name = kind.name().to_string();
+    });
 }
 
 /// A progress bar on a terminal's stderr, nothing elsewhere.
@@ -366,6 +364,11 @@ pub struct SweepOpts {
     /// same specs (the comparison of section V.C).
     #[arg(long)]
     pub compare_anticipation: bool,
+    /// Run every combination with PSO and with PANOC, one after the other
+    /// (never two runs at once: their step times are compared), and report
+    /// both solvers' pooled step 1 + step 2 times side by side.
+    #[arg(long, conflicts_with_all = ["solver", "compare_anticipation"])]
+    pub compare_solvers: bool,
     /// Solver of OPT1/OPT2, overriding the config's `solver.kind`.
     #[arg(long, value_enum)]
     pub solver: Option<SolverArg>,
@@ -832,6 +835,7 @@ fn sweep_cmd(opts: SweepOpts) -> anyhow::Result<ExitCode> {
         engine,
         clock,
         compare_anticipation,
+        compare_solvers,
         solver,
         out,
         set,
@@ -859,7 +863,11 @@ fn sweep_cmd(opts: SweepOpts) -> anyhow::Result<ExitCode> {
         Err(e) => return bad_input(e),
     };
     let stop = stop_flag()?;
-    let total = agents.len() * seeds.len() * if compare_anticipation { 2 } else { 1 };
+    let modes = sweep::Modes {
+        anticipation: compare_anticipation,
+        solvers: compare_solvers,
+    };
+    let total = agents.len() * seeds.len() * modes.per_combination();
     let bar = progress_bar(
         total as u64,
         "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} runs",
@@ -871,8 +879,8 @@ fn sweep_cmd(opts: SweepOpts) -> anyhow::Result<ExitCode> {
         &sc,
         &agents,
         &seeds,
-        compare_anticipation,
-        engine == EngineKind::Inprocess,
+        modes,
+        engine == EngineKind::Inprocess && !compare_solvers,
         engine.name(),
         clock.name(),
         &factory,

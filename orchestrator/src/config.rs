@@ -438,6 +438,12 @@ impl Scenario {
         }
     }
 
+    /// Overrides the solver of OPT1/OPT2 (`solver.kind`).
+    pub fn set_solver(&mut self, kind: agent::solver::SolverKind) {
+        self.solver.kind = kind;
+        self.solver_name = kind.name().to_string();
+    }
+
     /// Overrides the agent count (random specs only).
     pub fn with_agents(mut self, n: usize) -> Result<Self, ConfigErrors> {
         let err = |m: String| ConfigErrors {

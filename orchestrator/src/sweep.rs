@@ -1,8 +1,9 @@
 //! `orchestrator sweep`: every (agent count, seed) combination of a scenario,
 //! optionally with and without the supervisor's anticipation on the same specs (the
-//! comparison of the paper's section V.C); writes `sweep.json` (every run's summary)
-//! and `table.md` (laid out like the paper's Table III, with its numbers beside
-//! ours), and `p_percent.svg`.
+//! comparison of the paper's section V.C), or with each solver (`--compare-solvers`:
+//! PSO and PANOC on the same specs, their step times pooled side by side); writes
+//! `sweep.json` (every run's summary) and `table.md` (laid out like the paper's
+//! Table III, with its numbers beside ours), and `p_percent.svg`.
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -12,8 +13,11 @@ use anyhow::Context;
 use rayon::prelude::*;
 use serde::Serialize;
 
+use agent::solver::SolverKind;
+
 use crate::config::Scenario;
 use crate::engine::Engine;
+use crate::metrics::{percentiles, Percentiles};
 use crate::report::{self, Summary};
 use crate::run::{self, Silent};
 use crate::specs::{self, Fleet};
@@ -37,6 +41,33 @@ pub struct SweepRun {
     pub seed: u64,
     pub anticipation: bool,
     pub summary: Summary,
+    /// Step 1 + step 2 of every agent report (one per navigating agent per
+    /// update), us: what the solver comparison pools.
+    #[serde(skip)]
+    pub steps_us: Vec<u64>,
+    /// The same, of the reports where either step searched.
+    #[serde(skip)]
+    pub searched_steps_us: Vec<u64>,
+}
+
+/// What a sweep runs besides each (agent count, seed) as configured.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+pub struct Modes {
+    /// Also without the supervisor's anticipation.
+    pub anticipation: bool,
+    /// With PSO and with PANOC (instead of the configured solver).
+    pub solvers: bool,
+}
+
+impl Modes {
+    /// Runs per (agent count, seed).
+    pub fn per_combination(self) -> usize {
+        if self.anticipation || self.solvers {
+            2
+        } else {
+            1
+        }
+    }
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -47,6 +78,7 @@ pub struct Sweep {
     pub agents: Vec<usize>,
     pub seeds: Vec<u64>,
     pub compared_anticipation: bool,
+    pub compared_solvers: bool,
     pub runs: Vec<SweepRun>,
 }
 
@@ -55,6 +87,8 @@ pub struct Sweep {
 pub struct Row {
     pub agents: usize,
     pub anticipation: bool,
+    /// The solver, when the sweep compared them.
+    pub solver: Option<&'static str>,
     pub runs: usize,
     pub p_min: f64,
     pub p_mean: f64,
@@ -78,7 +112,7 @@ pub fn sweep(
     base: &Scenario,
     agents: &[usize],
     seeds: &[u64],
-    compare_anticipation: bool,
+    modes: Modes,
     parallel: bool,
     engine_name: &str,
     clock: &str,
@@ -86,18 +120,25 @@ pub fn sweep(
     stop: &AtomicBool,
     on_done: &(dyn Fn(usize, usize) + Sync),
 ) -> anyhow::Result<Sweep> {
-    let mut jobs = Vec::new();
+    // (agents, seed, anticipation, solver: None = as configured)
+    let mut jobs: Vec<(usize, u64, bool, Option<SolverKind>)> = Vec::new();
     for &n in agents {
         for &seed in seeds {
-            jobs.push((n, seed, true));
-            if compare_anticipation {
-                jobs.push((n, seed, false));
+            if modes.solvers {
+                for kind in SolverKind::ALL {
+                    jobs.push((n, seed, true, Some(kind)));
+                }
+                continue;
+            }
+            jobs.push((n, seed, true, None));
+            if modes.anticipation {
+                jobs.push((n, seed, false, None));
             }
         }
     }
     let total = jobs.len();
     let done = AtomicUsize::new(0);
-    let one = |&(n, seed, anticipation): &(usize, u64, bool)| -> anyhow::Result<SweepRun> {
+    let one = |&(n, seed, anticipation, solver): &(usize, u64, bool, Option<SolverKind>)| -> anyhow::Result<SweepRun> {
         let mut sc = base
             .clone()
             .with_agents(n)
@@ -105,18 +146,25 @@ pub fn sweep(
         if !anticipation {
             sc.params.anticipation = 0;
         }
+        if let Some(kind) = solver {
+            sc.set_solver(kind);
+        }
         // Same specs for both modes: they depend on the seed only.
         let fleet = specs::fleet(&sc, seed);
         let mut eng = make_engine(&sc, &fleet, seed)
             .with_context(|| format!("starting the engine for {n} agents, seed {seed}"))?;
         let rec = run::play(&sc, &fleet, eng.as_mut(), stop, &mut Silent)?;
         let summary = report::summarize(&sc, &rec, engine_name, clock, seed, 0);
+        let reports = rec.cycles.iter().flat_map(|c| &c.agents);
+        let steps_us = reports.clone().map(|a| a.step1_us + a.step2_us).collect();
         on_done(done.fetch_add(1, Ordering::Relaxed) + 1, total);
         Ok(SweepRun {
             agents: n,
             seed,
             anticipation,
             summary,
+            steps_us,
+            searched_steps_us: rec.tally.steps_us.clone(),
         })
     };
     let runs: Vec<SweepRun> = if parallel {
@@ -130,25 +178,88 @@ pub fn sweep(
         clock: clock.to_string(),
         agents: agents.to_vec(),
         seeds: seeds.to_vec(),
-        compared_anticipation: compare_anticipation,
+        compared_anticipation: modes.anticipation,
+        compared_solvers: modes.solvers,
         runs,
     })
+}
+
+/// One solver's runs of one agent count, pooled (`--compare-solvers`).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct SolverRow {
+    pub agents: usize,
+    pub solver: &'static str,
+    pub runs: usize,
+    pub p_mean: f64,
+    /// Step 1 + step 2 per agent per update, every report of every run, ms.
+    pub steps_ms: Percentiles,
+    /// The same over the reports where either step searched.
+    pub searched_steps_ms: Percentiles,
+    pub collisions: usize,
+    pub safety_stops: u64,
+    pub incomplete: usize,
+}
+
+/// Per (agent count, solver), PSO first.
+pub fn solver_rows(s: &Sweep) -> Vec<SolverRow> {
+    let mut out = Vec::new();
+    for &n in &s.agents {
+        for kind in SolverKind::ALL {
+            let runs: Vec<&SweepRun> = s
+                .runs
+                .iter()
+                .filter(|r| r.agents == n && r.summary.solver == kind.name())
+                .collect();
+            if runs.is_empty() {
+                continue;
+            }
+            let pool = |f: fn(&SweepRun) -> &Vec<u64>| {
+                let v: Vec<u64> = runs.iter().flat_map(|r| f(r).iter().copied()).collect();
+                percentiles(&v, 1e3)
+            };
+            let ps: Vec<f64> = runs
+                .iter()
+                .filter_map(|r| r.summary.p_percent_mean)
+                .collect();
+            out.push(SolverRow {
+                agents: n,
+                solver: kind.name(),
+                runs: runs.len(),
+                p_mean: ps.iter().sum::<f64>() / ps.len().max(1) as f64,
+                steps_ms: pool(|r| &r.steps_us),
+                searched_steps_ms: pool(|r| &r.searched_steps_us),
+                collisions: runs.iter().map(|r| r.summary.collisions).sum(),
+                safety_stops: runs.iter().map(|r| r.summary.safety_stops).sum(),
+                incomplete: runs
+                    .iter()
+                    .map(|r| r.summary.agents - r.summary.completed)
+                    .sum(),
+            });
+        }
+    }
+    out
 }
 
 /// Aggregates per (agent count, mode), in the sweep's order.
 pub fn rows(s: &Sweep) -> Vec<Row> {
     let mut out = Vec::new();
-    let modes: &[bool] = if s.compared_anticipation {
-        &[true, false]
-    } else {
-        &[true]
-    };
+    let mut modes: Vec<(bool, Option<&'static str>)> = vec![(true, None)];
+    if s.compared_anticipation {
+        modes.push((false, None));
+    }
+    if s.compared_solvers {
+        modes = SolverKind::ALL
+            .iter()
+            .map(|k| (true, Some(k.name())))
+            .collect();
+    }
     for &n in &s.agents {
-        for &mode in modes {
+        for &(mode, solver) in &modes {
             let runs: Vec<&Summary> = s
                 .runs
                 .iter()
                 .filter(|r| r.agents == n && r.anticipation == mode)
+                .filter(|r| solver.is_none_or(|k| r.summary.solver == k))
                 .map(|r| &r.summary)
                 .collect();
             if runs.is_empty() {
@@ -163,6 +274,7 @@ pub fn rows(s: &Sweep) -> Vec<Row> {
             out.push(Row {
                 agents: n,
                 anticipation: mode,
+                solver,
                 runs: runs.len(),
                 p_min: ps.iter().copied().fold(f64::INFINITY, f64::min),
                 p_mean: mean,
@@ -224,7 +336,11 @@ pub fn table(s: &Sweep) -> String {
             o,
             "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {} | {:.1} ms ({}) | {} | {:.1} ms ({}) | {} | {} | {} | {} | {} |",
             r.agents,
-            if r.anticipation { "yes" } else { "no" },
+            match (r.anticipation, r.solver) {
+                (true, Some(k)) => format!("yes ({k})"),
+                (true, None) => "yes".into(),
+                (false, _) => "no".into(),
+            },
             r.runs,
             r.p_min,
             r.p_mean,
@@ -241,6 +357,9 @@ pub fn table(s: &Sweep) -> String {
             r.late,
             r.incomplete
         );
+    }
+    if s.compared_solvers {
+        solver_table(&mut o, s);
     }
     if s.compared_anticipation {
         let _ = writeln!(
@@ -271,6 +390,52 @@ pub fn table(s: &Sweep) -> String {
     o
 }
 
+/// The solvers side by side: pooled step times, P%, and PANOC's p99 as a
+/// share of PSO's.
+fn solver_table(o: &mut String, s: &Sweep) {
+    let rows = solver_rows(s);
+    let _ = writeln!(
+        o,
+        "\n## Solvers side by side\n\nThe same specs (same seeds) planned by each solver, the runs one after the other. Step 1 + step 2 of the same agent and update, pooled over the runs: every report (one per navigating agent per update), and the reports where either step searched.\n"
+    );
+    let _ = writeln!(
+        o,
+        "| agents | solver | runs | P% mean | steps p50 / p99 / max ms | searched: p50 / p99 / max ms | p99 / PSO's | searched p99 / PSO's | collisions | safety stops | incomplete |"
+    );
+    let _ = writeln!(
+        o,
+        "|---:|:---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+    );
+    for r in &rows {
+        let pso = rows
+            .iter()
+            .find(|p| p.agents == r.agents && p.solver == SolverKind::Pso.name());
+        let ratio = |f: fn(&SolverRow) -> f64| match pso {
+            Some(p) if f(p) > 0.0 => format!("{:.3}", f(r) / f(p)),
+            _ => "-".into(),
+        };
+        let _ = writeln!(
+            o,
+            "| {} | {} | {} | {:.2} | {:.2} / {:.2} / {:.2} | {:.2} / {:.2} / {:.2} | {} | {} | {} | {} | {} |",
+            r.agents,
+            r.solver,
+            r.runs,
+            r.p_mean,
+            r.steps_ms.p50,
+            r.steps_ms.p99,
+            r.steps_ms.max,
+            r.searched_steps_ms.p50,
+            r.searched_steps_ms.p99,
+            r.searched_steps_ms.max,
+            ratio(|x| x.steps_ms.p99),
+            ratio(|x| x.searched_steps_ms.p99),
+            r.collisions,
+            r.safety_stops,
+            r.incomplete
+        );
+    }
+}
+
 /// Writes `sweep.json`, `table.md` and `p_percent.svg` into `dir`.
 pub fn write(dir: &Path, s: &Sweep) -> anyhow::Result<()> {
     std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
@@ -281,14 +446,24 @@ pub fn write(dir: &Path, s: &Sweep) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", dir.join("table.md").display()))?;
     let rows = rows(s);
     let mut series = Vec::new();
-    for (mode, name) in [(true, "with anticipation"), (false, "without anticipation")] {
+    let mut modes = vec![
+        ((true, None), "with anticipation".to_string()),
+        ((false, None), "without anticipation".to_string()),
+    ];
+    if s.compared_solvers {
+        modes = SolverKind::ALL
+            .iter()
+            .map(|k| ((true, Some(k.name())), k.name().to_string()))
+            .collect();
+    }
+    for ((mode, solver), name) in modes {
         let v: crate::plot::PSeries = rows
             .iter()
-            .filter(|r| r.anticipation == mode && r.p_mean.is_finite())
+            .filter(|r| r.anticipation == mode && r.solver == solver && r.p_mean.is_finite())
             .map(|r| (r.agents, r.p_min, r.p_mean, r.p_max))
             .collect();
         if !v.is_empty() {
-            series.push((name.to_string(), v));
+            series.push((name, v));
         }
     }
     crate::plot::p_percent(

@@ -67,6 +67,71 @@ fn sweep_table_and_json_agree() {
     assert!(table.contains("Anticipation (section V.C)"));
 }
 
+/// `--compare-solvers`: each combination once per solver; the solver section's
+/// rows agree with sweep.json (runs, collisions) and the ratio column is
+/// PANOC's pooled p99 over PSO's.
+#[test]
+fn compare_solvers_pools_both_solvers_side_by_side() {
+    let dir = Scratch::new("sweepsolvers");
+    let out = dir.path("sweep");
+    let o = run_with_watchdog(
+        orchestrator(&[
+            "sweep",
+            "--agents",
+            "6",
+            "--seeds",
+            "2",
+            "--compare-solvers",
+            "--out",
+            out.to_str().unwrap_or_default(),
+        ]),
+        Duration::from_secs(600),
+    );
+    assert_eq!(o.status.code(), Some(0), "stderr: {}", stderr(&o));
+    let json: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap_or_default())
+            .unwrap_or_default();
+    assert_eq!(json["compared_solvers"], true);
+    let runs = json["runs"].as_array().cloned().unwrap_or_default();
+    let table = std::fs::read_to_string(out.join("table.md")).unwrap_or_default();
+    assert!(table.contains("## Solvers side by side"), "{table}");
+    let mut p99 = Vec::new();
+    for solver in ["pso", "panoc"] {
+        let mine: Vec<&serde_json::Value> = runs
+            .iter()
+            .filter(|r| r["summary"]["solver"] == solver)
+            .collect();
+        let seeds: Vec<u64> = mine.iter().filter_map(|r| r["seed"].as_u64()).collect();
+        assert_eq!(seeds, vec![1, 2], "{solver}");
+        let collisions: u64 = mine
+            .iter()
+            .filter_map(|r| r["summary"]["collisions"].as_u64())
+            .sum();
+        let row = format!("| 6 | {solver} | 2 |");
+        let line = table
+            .lines()
+            .find(|l| l.starts_with(&row))
+            .unwrap_or_else(|| panic!("no row {row:?} in table.md:\n{table}"));
+        let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+        assert_eq!(cells[9], collisions.to_string(), "collisions in {line}");
+        let steps: Vec<f64> = cells[5]
+            .split('/')
+            .filter_map(|v| v.trim().parse().ok())
+            .collect();
+        assert_eq!(steps.len(), 3, "{line}");
+        assert!(steps[0] <= steps[1] && steps[1] <= steps[2], "{line}");
+        p99.push((steps[1], cells[7].to_string()));
+    }
+    assert_eq!(p99[0].1, "1.000");
+    if p99[0].0 > 0.0 && p99[1].0 > 0.0 {
+        // The table rounds the times to 0.01 ms and the ratio to 0.001.
+        let ratio: f64 = p99[1].1.parse().unwrap_or(f64::NAN);
+        let expect = p99[1].0 / p99[0].0;
+        let slack = expect * (0.005 / p99[0].0 + 0.005 / p99[1].0) + 5e-4;
+        assert!((ratio - expect).abs() <= slack, "{p99:?}");
+    }
+}
+
 /// Runs `capacity` on scenario C with its own prefix; returns the exit code,
 /// stderr and capacity.json.
 fn capacity(prefix: &str, extra: &[&str]) -> (Option<i32>, String, serde_json::Value) {
