@@ -8,8 +8,9 @@
 //! PANOC with a growing penalty weight, each warm-started from the last; after
 //! every round the iterate is projected onto the speed bound
 //! (`Layout::project_speed`) and judged by the exact score with Deb's rules,
-//! and the rounds stop once it is feasible. The start itself is judged too, so
-//! the result is never worse than the best structured start.
+//! and the rounds stop once it is feasible and no longer improving, or, while
+//! infeasible, once a round no longer halves the violation. The start itself
+//! is judged too, so the result is never worse than the best structured start.
 //!
 //! No clock is read for any decision: the budget is asked between rounds (the
 //! crate times its own solve for its status report, which we ignore). Buffers
@@ -56,6 +57,15 @@ pub struct PanocConfig {
     /// When no start leads to a feasible plan, search again with PSO.
     pub rescue: bool,
 }
+
+/// The share of the violation an infeasible round must remove, after an
+/// infeasible one, for the rounds of a start to go on. Measured (`orchestrator
+/// sweep configs/performance.toml --agents 25 --seeds 20 --compare-solvers`):
+/// a half took PANOC's pooled step 1 + step 2 p99 from 0.17 to 0.10 of PSO's,
+/// with P% 75.95 against 75.05 (a tenth: 0.12); on the 256-agent warehouse
+/// (lockstep) median P% 65.5 against 64.1 and 47 safety stops against 19 (42
+/// before the tolerance of [`round_tolerance`]).
+pub const STALL_DROP: f64 = 0.5;
 
 impl Default for PanocConfig {
     fn default() -> Self {
@@ -182,6 +192,15 @@ impl Panoc {
                         break;
                     }
                 } else {
+                    // Still infeasible after a heavier round that did not cut
+                    // the violation by `STALL_DROP`: heavier rounds will not
+                    // make it feasible either (the next start, or the rescue).
+                    if last.violation > FEASIBLE_TOL
+                        && last.violation.is_finite()
+                        && sc.violation > (1.0 - STALL_DROP) * last.violation
+                    {
+                        break;
+                    }
                     sm.weight *= cfg.weight_growth;
                 }
                 last = sc;
