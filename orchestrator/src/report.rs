@@ -174,6 +174,8 @@ pub struct Tally {
     step2_us: Vec<u64>,
     /// Step 1 + step 2 of the reports where either searched (step_times.svg).
     pub steps_us: Vec<u64>,
+    /// Step 1 + step 2 of every report.
+    pub reports_us: Vec<u64>,
     /// Steps that did not.
     step1_idle: u64,
     step2_idle: u64,
@@ -218,6 +220,7 @@ impl Tally {
             if a.searched_step1 || a.searched_step2 {
                 self.steps_us.push(a.step1_us + a.step2_us);
             }
+            self.reports_us.push(a.step1_us + a.step2_us);
             self.max_conflicts = self.max_conflicts.max(a.conflicts);
             self.max_neighbours = self.max_neighbours.max(a.neighbours);
             self.safety_stops += a.stopped as u64;

@@ -51,7 +51,7 @@ pub struct SweepRun {
 }
 
 /// What a sweep runs besides each (agent count, seed) as configured.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct Modes {
     /// Also without the supervisor's anticipation.
     pub anticipation: bool,
@@ -155,15 +155,13 @@ pub fn sweep(
             .with_context(|| format!("starting the engine for {n} agents, seed {seed}"))?;
         let rec = run::play(&sc, &fleet, eng.as_mut(), stop, &mut Silent)?;
         let summary = report::summarize(&sc, &rec, engine_name, clock, seed, 0);
-        let reports = rec.cycles.iter().flat_map(|c| &c.agents);
-        let steps_us = reports.clone().map(|a| a.step1_us + a.step2_us).collect();
         on_done(done.fetch_add(1, Ordering::Relaxed) + 1, total);
         Ok(SweepRun {
             agents: n,
             seed,
             anticipation,
             summary,
-            steps_us,
+            steps_us: rec.tally.reports_us.clone(),
             searched_steps_us: rec.tally.steps_us.clone(),
         })
     };

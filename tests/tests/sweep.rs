@@ -6,29 +6,31 @@ use std::time::Duration;
 
 use tests::{assert_clean, orchestrator, run_with_watchdog, stderr, with_prefix, Scratch, LIMIT};
 
-#[test]
-fn sweep_table_and_json_agree() {
-    let dir = Scratch::new("sweep");
+/// Runs `orchestrator sweep ARGS --out DIR` (in its own scratch directory
+/// `name`); checks it exits 0 and wrote its plot; returns sweep.json and
+/// table.md.
+fn sweep_run(name: &str, args: &[&str]) -> (serde_json::Value, String) {
+    let dir = Scratch::new(name);
     let out = dir.path("sweep");
-    let o = run_with_watchdog(
-        orchestrator(&[
-            "sweep",
-            "--agents",
-            "3,4",
-            "--seeds",
-            "2",
-            "--compare-anticipation",
-            "--out",
-            out.to_str().unwrap_or_default(),
-        ]),
-        Duration::from_secs(600),
-    );
+    let mut all = vec!["sweep"];
+    all.extend_from_slice(args);
+    all.extend_from_slice(&["--out", out.to_str().unwrap_or_default()]);
+    let o = run_with_watchdog(orchestrator(&all), Duration::from_secs(600));
     assert_eq!(o.status.code(), Some(0), "stderr: {}", stderr(&o));
     let json: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap_or_default())
             .unwrap_or_default();
     let table = std::fs::read_to_string(out.join("table.md")).unwrap_or_default();
     assert!(out.join("p_percent.svg").exists());
+    (json, table)
+}
+
+#[test]
+fn sweep_table_and_json_agree() {
+    let (json, table) = sweep_run(
+        "sweep",
+        &["--agents", "3,4", "--seeds", "2", "--compare-anticipation"],
+    );
     let runs = json["runs"].as_array().cloned().unwrap_or_default();
     // 2 agent counts x 2 seeds x 2 modes.
     assert_eq!(runs.len(), 8);
@@ -72,28 +74,12 @@ fn sweep_table_and_json_agree() {
 /// PANOC's pooled p99 over PSO's.
 #[test]
 fn compare_solvers_pools_both_solvers_side_by_side() {
-    let dir = Scratch::new("sweepsolvers");
-    let out = dir.path("sweep");
-    let o = run_with_watchdog(
-        orchestrator(&[
-            "sweep",
-            "--agents",
-            "6",
-            "--seeds",
-            "2",
-            "--compare-solvers",
-            "--out",
-            out.to_str().unwrap_or_default(),
-        ]),
-        Duration::from_secs(600),
+    let (json, table) = sweep_run(
+        "sweepsolvers",
+        &["--agents", "6", "--seeds", "2", "--compare-solvers"],
     );
-    assert_eq!(o.status.code(), Some(0), "stderr: {}", stderr(&o));
-    let json: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(out.join("sweep.json")).unwrap_or_default())
-            .unwrap_or_default();
     assert_eq!(json["compared_solvers"], true);
     let runs = json["runs"].as_array().cloned().unwrap_or_default();
-    let table = std::fs::read_to_string(out.join("table.md")).unwrap_or_default();
     assert!(table.contains("## Solvers side by side"), "{table}");
     let mut p99 = Vec::new();
     for solver in ["pso", "panoc"] {
