@@ -84,7 +84,14 @@ impl Pso {
         let mut gscore = Score::WORST;
         let mut stats = SolveStats::default();
 
+        // The budget is asked before every evaluation but the first: on a busy
+        // machine one iteration of the swarm can take longer than the margin a
+        // realtime step keeps before its deadline.
         for k in 0..s {
+            if k > 0 && budget.exhausted() {
+                stats.cut_short = true;
+                break;
+            }
             let x = &mut self.pos[k * d..(k + 1) * d];
             init(k, rng, x);
             for j in 0..d {
@@ -102,13 +109,16 @@ impl Pso {
             }
         }
 
-        for _ in 0..cfg.iterations {
-            if budget.exhausted() {
-                stats.cut_short = true;
+        'swarm: for _ in 0..cfg.iterations {
+            if stats.cut_short {
                 break;
             }
             stats.iterations += 1;
             for k in 0..s {
+                if budget.exhausted() {
+                    stats.cut_short = true;
+                    break 'swarm;
+                }
                 for j in 0..d {
                     let i = k * d + j;
                     let r1: f64 = rng.random();
@@ -176,6 +186,39 @@ mod tests {
         assert!(sc.violation <= FEASIBLE_TOL);
         assert!((best[0] - 2.0).abs() < 0.05, "{best:?}");
         assert!((best[1] - 1.0).abs() < 0.05, "{best:?}");
+    }
+
+    #[test]
+    fn a_budget_stops_the_swarm_between_two_evaluations() {
+        // Exhausted at its (m+1)-th ask: m + 1 evaluations (the first is never
+        // asked for), in the initial swarm (5) or in an iteration (40).
+        for m in [0usize, 5, 40] {
+            let mut pso = Pso::default();
+            let mut rng = ChaCha8Rng::seed_from_u64(1);
+            let mut asks = 0;
+            let mut budget = || {
+                asks += 1;
+                asks > m
+            };
+            let mut best = Vec::new();
+            let (sc, stats) = pso.minimize(
+                &PsoConfig::default(),
+                &[-1.0; 2],
+                &[1.0; 2],
+                &mut rng,
+                &mut budget,
+                |k, _, x| x.fill(k as f64 / 40.0),
+                |x| Score {
+                    objective: x[0] * x[0],
+                    violation: 0.0,
+                },
+                &mut best,
+            );
+            assert!(stats.cut_short);
+            assert_eq!(stats.evaluations as usize, m + 1, "m {m}");
+            assert_eq!(stats.iterations, u32::from(m >= 32), "m {m}");
+            assert!(sc.objective.is_finite() && best.len() == 2);
+        }
     }
 
     #[test]

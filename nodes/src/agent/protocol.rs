@@ -143,7 +143,7 @@ impl Mailbox {
     pub fn new(me: AgentId, n: usize) -> Self {
         Self {
             me,
-            intake: Intake::new(n),
+            intake: Intake::new(n, Some(me)),
             tick: None,
             tick_latency_ns: 0,
             stop: false,

@@ -270,10 +270,7 @@ impl ProcessEngine {
     }
 
     fn size(&self) -> RunSize {
-        RunSize {
-            agents: self.n,
-            resources: MAX_RESOURCES,
-        }
+        RunSize::fleet(self.n, MAX_RESOURCES)
     }
 
     fn start(
