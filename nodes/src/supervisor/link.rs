@@ -35,17 +35,15 @@ impl PublishBatch for ShmPublisher {
     fn publish(
         &mut self,
         fill: &mut dyn FnMut(&mut DirectiveBatch),
-        wake_agents: bool,
+        wake: &[AgentId],
     ) -> Result<(), IpcError> {
         ipc::send_in_place(&self.directives, |b| {
             fill(b);
             b.stamp_ns = wire::monotonic_ns();
         })?;
         let _ = ipc::notify(&self.to_orchestrator);
-        if wake_agents {
-            for nt in &self.to_agents {
-                let _ = ipc::notify(nt);
-            }
+        for nt in wake.iter().filter_map(|a| self.to_agents.get(a.index())) {
+            let _ = ipc::notify(nt);
         }
         Ok(())
     }

@@ -29,11 +29,11 @@ use wire::process::Leave;
 /// The supervisor protocol's send side: the directive batches.
 pub trait PublishBatch {
     /// Publishes one batch written in place by `fill` (stamped now), wakes the
-    /// orchestrator and, with `wake_agents`, every agent.
+    /// orchestrator, then the agents `wake` in that order.
     fn publish(
         &mut self,
         fill: &mut dyn FnMut(&mut DirectiveBatch),
-        wake_agents: bool,
+        wake: &[AgentId],
     ) -> Result<(), IpcError>;
     /// Tells the orchestrator that the supervisor's ports are up (it then
     /// hands over the setup).
@@ -135,13 +135,14 @@ pub fn run<R: Receive, P: PublishBatch>(mut rx: R, mut tx: P, n: usize) -> anyho
         specs,
         n,
         directives: Vec::with_capacity(n),
+        wake: Vec::with_capacity(n),
         rx,
         tx,
         mail,
     };
     drop(setup);
     node.tx
-        .publish(&mut |b| header(b, BatchKind::Configured, n), false)
+        .publish(&mut |b| header(b, BatchKind::Configured, n), &[])
         .context("announcing configured")?;
     Ok(node.run())
 }
@@ -159,6 +160,8 @@ struct SupervisorNode<R: Receive, P: PublishBatch> {
     specs: Vec<JobSpec>,
     n: usize,
     directives: Vec<Directive>,
+    /// The agents a batch wakes, in order ([`wake_order`]).
+    wake: Vec<AgentId>,
 }
 
 impl<R: Receive, P: PublishBatch> SupervisorNode<R, P> {
@@ -206,6 +209,7 @@ impl<R: Receive, P: PublishBatch> SupervisorNode<R, P> {
         let supervisor_us = wire::monotonic_ns().saturating_sub(start_ns) / 1000;
         let invalid = self.mail.intake.invalid;
         let n = self.n;
+        wake_order(&self.directives, &mut self.wake);
         let directives = &self.directives;
         self.tx.publish(
             &mut |b| {
@@ -221,9 +225,25 @@ impl<R: Receive, P: PublishBatch> SupervisorNode<R, P> {
                     b.lost.push(*l);
                 }
             },
-            true,
+            &self.wake,
         )
     }
+}
+
+/// Who a batch wakes, in order: the navigating agents by priority (the highest
+/// first: the others wait for its presumed trajectory), then everyone else.
+/// Every agent is woken, but a woken process that only answers "not
+/// navigating" no longer runs before those that plan: at 100 agents the first
+/// step 1 began about 3 ms after the batch when they were woken by index.
+pub fn wake_order(directives: &[Directive], out: &mut Vec<AgentId>) {
+    out.clear();
+    out.extend(directives.iter().map(|d| d.agent));
+    // Directives are indexed by agent (the supervisor writes one per agent).
+    out.sort_by_key(|&a| {
+        directives
+            .get(a.index())
+            .map_or((true, u16::MAX, a.0), |d| (d.active == 0, d.rank, a.0))
+    });
 }
 
 #[cfg(test)]

@@ -513,7 +513,12 @@ impl ProcessEngine {
     }
 
     /// Publishes a command (with every agent's recorded state and every lost
-    /// agent) and wakes everybody.
+    /// agent) and wakes everybody; a tick wakes the supervisor alone. The
+    /// agents have nothing to do with a tick before its directives: the
+    /// supervisor's batch wakes them, and they drain the tick with it (every
+    /// wake-up drains the command service). Woken by the tick too, 25 agents
+    /// shared the two cores with the supervisor's update, and the tick took
+    /// 173 us (p50) to reach it instead of 20 (docs/performance.md).
     fn send_command(
         &self,
         kind: CommandKind,
@@ -538,8 +543,13 @@ impl ProcessEngine {
             s.cycle = c.cycle;
         }
         c.stamp_ns = monotonic_ns();
-        ipc::send(&self.ports()?.cmd, c)?;
-        self.wake_all();
+        let ports = self.ports()?;
+        ipc::send(&ports.cmd, c)?;
+        if kind == CommandKind::Tick {
+            let _ = ipc::notify(&ports.to_supervisor);
+        } else {
+            self.wake_all();
+        }
         Ok(())
     }
 

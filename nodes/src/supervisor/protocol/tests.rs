@@ -16,11 +16,11 @@ impl PublishBatch for &mut Batches {
     fn publish(
         &mut self,
         fill: &mut dyn FnMut(&mut DirectiveBatch),
-        wake_agents: bool,
+        wake: &[AgentId],
     ) -> Result<(), IpcError> {
         let mut b: Box<DirectiveBatch> = boxed_zeroed();
         fill(&mut b);
-        self.0.push((b, wake_agents));
+        self.0.push((b, !wake.is_empty()));
         Ok(())
     }
 }
@@ -164,4 +164,18 @@ fn place_takes_the_record_and_rests_the_lost() {
         (p.lost[0].agent, p.lost[0].position),
         (AgentId(1), t.states[1].position)
     );
+}
+
+#[test]
+fn a_batch_wakes_the_navigating_agents_first_by_priority() {
+    let d = |agent: u16, active: u8, rank: u16| Directive {
+        agent: AgentId(agent),
+        active,
+        rank,
+        ..Default::default()
+    };
+    let directives = [d(0, 0, 0), d(1, 1, 2), d(2, 1, 0), d(3, 0, 0), d(4, 1, 1)];
+    let mut wake = Vec::new();
+    wake_order(&directives, &mut wake);
+    assert_eq!(wake, [2, 4, 1, 0, 3].map(AgentId));
 }
