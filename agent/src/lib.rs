@@ -473,6 +473,7 @@ impl AgentCore {
             tail_s: tail,
             due_s: self.spec.due_s,
             arrive_after_s: problem::arrival_bound(goal, intentions, p.deadlock_gap_s()),
+            seen: problem::IntentionSamples::new(layout.t0, intentions),
         };
         let mut rng = self.rng(d.cycle, 1, b.0 as u64);
         let straight = (conflicts.is_empty() && obstacles.is_empty() && intentions.is_empty())
@@ -586,6 +587,7 @@ impl AgentCore {
             tail_s,
             due_s: self.spec.due_s,
             arrive_after_s: problem::arrival_bound(layout.goal, neighbours, p.deadlock_gap_s()),
+            window: problem::WindowSamples::new(layout.t0, &p, &sampling, &presumed, neighbours),
         };
         let direct = Plan {
             trajectory: presumed,

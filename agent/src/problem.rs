@@ -169,6 +169,44 @@ impl Default for Sampling {
     }
 }
 
+/// OPT1's samples of the known intentions, each at `t0, t0 + 0.2 s, ...` up
+/// to the horizon or its end: the same times for every candidate, evaluated
+/// once per problem. [`Opt1::score`] reads them when given and evaluates the
+/// intentions itself otherwise: the same positions, bit for bit.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct IntentionSamples {
+    /// Every intention's samples, one after the other.
+    at: Vec<Vec2>,
+    /// Where intention `j`'s samples begin in `at` (and, at `j + 1`, end).
+    from: Vec<usize>,
+}
+
+impl IntentionSamples {
+    pub fn new(t0: f64, intentions: &[Trajectory]) -> Self {
+        let mut at = Vec::new();
+        let mut from = vec![0];
+        for nb in intentions {
+            // The times `Opt1::score` steps through, up to its widest `until`.
+            let until = (t0 + INTENTION_HORIZON_S).min(nb.t_end());
+            let mut t = t0;
+            while t <= until {
+                at.push(nb.position(t));
+                t += INTENTION_STEP_S;
+            }
+            from.push(at.len());
+        }
+        Self { at, from }
+    }
+
+    /// Intention `j`'s samples, if given for `n` intentions.
+    fn of(&self, j: usize, n: usize) -> Option<&[Vec2]> {
+        if self.from.len() != n + 1 {
+            return None;
+        }
+        self.at.get(*self.from.get(j)?..*self.from.get(j + 1)?)
+    }
+}
+
 /// Everything OPT1 needs for one candidate resource.
 pub struct Opt1<'a> {
     pub layout: Layout,
@@ -192,6 +230,8 @@ pub struct Opt1<'a> {
     /// Earliest allowed arrival (absolute time): after every higher-priority
     /// neighbour presumed at the same resource, by `delta` ((10) on plans).
     pub arrive_after_s: f64,
+    /// `IntentionSamples::new` of this problem, or empty.
+    pub seen: IntentionSamples,
 }
 
 /// Violation of the arrival order: arriving before `after`.
@@ -246,12 +286,17 @@ impl Opt1<'_> {
         // Known intentions: keep d_safe + 2 xi (one xi for their own tube, one for
         // their being one update old) over the near future.
         let need = p.d_safe_m + 2.0 * p.xi_m;
-        for nb in self.intentions {
+        let n = self.intentions.len();
+        for (j, nb) in self.intentions.iter().enumerate() {
             let until = (t0 + INTENTION_HORIZON_S).min(t0 + dur).min(nb.t_end());
+            let seen = self.seen.of(j, n).unwrap_or(&[]);
             let mut t = t0;
+            let mut k = 0;
             while t <= until {
-                viol += (need - tr.position(t).dist(nb.position(t))).max(0.0);
+                let o = seen.get(k).copied().unwrap_or_else(|| nb.position(t));
+                viol += (need - tr.position(t).dist(o)).max(0.0);
                 t += INTENTION_STEP_S;
+                k += 1;
             }
         }
         let late = (t0 + dur + self.tail_s - self.due_s).max(0.0);
@@ -329,6 +374,51 @@ pub const INTENTION_STEP_S: f64 = 0.2;
 /// higher-priority one.
 pub const YIELD_WEIGHT: f64 = 4.0;
 
+/// OPT2's guaranteed-window samples of the presumed trajectory and of every
+/// neighbour, at `t0 + k T_p / (K - 1)` (`K = window_samples`): the same times
+/// for every candidate that lasts at least `T_p`, so evaluated once per
+/// problem instead of once per candidate. [`Opt2::score`] reads them when they
+/// fit and evaluates the trajectories itself otherwise (a shorter candidate, or
+/// none given): the same positions, bit for bit.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct WindowSamples {
+    /// Sample `k`: the presumed trajectory's position at `k * stride`, then each
+    /// neighbour's.
+    at: Vec<Vec2>,
+    stride: usize,
+}
+
+impl WindowSamples {
+    pub fn new(
+        t0: f64,
+        p: &PlanningParams,
+        s: &Sampling,
+        presumed: &Trajectory,
+        neighbours: &[Trajectory],
+    ) -> Self {
+        let kw = s.window_samples.max(2);
+        // As `Opt2::score` computes it when `w_end = t0 + T_p`.
+        let hw = ((t0 + p.t_p_s) - t0) / (kw - 1) as f64;
+        let stride = 1 + neighbours.len();
+        let mut at = Vec::with_capacity(kw * stride);
+        for k in 0..kw {
+            let t = t0 + hw * k as f64;
+            at.push(presumed.position(t));
+            at.extend(neighbours.iter().map(|nb| nb.position(t)));
+        }
+        Self { at, stride }
+    }
+
+    /// Sample `k`: the presumed position and the neighbours'.
+    fn get(&self, k: usize) -> Option<(Vec2, &[Vec2])> {
+        let (&at, others) = self
+            .at
+            .get(k * self.stride..(k + 1) * self.stride)?
+            .split_first()?;
+        Some((at, others))
+    }
+}
+
 /// Everything OPT2 needs.
 pub struct Opt2<'a> {
     pub layout: Layout,
@@ -347,6 +437,8 @@ pub struct Opt2<'a> {
     pub due_s: f64,
     /// Earliest allowed arrival, as in [`Opt1::arrive_after_s`].
     pub arrive_after_s: f64,
+    /// `WindowSamples::new` of this problem, or empty.
+    pub window: WindowSamples,
 }
 
 impl Opt2<'_> {
@@ -370,14 +462,20 @@ impl Opt2<'_> {
         let kw = s.window_samples.max(2);
         let hw = (w_end - t0) / (kw - 1) as f64;
         let margin = p.v_max_mps * hw;
+        // The window's times are the sampled ones when it is whole.
+        let sampled = w_end == t0 + p.t_p_s && self.window.stride == 1 + self.neighbours.len();
         for k in 0..kw {
             let t = t0 + hw * k as f64;
             let q = tr.position(t);
-            viol += (q.dist(self.presumed.position(t)) + margin - p.xi_m).max(0.0);
-            for nb in self.neighbours {
+            let (at, others) = match self.window.get(k).filter(|_| sampled) {
+                Some(s) => s,
+                None => (self.presumed.position(t), &[][..]),
+            };
+            viol += (q.dist(at) + margin - p.xi_m).max(0.0);
+            for (j, nb) in self.neighbours.iter().enumerate() {
                 if t <= nb.t_end() {
-                    viol += YIELD_WEIGHT
-                        * (p.d_safe_m + p.xi_m + margin - q.dist(nb.position(t))).max(0.0);
+                    let o = others.get(j).copied().unwrap_or_else(|| nb.position(t));
+                    viol += YIELD_WEIGHT * (p.d_safe_m + p.xi_m + margin - q.dist(o)).max(0.0);
                 }
             }
         }
@@ -465,6 +563,61 @@ mod tests {
             prop_assert!(tr.velocity(l.t0).dist(l.v0) < 1e-6);
             prop_assert!(tr.position(tr.t_end()).dist(l.goal) < 1e-9);
             prop_assert!(tr.velocity(tr.t_end()).norm() < 1e-9);
+        }
+    }
+
+    /// A trajectory through `k` random points from `a`, starting at `t0`.
+    fn wander(t0: f64, a: Vec2, steps: &[f64], dur: f64) -> Trajectory {
+        let pts: Vec<Vec2> = (0..6)
+            .map(|i| a + Vec2::new(steps[2 * i], steps[2 * i + 1]))
+            .collect();
+        Trajectory::from_points(t0, dur, &pts).expect("valid trajectory")
+    }
+
+    proptest! {
+        /// The samples evaluated once per problem change no score, by a bit,
+        /// for candidates longer or shorter than the window, neighbours that
+        /// end inside it or not.
+        #[test]
+        fn sampled_once_scores_as_evaluated_each_time(
+            gx in 0.5f64..30.0, gy in 0.0f64..30.0, vx in -1.0f64..1.0,
+            noise in proptest::collection::vec(-2.0f64..2.0, 12),
+            steps in proptest::collection::vec(-4.0f64..4.0, 24),
+            durs in proptest::collection::vec(0.3f64..8.0, 2),
+            stretch in 0.5f64..3.0,
+        ) {
+            let p = PlanningParams::default();
+            let s = Sampling::default();
+            let l = layout(Vec2::new(5.0, 5.0), Vec2::new(vx, 0.0), Vec2::new(gx, gy), 8);
+            let mut x = vec![0.0; l.dim()];
+            let presumed = l.straight(p.v_max_mps, &mut x);
+            for (xi, e) in x.iter_mut().zip(&noise) { *xi += e; }
+            let ti = l.duration_index();
+            x[ti] *= stretch;
+            let tr = l.project_speed(&mut x, p.v_max_mps);
+            let others = [
+                wander(l.t0 - 0.5, Vec2::new(6.0, 4.0), &steps[..12], durs[0]),
+                wander(l.t0, Vec2::new(4.0, 6.0), &steps[12..], durs[1]),
+            ];
+            let opt2 = |window| Opt2 {
+                layout: l, params: &p, sampling: &s, presumed: &presumed, neighbours: &others,
+                bodies: &[], obstacles: &[], tail_s: 1.0, due_s: l.t0 + 10.0,
+                arrive_after_s: f64::NEG_INFINITY, window,
+            };
+            let sampled = opt2(WindowSamples::new(l.t0, &p, &s, &presumed, &others)).score(&tr);
+            let each = opt2(WindowSamples::default()).score(&tr);
+            prop_assert_eq!(sampled.objective.to_bits(), each.objective.to_bits());
+            prop_assert_eq!(sampled.violation.to_bits(), each.violation.to_bits());
+            let opt1 = |seen| Opt1 {
+                layout: l, params: &p, sampling: &s,
+                guess: StraightLine::fastest(l.p0, l.goal, l.t0, p.v_max_mps),
+                conflicts: &[], obstacles: &[], intentions: &others, bodies: &[],
+                tail_s: 1.0, due_s: l.t0 + 10.0, arrive_after_s: f64::NEG_INFINITY, seen,
+            };
+            let sampled = opt1(IntentionSamples::new(l.t0, &others)).score(&tr);
+            let each = opt1(IntentionSamples::default()).score(&tr);
+            prop_assert_eq!(sampled.objective.to_bits(), each.objective.to_bits());
+            prop_assert_eq!(sampled.violation.to_bits(), each.violation.to_bits());
         }
     }
 

@@ -7,7 +7,7 @@ use rand_chacha::ChaCha8Rng;
 use shared_types::{Conflict, Obstacle, PlanningParams, StraightLine, Trajectory, Vec2};
 
 use crate::budget::Budget;
-use crate::problem::{Layout, Opt1, Opt2, Sampling};
+use crate::problem::{IntentionSamples, Layout, Opt1, Opt2, Sampling, WindowSamples};
 use crate::solver::Workspace;
 use crate::{Plan, SolverConfig};
 
@@ -116,6 +116,7 @@ impl Recorded {
                     tail_s: self.tail_s,
                     due_s: self.due_s,
                     arrive_after_s: self.arrive_after_s,
+                    seen: IntentionSamples::new(self.layout.t0, intentions),
                 };
                 work.opt1(cfg, &pb, self.warm.as_ref(), &mut rng, budget)
             }
@@ -136,6 +137,13 @@ impl Recorded {
                     tail_s: self.tail_s,
                     due_s: self.due_s,
                     arrive_after_s: self.arrive_after_s,
+                    window: WindowSamples::new(
+                        self.layout.t0,
+                        &self.params,
+                        &self.sampling,
+                        presumed,
+                        neighbours,
+                    ),
                 };
                 work.opt2(cfg, &pb, self.warm.as_ref(), &mut rng, budget)
             }

@@ -789,6 +789,7 @@ mod tests {
                 tail_s: 4.0,
                 due_s: l.t0 + 12.0,
                 arrive_after_s: f64::NEG_INFINITY,
+                seen: Default::default(),
             };
             let sm = Smoothing { weight, ..Smoothing::default() };
             let x = point(&l, &noise, stretch);
@@ -827,6 +828,7 @@ mod tests {
                 tail_s: 4.0,
                 due_s: l.t0 + 12.0,
                 arrive_after_s: f64::NEG_INFINITY,
+                window: Default::default(),
             };
             let sm = Smoothing { weight, ..Smoothing::default() };
             let x = point(&l, &noise, stretch);
