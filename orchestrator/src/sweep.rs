@@ -42,7 +42,8 @@ pub struct SweepRun {
     pub anticipation: bool,
     pub summary: Summary,
     /// Step 1 + step 2 of every agent report (one per navigating agent per
-    /// update), us: what the solver comparison pools.
+    /// update), us: what the solver comparison pools (empty unless the sweep
+    /// compares solvers).
     #[serde(skip)]
     pub steps_us: Vec<u64>,
     /// The same, of the reports where either step searched.
@@ -153,16 +154,22 @@ pub fn sweep(
         let fleet = specs::fleet(&sc, seed);
         let mut eng = make_engine(&sc, &fleet, seed)
             .with_context(|| format!("starting the engine for {n} agents, seed {seed}"))?;
-        let rec = run::play(&sc, &fleet, eng.as_mut(), stop, &mut Silent)?;
+        let mut rec = run::play(&sc, &fleet, eng.as_mut(), stop, &mut Silent)?;
         let summary = report::summarize(&sc, &rec, engine_name, clock, seed, 0);
         on_done(done.fetch_add(1, Ordering::Relaxed) + 1, total);
+        let (steps_us, searched_steps_us) = if solver.is_some() {
+            let t = &mut rec.tally;
+            (std::mem::take(&mut t.reports_us), std::mem::take(&mut t.steps_us))
+        } else {
+            Default::default()
+        };
         Ok(SweepRun {
             agents: n,
             seed,
             anticipation,
             summary,
-            steps_us: rec.tally.reports_us.clone(),
-            searched_steps_us: rec.tally.steps_us.clone(),
+            steps_us,
+            searched_steps_us,
         })
     };
     let runs: Vec<SweepRun> = if parallel {

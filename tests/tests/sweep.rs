@@ -25,6 +25,16 @@ fn sweep_run(name: &str, args: &[&str]) -> (serde_json::Value, String) {
     (json, table)
 }
 
+/// The cells of the first row of `table` that starts with `prefix` (cell 0 is
+/// the empty one before the first `|`).
+fn row_cells<'a>(table: &'a str, prefix: &str) -> Vec<&'a str> {
+    let line = table
+        .lines()
+        .find(|l| l.starts_with(prefix))
+        .unwrap_or_else(|| panic!("no row {prefix:?} in table.md:\n{table}"));
+    line.split('|').map(str::trim).collect()
+}
+
 #[test]
 fn sweep_table_and_json_agree() {
     let (json, table) = sweep_run(
@@ -58,12 +68,8 @@ fn sweep_table_and_json_agree() {
                 "| {n} | {} | 2 | {min:.1} | {mean:.1} | {max:.1} |",
                 if mode { "yes" } else { "no" }
             );
-            let line = table
-                .lines()
-                .find(|l| l.starts_with(&row))
-                .unwrap_or_else(|| panic!("no row {row:?} in table.md:\n{table}"));
-            let cells: Vec<&str> = line.split('|').map(str::trim).collect();
-            assert_eq!(cells[12], collisions.to_string(), "collisions in {line}");
+            let cells = row_cells(&table, &row);
+            assert_eq!(cells[12], collisions.to_string(), "collisions in {cells:?}");
         }
     }
     assert!(table.contains("Anticipation (section V.C)"));
@@ -94,11 +100,8 @@ fn compare_solvers_pools_both_solvers_side_by_side() {
             .filter_map(|r| r["summary"]["collisions"].as_u64())
             .sum();
         let row = format!("| 6 | {solver} | 2 |");
-        let line = table
-            .lines()
-            .find(|l| l.starts_with(&row))
-            .unwrap_or_else(|| panic!("no row {row:?} in table.md:\n{table}"));
-        let cells: Vec<&str> = line.split('|').map(str::trim).collect();
+        let cells = row_cells(&table, &row);
+        let line = cells.join(" | ");
         assert_eq!(cells[9], collisions.to_string(), "collisions in {line}");
         let steps: Vec<f64> = cells[5]
             .split('/')

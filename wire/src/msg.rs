@@ -336,8 +336,11 @@ impl FleetCommand {
             }
         }
         if self.command()? == CommandKind::Tick {
+            // An agent reads its own spec only (`RunSize::reader`).
             for (i, s) in self.specs(n_agents).iter().enumerate() {
-                spec_ok(s, i, size.resources)?;
+                if size.reader.is_none_or(|r| r.index() == i) {
+                    spec_ok(s, i, size.resources)?;
+                }
             }
         }
         count_ok(&self.resting, "resting", n_agents)?;
@@ -817,7 +820,8 @@ pub struct RunSize {
     /// or the supervisor). A directive batch is checked where its reader reads
     /// it: whole for the fleet's processes; for an agent, its own directive and
     /// every directive's `agent` and `hp` (who waits for whom), so that a batch
-    /// costs an agent O(N) and not the whole 3.4 KiB of every directive.
+    /// costs an agent O(N) and not the whole 3.4 KiB of every directive; of a
+    /// tick's specs, an agent checks its own.
     pub reader: Option<AgentId>,
 }
 
@@ -1019,6 +1023,16 @@ mod tests {
         c.states[3].resource = ResourceId(9);
         assert!(c.validate(size(4)).is_err(), "a resource of another floor");
         assert!(c.validate(size(3)).is_ok(), "beyond the fleet: unread");
+        // Another agent's spec: the fleet reads it, agent 0 does not.
+        let mut c = ok;
+        c.specs[2].due_s = f64::NAN;
+        assert!(c.validate(size(4)).is_err());
+        let agent = |a| RunSize {
+            reader: Some(AgentId(a)),
+            ..size(4)
+        };
+        assert!(c.validate(agent(0)).is_ok(), "unread by agent 0");
+        assert!(c.validate(agent(2)).is_err(), "its own");
     }
 
     #[test]

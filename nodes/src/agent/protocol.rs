@@ -128,7 +128,8 @@ pub struct Mailbox {
     /// The sizes received messages are checked against (resources: from the
     /// setup), and the drops so far (reported in every final).
     pub intake: Intake,
-    tick: Option<FleetCommand>,
+    /// The newest tick not yet run (44 KiB: copied once, out of shared memory).
+    tick: Option<Box<FleetCommand>>,
     tick_latency_ns: u64,
     stop: bool,
     lost: Vec<bool>,
@@ -184,7 +185,7 @@ impl Deliver for Mailbox {
             Ok(CommandKind::Tick) => {
                 // A newer tick replaces one not yet run (a stall): it says
                 // where this agent is now.
-                self.tick = Some(*c);
+                self.tick = Some(Box::new(*c));
                 self.tick_latency_ns = latency_ns;
             }
             Ok(CommandKind::Stop) => self.stop = true,
@@ -325,11 +326,21 @@ struct AgentNode<R: Receive, P: Publish> {
 /// `AgentNode::opened_in` of a peer subscribed to at the setup (or not at all).
 const BEFORE_THE_RUN: u64 = u64::MAX;
 
+/// What an update keeps of its tick: when it was sent, its deadlines (0 in
+/// lockstep) and `tau_k`.
+#[derive(Debug, Clone, Copy)]
+struct TickTimes {
+    stamp_ns: u64,
+    step1_deadline_ns: u64,
+    step2_deadline_ns: u64,
+    tau_s: f64,
+}
+
 /// One update as it goes: its tick, what it will report, and where to go back
 /// to on a miss.
 struct Update {
     cycle: u64,
-    tick: FleetCommand,
+    tick: TickTimes,
     realtime: bool,
     waits: Vec<f64>,
     t_next: f64,
@@ -492,7 +503,12 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
         let state = self.core.state(cycle);
         Ok(Update {
             cycle,
-            tick: *tick,
+            tick: TickTimes {
+                stamp_ns: tick.stamp_ns,
+                step1_deadline_ns: tick.step1_deadline_ns,
+                step2_deadline_ns: tick.step2_deadline_ns,
+                tau_s: tick.tau_s,
+            },
             realtime: tick.step1_deadline_ns != 0,
             waits,
             t_next: tick.tau_s + self.t_c_s,
@@ -685,7 +701,12 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
             if self.mail.stop {
                 return Err(Interrupt::Leave(Leave::Stop));
             }
-            if self.mail.tick.is_some_and(|t| t.cycle > self.cycle) {
+            if self
+                .mail
+                .tick
+                .as_ref()
+                .is_some_and(|t| t.cycle > self.cycle)
+            {
                 return Err(Interrupt::Superseded);
             }
         }
