@@ -449,7 +449,13 @@ mod tests {
     fn every_bad_message_is_rejected() {
         for k in 0..GARBAGE_UPDATES {
             assert!(
-                bad_command(k, 6, 4).validate(RunSize::fleet(4, 3)).is_err() || k == 4,
+                bad_command(k, 6, 4)
+                    .validate(RunSize {
+                        agents: 4,
+                        resources: 3
+                    })
+                    .is_err()
+                    || k == 4,
                 "command {k}"
             );
             let m = bad_plan(k, 6, 4);

@@ -336,11 +336,8 @@ impl FleetCommand {
             }
         }
         if self.command()? == CommandKind::Tick {
-            // An agent reads its own spec only (`RunSize::reader`).
             for (i, s) in self.specs(n_agents).iter().enumerate() {
-                if size.reader.is_none_or(|r| r.index() == i) {
-                    spec_ok(s, i, size.resources)?;
-                }
+                spec_ok(s, i, size.resources)?;
             }
         }
         count_ok(&self.resting, "resting", n_agents)?;
@@ -537,15 +534,8 @@ impl DirectiveBatch {
         BatchKind::from_u32(self.kind)
     }
 
-    /// Checks the header and, for a batch of directives, every directive
-    /// `reader` reads: all of them for the fleet's processes (`None`); for an
-    /// agent, its own in full and of every other one `agent`, `cycle` and `hp`.
-    pub fn validate(
-        &self,
-        n_agents: usize,
-        n_resources: usize,
-        reader: Option<AgentId>,
-    ) -> Result<(), MsgError> {
+    /// Checks the header and, for a batch of directives, every directive.
+    pub fn validate(&self, n_agents: usize, n_resources: usize) -> Result<(), MsgError> {
         if self.batch()? != BatchKind::Directives {
             return Ok(());
         }
@@ -563,11 +553,7 @@ impl DirectiveBatch {
                     expected: i as u16,
                 });
             }
-            if reader.is_none_or(|r| r == d.agent) {
-                validate_directive(d, n_agents, n_resources)?;
-            } else {
-                validate_hp(d, n_agents, n_resources)?;
-            }
+            validate_directive(d, n_agents, n_resources)?;
             if d.cycle != self.cycle {
                 return Err(MsgError::Cycle {
                     got: d.cycle,
@@ -586,19 +572,6 @@ impl DirectiveBatch {
     }
 }
 
-/// A directive's neighbour list as received: its agent and every `hp` entry in
-/// range and finite.
-fn validate_hp(d: &Directive, n: usize, n_resources: usize) -> Result<(), MsgError> {
-    agent_ok(d.agent, n)?;
-    count_ok(&d.hp, "directive.hp", shared_types::MAX_NEIGHBOURS)?;
-    for h in &d.hp {
-        agent_ok(h.agent, n)?;
-        resource_ok(h.resource, n_resources)?;
-        finite(h.opt_s, "directive.hp.opt_s")?;
-    }
-    Ok(())
-}
-
 /// A directive as received: ids in range, counts within capacity, finite numbers.
 pub fn validate_directive(d: &Directive, n: usize, n_resources: usize) -> Result<(), MsgError> {
     agent_ok(d.agent, n)?;
@@ -611,6 +584,7 @@ pub fn validate_directive(d: &Directive, n: usize, n_resources: usize) -> Result
     for &g in &d.guess_duration_s {
         finite(g, "directive.guess_duration_s")?;
     }
+    count_ok(&d.hp, "directive.hp", shared_types::MAX_NEIGHBOURS)?;
     count_ok(
         &d.conflicts,
         "directive.conflicts",
@@ -627,7 +601,11 @@ pub fn validate_directive(d: &Directive, n: usize, n_resources: usize) -> Result
             return Err(MsgError::NotFinite("directive.dropped_nearest_m"));
         }
     }
-    validate_hp(d, n, n_resources)?;
+    for h in &d.hp {
+        agent_ok(h.agent, n)?;
+        resource_ok(h.resource, n_resources)?;
+        finite(h.opt_s, "directive.hp.opt_s")?;
+    }
     for c in &d.conflicts {
         agent_ok(c.other, n)?;
         resource_ok(c.resource, n_resources)?;
@@ -816,24 +794,6 @@ pub struct RunSize {
     /// Resources on the floor (before the setup: `MAX_RESOURCES`, or 1 for a
     /// process that must not accept any resource id it cannot know yet).
     pub resources: usize,
-    /// The agent whose process reads the messages (`None`: the orchestrator
-    /// or the supervisor). A directive batch is checked where its reader reads
-    /// it: whole for the fleet's processes; for an agent, its own directive and
-    /// every directive's `agent` and `hp` (who waits for whom), so that a batch
-    /// costs an agent O(N) and not the whole 3.4 KiB of every directive; of a
-    /// tick's specs, an agent checks its own.
-    pub reader: Option<AgentId>,
-}
-
-impl RunSize {
-    /// A run of `agents` with `resources`, read by the fleet's processes.
-    pub fn fleet(agents: usize, resources: usize) -> Self {
-        Self {
-            agents,
-            resources,
-            reader: None,
-        }
-    }
 }
 
 /// How a message is ordered among those of its sender: what [`CycleGate`] does
@@ -890,7 +850,7 @@ impl Message for Setup {
 
 impl Message for DirectiveBatch {
     fn check(&self, size: RunSize, _: Option<AgentId>) -> Result<(), MsgError> {
-        self.validate(size.agents, size.resources, size.reader)
+        self.validate(size.agents, size.resources)
     }
     fn order(&self) -> Order {
         Order::NotOlder(self.cycle)
@@ -1000,7 +960,10 @@ mod tests {
     }
 
     fn size(agents: usize) -> RunSize {
-        RunSize::fleet(agents, 2)
+        RunSize {
+            agents,
+            resources: 2,
+        }
     }
 
     #[test]
@@ -1023,61 +986,6 @@ mod tests {
         c.states[3].resource = ResourceId(9);
         assert!(c.validate(size(4)).is_err(), "a resource of another floor");
         assert!(c.validate(size(3)).is_ok(), "beyond the fleet: unread");
-        // Another agent's spec: the fleet reads it, agent 0 does not.
-        let mut c = ok;
-        c.specs[2].due_s = f64::NAN;
-        assert!(c.validate(size(4)).is_err());
-        let agent = |a| RunSize {
-            reader: Some(AgentId(a)),
-            ..size(4)
-        };
-        assert!(c.validate(agent(0)).is_ok(), "unread by agent 0");
-        assert!(c.validate(agent(2)).is_err(), "its own");
-    }
-
-    #[test]
-    fn an_agent_checks_the_batch_where_it_reads_it() {
-        // Built on the heap (a batch is 878 KiB): three agents, all well formed.
-        let fresh = || {
-            let mut b = boxed_zeroed::<DirectiveBatch>();
-            b.kind = BatchKind::Directives as u32;
-            b.n_agents = 3;
-            for i in 0..3 {
-                b.directives.push(Directive {
-                    agent: AgentId(i),
-                    ..Default::default()
-                });
-            }
-            b
-        };
-        let (fleet, me) = (None, Some(AgentId(0)));
-        assert!(fresh().validate(3, 2, fleet).is_ok());
-        // Another agent's bodies: the fleet reads them, agent 0 does not.
-        let mut b = fresh();
-        b.directives.as_mut_slice()[2]
-            .bodies
-            .push(Vec2::new(f64::NAN, 0.0));
-        assert!(b.validate(3, 2, fleet).is_err());
-        assert!(b.validate(3, 2, me).is_ok(), "unread by agent 0");
-        assert!(b.validate(3, 2, Some(AgentId(2))).is_err(), "its own");
-        // Who waits for whom is read by every agent.
-        let mut b = fresh();
-        b.directives.as_mut_slice()[2]
-            .hp
-            .push(shared_types::HpEntry {
-                agent: AgentId(7),
-                ..Default::default()
-            });
-        assert!(matches!(
-            b.validate(3, 2, me),
-            Err(MsgError::AgentId { .. })
-        ));
-        let mut b = fresh();
-        b.directives.as_mut_slice()[1].agent = AgentId(2);
-        assert!(matches!(b.validate(3, 2, me), Err(MsgError::Sender { .. })));
-        let mut b = fresh();
-        b.directives.as_mut_slice()[1].cycle = 5;
-        assert!(matches!(b.validate(3, 2, me), Err(MsgError::Cycle { .. })));
     }
 
     #[test]

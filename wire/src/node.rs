@@ -379,7 +379,6 @@ impl Node {
             size: RunSize {
                 agents: n_agents,
                 resources: 1,
-                reader: agent,
             },
             role,
             ready_ns: 0,
@@ -409,15 +408,13 @@ pub struct Intake {
 }
 
 impl Intake {
-    /// A fleet of `agents`, read by `reader` (`None`: the supervisor or the
-    /// orchestrator); resources unknown until the setup (1: no resource id is
-    /// accepted before).
-    pub fn new(agents: usize, reader: Option<AgentId>) -> Self {
+    /// A fleet of `agents`; resources unknown until the setup (1: no resource
+    /// id is accepted before).
+    pub fn new(agents: usize) -> Self {
         Self {
             size: RunSize {
                 agents,
                 resources: 1,
-                reader,
             },
             invalid: 0,
         }
@@ -523,7 +520,10 @@ mod tests {
 
     #[test]
     fn the_gatekeeper_drops_garbage_and_replays_and_counts_them() {
-        let size = RunSize::fleet(4, 2);
+        let size = RunSize {
+            agents: 4,
+            resources: 2,
+        };
         let mut k = Gatekeeper::new(None);
         let mut invalid = 0;
         let tick = |c| FleetCommand {

@@ -144,7 +144,7 @@ impl Mailbox {
     pub fn new(me: AgentId, n: usize) -> Self {
         Self {
             me,
-            intake: Intake::new(n, Some(me)),
+            intake: Intake::new(n),
             tick: None,
             tick_latency_ns: 0,
             stop: false,

@@ -56,7 +56,7 @@ pub struct Mailbox {
 impl Mailbox {
     pub fn new(n: usize) -> Self {
         Self {
-            intake: Intake::new(n, None),
+            intake: Intake::new(n),
             tick: None,
             stop: false,
             lost: vec![false; n],

@@ -270,7 +270,10 @@ impl ProcessEngine {
     }
 
     fn size(&self) -> RunSize {
-        RunSize::fleet(self.n, MAX_RESOURCES)
+        RunSize {
+            agents: self.n,
+            resources: MAX_RESOURCES,
+        }
     }
 
     fn start(
