@@ -519,9 +519,10 @@ impl ProcessEngine {
     /// agent) and wakes everybody; a tick wakes the supervisor alone. The
     /// agents have nothing to do with a tick before its directives: the
     /// supervisor's batch wakes them, and they drain the tick with it (every
-    /// wake-up drains the command service). Woken by the tick too, 25 agents
-    /// shared the two cores with the supervisor's update, and the tick took
-    /// 173 us (p50) to reach it instead of 20 (docs/performance.md).
+    /// wake-up drains the command service). Woken by the tick too, the agents
+    /// shared the two cores with the supervisor's update: at 25 agents the tick
+    /// took 173 us (p50, p90 1.7 ms) to reach it, 115 us (p90 153 us) now
+    /// (docs/performance.md).
     fn send_command(
         &self,
         kind: CommandKind,
