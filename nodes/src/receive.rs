@@ -37,8 +37,12 @@ pub trait Receive {
     /// Sleeps until a wake-up or `timeout`, then delivers every admitted
     /// message to `to`; `Err`: the process must leave.
     fn pump<D: Deliver>(&mut self, timeout: Duration, to: &mut D) -> Result<(), Leave>;
-    /// Delivers whatever every plan service holds now, without waiting.
+    /// Delivers whatever the awaited plan services hold now, without waiting.
     fn drain_plans<D: Deliver>(&mut self, to: &mut D);
+    /// The plan services a wait that names no agent (a timeout: a wake-up may
+    /// have been lost) drains from now on: `peers`' (agents; none between
+    /// the waits for neighbours).
+    fn awaiting(&mut self, _peers: &[AgentId]) {}
     /// The monotonic clock the deadlines are on.
     fn clock(&self) -> fn() -> u64;
     /// The setup is in: every process of the run exists from now on, so one
@@ -94,6 +98,8 @@ impl ShmReceiver {
             setup: Inbox::new(ipc::subscriber(&ipc::setup(nd, n, o)?)?, None),
             directives,
             plans,
+            // An agent waits on no plan service until it awaits its neighbours.
+            awaited: me.map(|_| Vec::new()),
         };
         Ok(Self {
             node,
@@ -150,6 +156,10 @@ impl Receive for ShmReceiver {
 
     fn drain_plans<D: Deliver>(&mut self, to: &mut D) {
         self.inboxes.drain_plans(self.node.ready_ns, to);
+    }
+
+    fn awaiting(&mut self, peers: &[AgentId]) {
+        self.inboxes.awaiting(peers.iter().map(|p| p.index()));
     }
 
     fn clock(&self) -> fn() -> u64 {

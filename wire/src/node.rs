@@ -440,6 +440,12 @@ pub struct Inboxes {
     pub setup: Inbox<Setup>,
     pub directives: Option<Inbox<DirectiveBatch>>,
     pub plans: Vec<Option<Inbox<AgentMsg>>>,
+    /// The plan services a wait that named no agent (a timeout: a wake-up may
+    /// have been lost) drains: `None`, every one; an agent sets the ones it
+    /// waits on ([`Inboxes::awaiting`]), none between its waits. Draining all
+    /// of a dense fleet's (up to N - 1 each, every 100 ms) was 13 % of the
+    /// agents' CPU at 256 agents.
+    pub awaited: Option<Vec<usize>>,
 }
 
 impl Inboxes {
@@ -459,19 +465,17 @@ impl Inboxes {
         Ok(())
     }
 
-    /// Delivers every plan service's messages now, without waiting.
+    /// From now on a wait that names no agent drains the plan services of
+    /// `agents` only (see [`Inboxes::awaited`]).
+    pub fn awaiting(&mut self, agents: impl IntoIterator<Item = usize>) {
+        let a = self.awaited.get_or_insert_with(Vec::new);
+        a.clear();
+        a.extend(agents);
+    }
+
+    /// Delivers the awaited plan services' messages now, without waiting.
     pub fn drain_plans(&mut self, ready_ns: u64, to: &mut impl Deliver) {
-        let size = to.intake().size;
-        let mut invalid = 0;
-        drain_plans(
-            &mut self.plans,
-            Woken::All,
-            size,
-            ready_ns,
-            &mut invalid,
-            |j, m, l| to.plan(j, m, l),
-        );
-        to.intake().invalid += invalid;
+        self.deliver_plans(Woken::All, ready_ns, to);
     }
 
     fn deliver(&mut self, woken: Woken<'_>, ready: u64, to: &mut impl Deliver) {
@@ -484,6 +488,17 @@ impl Inboxes {
         if let Some(d) = &mut self.directives {
             d.drain(size, ready, &mut invalid, |b, l| to.batch(b, l));
         }
+        to.intake().invalid += invalid;
+        self.deliver_plans(woken, ready, to);
+    }
+
+    fn deliver_plans(&mut self, woken: Woken<'_>, ready: u64, to: &mut impl Deliver) {
+        let woken = match (woken, &self.awaited) {
+            (Woken::All, Some(a)) => Woken::Agents(a),
+            (w, _) => w,
+        };
+        let size = to.intake().size;
+        let mut invalid = 0;
         drain_plans(
             &mut self.plans,
             woken,
@@ -547,6 +562,85 @@ mod tests {
         let m = AgentMsg::new(AgentMsgKind::Presumed, AgentId(1), 0);
         assert!(k.admit(&m, size, &mut invalid));
         assert_eq!(invalid, 4);
+    }
+
+    /// What a protocol under test was handed: the plan messages, by sender.
+    struct Handed {
+        intake: Intake,
+        plans: Vec<usize>,
+    }
+
+    impl Deliver for Handed {
+        fn intake(&mut self) -> &mut Intake {
+            &mut self.intake
+        }
+        fn command(&mut self, _: &FleetCommand, _: u64) {}
+        fn setup(&mut self, _: &Setup) {}
+        fn plan(&mut self, agent: usize, _: &AgentMsg, _: u64) {
+            self.plans.push(agent);
+        }
+    }
+
+    /// A wait that names no agent (a timeout: wake-ups may have been lost)
+    /// drains the plan services awaited, none between the waits, every one
+    /// when nothing was said; over real iceoryx2 services.
+    #[test]
+    fn a_timeout_drains_only_the_awaited_plan_services() {
+        let prefix = ipc::run_prefix("agvtw_", &ipc::run_id());
+        let root = ipc::run_dir(&prefix).join("x");
+        let handed = (|| -> Result<Vec<Vec<usize>>, IpcError> {
+            let n = 3;
+            let cfg = ipc::config(&prefix, &root)?;
+            let node = ipc::node(&cfg, &Role::Agent(AgentId(0)).node_name())?;
+            let c = Access::Create;
+            let cmd = ipc::command(&node, n, c)?;
+            let setup = ipc::setup(&node, n, c)?;
+            let plans = [1u16, 2].map(|j| ipc::plan(&node, AgentId(j), n, c));
+            let [p1, p2] = plans;
+            let (p1, p2) = (p1?, p2?);
+            let mut inboxes = Inboxes {
+                cmd: Inbox::new(ipc::subscriber(&cmd)?, None),
+                setup: Inbox::new(ipc::subscriber(&setup)?, None),
+                directives: None,
+                plans: vec![
+                    None,
+                    Some(Inbox::new(ipc::subscriber(&p1)?, Some(AgentId(1)))),
+                    Some(Inbox::new(ipc::subscriber(&p2)?, Some(AgentId(2)))),
+                ],
+                awaited: Some(Vec::new()),
+            };
+            let mut to = Handed {
+                intake: Intake::new(n),
+                plans: Vec::new(),
+            };
+            // Both neighbours publish; neither wake-up arrives.
+            let tx = [ipc::publisher(&p1)?, ipc::publisher(&p2)?];
+            for (j, p) in tx.iter().enumerate() {
+                let m = AgentMsg::new(AgentMsgKind::Presumed, AgentId(j as u16 + 1), 0);
+                assert_eq!(ipc::send(p, m)?, 1);
+            }
+            let mut seen = Vec::new();
+            for awaited in [Some(vec![]), Some(vec![2]), None] {
+                inboxes.awaited = awaited;
+                inboxes.deliver(Woken::All, 0, &mut to);
+                seen.push(std::mem::take(&mut to.plans));
+            }
+            // A wake-up by agent 1 drains agent 1's, whatever is awaited.
+            let m = AgentMsg::new(AgentMsgKind::Presumed, AgentId(1), 1);
+            ipc::send(&tx[0], m)?;
+            inboxes.awaited = Some(vec![2]);
+            inboxes.deliver(Woken::Agents(&[1]), 0, &mut to);
+            seen.push(std::mem::take(&mut to.plans));
+            assert_eq!(to.intake.invalid, 0);
+            Ok(seen)
+        })();
+        let purged = ipc::purge(&prefix, &root);
+        assert_eq!(
+            handed.expect("services of the test run"),
+            vec![vec![], vec![2], vec![1], vec![1]],
+            "between waits nothing, then the awaited agent 2, then all that is left; a wake-up by 1"
+        );
+        assert!(purged.is_ok() && ipc::leftovers(&prefix).is_empty());
     }
 
     #[test]

@@ -578,14 +578,19 @@ impl<R: Receive, P: Publish> AgentNode<R, P> {
     ) -> Result<Vec<(AgentId, Trajectory)>, Interrupt> {
         let cycle = u.cycle;
         let hp: Vec<AgentId> = dir.hp.iter().map(|h| h.agent).collect();
-        match self.wait_for(
+        self.rx.awaiting(&hp);
+        let waited = self.wait_for(
             |m| m.has_presumed_of(&hp, cycle),
             u.realtime.then_some(u.tick.step1_deadline_ns),
-        ) {
-            Ok(true) => {}
+        );
+        if let Ok(false) = waited {
             // Past the step-1 deadline: whatever was published by then is in
             // the queues now.
-            Ok(false) => self.rx.drain_plans(&mut self.mail),
+            self.rx.drain_plans(&mut self.mail);
+        }
+        self.rx.awaiting(&[]);
+        match waited {
+            Ok(_) => {}
             Err(Interrupt::Superseded) => {
                 self.stop_here(u, false, &[])?;
                 return Err(Interrupt::Superseded);
