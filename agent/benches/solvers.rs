@@ -9,6 +9,9 @@
 //! share of feasible results (Deb's rules' violation 0), and on the problems both
 //! solved feasibly, the mean objective and the share where PANOC's is at most
 //! PSO's, and the share of PANOC solves where PSO ran too (the OPT2 rescue).
+//! A third row solves every problem with PSO again from other random numbers:
+//! the share where PSO itself, with other draws, is at most PSO's cost is what
+//! "at most PSO's" can mean against a stochastic search.
 //! Prints a markdown table (docs/performance.md, "## Solvers").
 //!
 //! Run: `cargo bench -p agent --bench solvers` (`SOLVER_BENCH_SETS=5,25` to
@@ -24,6 +27,8 @@ use agent::record::{Inputs, Recorded};
 use agent::score::{Score, FEASIBLE_TOL};
 use agent::solver::{SolverKind, Workspace};
 use agent::SolverConfig;
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
 
 struct Outcome {
     ms: f64,
@@ -45,44 +50,52 @@ fn feasible(s: &Score) -> bool {
     s.violation <= FEASIBLE_TOL
 }
 
-/// One table row per solver for the problems `idx`.
-fn rows(set: &str, group: &str, idx: &[usize], res: &[Vec<Outcome>; 2]) {
+/// The rows of a table: PSO, PANOC, and PSO again from other random numbers
+/// (the same swarm on the same problem, another generator state): how often a
+/// solver as good as PSO, differing only in its draws, is at most PSO's cost.
+const ROWS: [&str; 3] = ["pso", "panoc", "pso, other draws"];
+
+/// One table row per solver for the problems `idx`; "<= PSO" on the problems
+/// both that row's solver and PSO solved feasibly (the mean objectives of the
+/// PSO and PANOC rows on those both of them solved, as before).
+fn rows(set: &str, group: &str, idx: &[usize], res: &[Vec<Outcome>; 3]) {
     if idx.is_empty() {
         return;
     }
-    let both: Vec<usize> = idx
-        .iter()
-        .copied()
-        .filter(|&i| feasible(&res[0][i].score) && feasible(&res[1][i].score))
-        .collect();
-    let better = both
-        .iter()
-        .filter(|&&i| res[1][i].score.objective <= res[0][i].score.objective + 1e-9)
-        .count();
-    for (k, kind) in SolverKind::ALL.iter().enumerate() {
+    let both = |k: usize| -> Vec<usize> {
+        idx.iter()
+            .copied()
+            .filter(|&i| feasible(&res[0][i].score) && feasible(&res[k][i].score))
+            .collect()
+    };
+    for (k, name) in ROWS.iter().enumerate() {
+        let pair = both(k.max(1));
         let mut t: Vec<f64> = idx.iter().map(|&i| res[k][i].ms).collect();
         t.sort_by(f64::total_cmp);
         let feas = idx.iter().filter(|&&i| feasible(&res[k][i].score)).count();
-        let mean_obj = if both.is_empty() {
+        let mean_obj = if pair.is_empty() {
             f64::NAN
         } else {
-            both.iter().map(|&i| res[k][i].score.objective).sum::<f64>() / both.len() as f64
+            pair.iter().map(|&i| res[k][i].score.objective).sum::<f64>() / pair.len() as f64
         };
-        let better_col = if *kind == SolverKind::Panoc && !both.is_empty() {
-            format!("{:.0}%", 100.0 * better as f64 / both.len() as f64)
+        let better = pair
+            .iter()
+            .filter(|&&i| res[k][i].score.objective <= res[0][i].score.objective + 1e-9)
+            .count();
+        let better_col = if k > 0 && !pair.is_empty() {
+            format!("{:.0}%", 100.0 * better as f64 / pair.len() as f64)
         } else {
             String::new()
         };
         let rescued = idx.iter().filter(|&&i| res[k][i].rescued).count();
-        let rescued_col = if *kind == SolverKind::Panoc {
+        let rescued_col = if k == 1 {
             format!("{:.1}%", 100.0 * rescued as f64 / idx.len() as f64)
         } else {
             String::new()
         };
         println!(
-            "| {set} | {group} | {} | {} | {:.2} | {:.2} | {:.2} | {:.1}% | {:.3} | {better_col} | {rescued_col} |",
+            "| {set} | {group} | {} | {name} | {:.2} | {:.2} | {:.2} | {:.1}% | {:.3} | {better_col} | {rescued_col} |",
             idx.len(),
-            kind.name(),
             percentile(&t, 0.5),
             percentile(&t, 0.99),
             t.last().copied().unwrap_or(f64::NAN),
@@ -105,7 +118,7 @@ fn main() {
     .filter(|s| wanted.split(',').any(|w| w.trim() == s.5))
     .map(|s| (s.0, s.1, s.2, s.3, s.4))
     .collect();
-    println!("| situations | problems | n | solver | p50 ms | p99 ms | max ms | feasible | mean objective (both feasible) | PANOC <= PSO | PSO rescue |");
+    println!("| situations | problems | n | solver | p50 ms | p99 ms | max ms | feasible | mean objective (both feasible) | <= PSO | PSO rescue |");
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for (name, n, with_obstacles, seeds, record_from) in sets {
         let obstacles = if with_obstacles {
@@ -131,14 +144,23 @@ fn main() {
             recorded.len(),
             t.elapsed().as_secs_f64()
         );
-        let mut res: [Vec<Outcome>; 2] = [Vec::new(), Vec::new()];
-        for (k, kind) in SolverKind::ALL.iter().enumerate() {
+        let mut res: [Vec<Outcome>; 3] = [Vec::new(), Vec::new(), Vec::new()];
+        let kinds = [SolverKind::Pso, SolverKind::Panoc, SolverKind::Pso];
+        for (k, kind) in kinds.into_iter().enumerate() {
             let cfg = SolverConfig {
-                kind: *kind,
+                kind,
                 ..SolverConfig::default()
             };
             let mut work = Workspace::default();
-            for rec in &recorded {
+            for (i, rec) in recorded.iter().enumerate() {
+                let mut other;
+                let rec = if k == 2 {
+                    other = rec.clone();
+                    other.rng = ChaCha8Rng::seed_from_u64(0x07e5_5eed ^ i as u64);
+                    &other
+                } else {
+                    rec
+                };
                 let t = Instant::now();
                 let plan = rec.solve(&mut work, &cfg, &mut Unlimited);
                 let ms = t.elapsed().as_secs_f64() * 1e3;
