@@ -185,8 +185,9 @@ impl<T: Debug + ZeroCopySend + Message + 'static> Inbox<T> {
 pub enum Woken<'a> {
     /// Woken by these agents: drain theirs.
     Agents(&'a [usize]),
-    /// A timeout (or a wake-up that named no agent): drain every one, in case a
-    /// wake-up was lost. A lost wake-up costs one wait, never a hang.
+    /// A timeout: drain every one (an agent's inboxes: every awaited one,
+    /// [`Inboxes::awaited`]), in case a wake-up was lost. A lost wake-up costs
+    /// one wait, never a hang.
     All,
 }
 
