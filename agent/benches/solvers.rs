@@ -53,7 +53,11 @@ fn feasible(s: &Score) -> bool {
 /// The rows of a table: PSO, PANOC, and PSO again from other random numbers
 /// (the same swarm on the same problem, another generator state): how often a
 /// solver as good as PSO, differing only in its draws, is at most PSO's cost.
-const ROWS: [&str; 3] = ["pso", "panoc", "pso, other draws"];
+const ROWS: [(&str, SolverKind); 3] = [
+    ("pso", SolverKind::Pso),
+    ("panoc", SolverKind::Panoc),
+    ("pso, other draws", SolverKind::Pso),
+];
 
 /// One table row per solver for the problems `idx`; "<= PSO" on the problems
 /// both that row's solver and PSO solved feasibly (the mean objectives of the
@@ -68,7 +72,7 @@ fn rows(set: &str, group: &str, idx: &[usize], res: &[Vec<Outcome>; 3]) {
             .filter(|&i| feasible(&res[0][i].score) && feasible(&res[k][i].score))
             .collect()
     };
-    for (k, name) in ROWS.iter().enumerate() {
+    for (k, (name, _)) in ROWS.iter().enumerate() {
         let pair = both(k.max(1));
         let mut t: Vec<f64> = idx.iter().map(|&i| res[k][i].ms).collect();
         t.sort_by(f64::total_cmp);
@@ -145,8 +149,7 @@ fn main() {
             t.elapsed().as_secs_f64()
         );
         let mut res: [Vec<Outcome>; 3] = [Vec::new(), Vec::new(), Vec::new()];
-        let kinds = [SolverKind::Pso, SolverKind::Panoc, SolverKind::Pso];
-        for (k, kind) in kinds.into_iter().enumerate() {
+        for (k, (_, kind)) in ROWS.into_iter().enumerate() {
             let cfg = SolverConfig {
                 kind,
                 ..SolverConfig::default()
