@@ -16,6 +16,29 @@ use std::path::Path;
 use anyhow::Context;
 use serde::Serialize;
 
+/// How a probe releases its agents.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Release {
+    /// Every agent at 0 s, each from its own spot on the floor
+    /// ([`crate::specs::released_at_once`]): the fleet's full load at once.
+    All,
+    /// The scenario's own release times (a random scenario: `release_gap_s`
+    /// apart at each resource output): the load of the scenario's flow.
+    Flow,
+}
+
+/// What the search asks of a probe beyond its timing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Target {
+    /// Processes: a probe fits on its timing alone, whatever its load.
+    Processes,
+    /// AGVs moving at once: a probe fits only if every one of its agents was
+    /// navigating in some update (full load) too.
+    Moving,
+}
+
 /// One realtime run of `agents` with `seed`.
 #[derive(Debug, Clone, Serialize)]
 pub struct Probe {
@@ -31,6 +54,13 @@ pub struct Probe {
     pub step_deadline_misses: u64,
     pub collisions: usize,
     pub failed_agents: usize,
+    /// The load the probe carried (from its run's own record).
+    pub navigating_peak: u32,
+    pub navigating_p50: u32,
+    pub searching_step1_peak: u32,
+    pub searching_step2_peak: u32,
+    /// Every agent of the probe navigated at once in some update.
+    pub full_load: bool,
     /// The run was stopped at its first miss.
     pub stopped_early: bool,
     pub fits: bool,
@@ -51,6 +81,11 @@ impl Probe {
             step_deadline_misses: 0,
             collisions: 0,
             failed_agents: 0,
+            navigating_peak: 0,
+            navigating_p50: 0,
+            searching_step1_peak: 0,
+            searching_step2_peak: 0,
+            full_load: false,
             stopped_early: false,
             fits: false,
             why,
@@ -68,10 +103,24 @@ pub struct Capacity {
     pub seeds: u64,
     pub duration_s: f64,
     pub placement: String,
+    /// How the probes' agents were released: `all` (every agent at 0 s, each
+    /// from its own spot: full load from the first update) or `flow` (the
+    /// scenario's own release times).
+    pub release: Release,
+    /// What a probe must reach to fit: `processes` (the timing alone) or
+    /// `moving` (the timing, and every agent navigating at once).
+    pub target: Target,
     /// The largest fleet that fit (`None`: not even `--min`).
     pub largest_fitting: Option<usize>,
     /// The smallest fleet that did not fit (`None`: `--max` fit).
     pub smallest_not_fitting: Option<usize>,
+    /// The largest fleet that fit with every probe of it at full load: the
+    /// answer for AGVs moving at once.
+    pub largest_fitting_full_load: Option<usize>,
+    /// The most agents navigating at once in a probe that fit.
+    pub most_navigating_fitting: Option<u32>,
+    /// Probes that did not reach full load (and the answer they weaken).
+    pub warnings: Vec<String>,
     pub probes: Vec<Probe>,
     pub provenance: crate::provenance::Provenance,
 }
@@ -157,6 +206,11 @@ pub fn probe_of(s: &crate::report::Summary, margin: f64, stopped_early: bool) ->
         step_deadline_misses: s.step_deadline_misses,
         collisions: s.collisions,
         failed_agents: s.failed_agents.len(),
+        navigating_peak: s.load.navigating_peak,
+        navigating_p50: s.load.navigating_p50,
+        searching_step1_peak: s.load.searching_step1_peak,
+        searching_step2_peak: s.load.searching_step2_peak,
+        full_load: s.load.navigating_peak as usize >= s.agents,
         stopped_early,
         fits: fits && !stopped_early,
         why: match (stopped_early, why.is_empty()) {
@@ -167,12 +221,81 @@ pub fn probe_of(s: &crate::report::Summary, margin: f64, stopped_early: bool) ->
     }
 }
 
+/// What the probes say of full load: the largest size whose every seed fit
+/// with every agent navigating at once (`seeds` probes of it), the most agents
+/// navigating at once in a probe that fit, and a warning per probe that fit
+/// without reaching full load (its "fits" is about fewer AGVs than its size).
+pub fn full_load(probes: &[Probe], seeds: u64) -> (Option<usize>, Option<u32>, Vec<String>) {
+    let whole = |n: usize| {
+        let of_n: Vec<&Probe> = probes.iter().filter(|p| p.agents == n).collect();
+        of_n.len() as u64 == seeds && of_n.iter().all(|p| p.fits && p.full_load)
+    };
+    let largest = probes.iter().map(|p| p.agents).filter(|&n| whole(n)).max();
+    let most = probes
+        .iter()
+        .filter(|p| p.fits)
+        .map(|p| p.navigating_peak)
+        .max();
+    let warnings = probes
+        .iter()
+        .filter(|p| p.fits && !p.full_load)
+        .map(|p| {
+            format!(
+                "{} agents, seed {}: not at full load, at most {} navigating at once (median {}): it fits for {} moving AGVs, not {}",
+                p.agents, p.seed, p.navigating_peak, p.navigating_p50, p.navigating_peak, p.agents
+            )
+        })
+        .collect();
+    (largest, most, warnings)
+}
+
+/// The answer in the load it measured, as printed and in `capacity.md`.
+pub fn answer(c: &Capacity) -> String {
+    let mut o = String::new();
+    let of = |n: usize| c.probes.iter().filter(move |p| p.agents == n && p.fits);
+    let load = |n: usize| {
+        let peak = of(n).map(|p| p.navigating_peak).max().unwrap_or(0);
+        let s1 = of(n).map(|p| p.searching_step1_peak).max().unwrap_or(0);
+        let s2 = of(n).map(|p| p.searching_step2_peak).max().unwrap_or(0);
+        format!("at most {peak} navigating at once, {s1} searching in step 1, {s2} in step 2")
+    };
+    let _ = match (c.largest_fitting, c.smallest_not_fitting) {
+        (Some(n), Some(m)) => writeln!(
+            o,
+            "largest fleet that fits here: {n} agents ({}; {m} did not)",
+            load(n)
+        ),
+        (Some(n), None) => writeln!(
+            o,
+            "largest fleet that fits here: {n} agents ({}; the largest tried: --max)",
+            load(n)
+        ),
+        (None, Some(m)) => writeln!(o, "no fleet fits here: {m} agents (--min) did not"),
+        (None, None) => writeln!(o, "nothing was tried"),
+    };
+    let _ = match (c.largest_fitting_full_load, c.most_navigating_fitting) {
+        (Some(n), _) => writeln!(
+            o,
+            "at full load (every agent navigating at once): {n} agents fit"
+        ),
+        (None, Some(m)) => writeln!(
+            o,
+            "warning: no size fit at full load; at most {m} agents navigated at once in a probe that fit"
+        ),
+        (None, None) => Ok(()),
+    };
+    for w in &c.warnings {
+        let _ = writeln!(o, "warning: {w}");
+    }
+    o
+}
+
 /// The table printed and written as `capacity.md`.
 pub fn table(c: &Capacity) -> String {
     let mut o = String::new();
     let _ = writeln!(
         o,
-        "capacity of {} ({}, T_c {} ms, margin {} -> cycle p99 < {:.0} ms, {} seeds, {} s each{})",
+        "capacity of {} ({}, T_c {} ms, margin {} -> cycle p99 < {:.0} ms, {} seeds, {} s each, release {}, target {}{})",
         c.scenario,
         c.solver,
         c.t_c_ms,
@@ -180,6 +303,14 @@ pub fn table(c: &Capacity) -> String {
         c.margin * c.t_c_ms,
         c.seeds,
         c.duration_s,
+        match c.release {
+            Release::All => "all at 0 s",
+            Release::Flow => "the scenario's flow",
+        },
+        match c.target {
+            Target::Processes => "processes",
+            Target::Moving => "agents moving at once",
+        },
         if c.placement.is_empty() {
             String::new()
         } else {
@@ -189,16 +320,21 @@ pub fn table(c: &Capacity) -> String {
     let _ = writeln!(o);
     let _ = writeln!(
         o,
-        "| agents | seed | cycles | cycle p50 ms | cycle p99 ms | cycle max ms | misses (updates over T_c, steps past deadline) | fits | why not |"
+        "| agents | seed | cycles | navigating peak (p50) | searching peak step 1, step 2 | cycle p50 ms | cycle p99 ms | cycle max ms | misses (updates over T_c, steps past deadline) | fits | why not |"
     );
-    let _ = writeln!(o, "|---|---|---|---|---|---|---|---|---|");
+    let _ = writeln!(o, "|---|---|---|---|---|---|---|---|---|---|---|");
     for p in &c.probes {
         let _ = writeln!(
             o,
-            "| {} | {} | {} | {:.1} | {:.1} | {:.1} | {}, {} | {} | {} |",
+            "| {} | {} | {} | {} ({}){} | {}, {} | {:.1} | {:.1} | {:.1} | {}, {} | {} | {} |",
             p.agents,
             p.seed,
             p.cycles,
+            p.navigating_peak,
+            p.navigating_p50,
+            if p.full_load { "" } else { " not full" },
+            p.searching_step1_peak,
+            p.searching_step2_peak,
             p.cycle_p50_ms,
             p.cycle_p99_ms,
             p.cycle_max_ms,
@@ -209,16 +345,7 @@ pub fn table(c: &Capacity) -> String {
         );
     }
     let _ = writeln!(o);
-    let _ = match (c.largest_fitting, c.smallest_not_fitting) {
-        (Some(n), Some(m)) => writeln!(o, "largest fleet that fits here: {n} agents ({m} did not)"),
-        (Some(n), None) => writeln!(
-            o,
-            "largest fleet that fits here: {n} agents (the largest tried: --max)"
-        ),
-        (None, Some(m)) => writeln!(o, "no fleet fits here: {m} agents (--min) did not"),
-        (None, None) => writeln!(o, "nothing was tried"),
-    };
-    o
+    o + &answer(c)
 }
 
 /// Writes `capacity.json`, `capacity.md` and `capacity.svg` into `dir`.
@@ -264,6 +391,8 @@ mod tests {
 /// How a capacity search runs.
 #[derive(Debug, Clone)]
 pub struct Plan {
+    pub release: Release,
+    pub target: Target,
     pub min: usize,
     pub max: usize,
     pub resolution: usize,
@@ -308,7 +437,13 @@ pub fn run(
                 .clone()
                 .with_agents(n)
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
-            let fleet = crate::specs::fleet(&sc, seed);
+            let fleet = match plan.release {
+                Release::All => {
+                    crate::specs::released_at_once(&sc, &crate::specs::fleet(&sc, seed))
+                        .map_err(|e| anyhow::anyhow!("{}", e.trim_end()))?
+                }
+                Release::Flow => crate::specs::fleet(&sc, seed),
+            };
             // A fleet that cannot start here (the start-up timeout) does not fit.
             let mut eng = match make_engine(&sc, &fleet, seed) {
                 Ok(e) => e,
@@ -332,7 +467,14 @@ pub fn run(
             crate::report::write_all(&dir, &s, &rec)?;
             crate::trace::write(&dir.join("trace.json"), &rec, &[], eng.name())?;
             let early = run_stop.load(Relaxed) && !user_stop.load(Relaxed);
-            let p = probe_of(&s, plan.margin, early);
+            let mut p = probe_of(&s, plan.margin, early);
+            if plan.target == Target::Moving && p.fits && !p.full_load {
+                p.fits = false;
+                p.why = format!(
+                    "not at full load: at most {} of {n} navigating at once",
+                    p.navigating_peak
+                );
+            }
             on_probe(&p);
             let ok = p.fits;
             probes.push(p);

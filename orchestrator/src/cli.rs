@@ -330,6 +330,15 @@ pub struct CapacityOpts {
     /// Simulated (= wall) time of each run, s (as --set scenario.time_limit_s=S).
     #[arg(long, value_name = "S", default_value_t = 60.0)]
     pub duration: f64,
+    /// How each probe releases its agents: `all` at 0 s, each from its own
+    /// spot on the floor (full load from the first update), or `flow`, the
+    /// scenario's own release times.
+    #[arg(long, value_enum, default_value_t = crate::capacity::Release::All)]
+    pub release: crate::capacity::Release,
+    /// What a fleet must reach to fit: `processes` (its timing) or `moving`
+    /// (its timing with every agent navigating at once).
+    #[arg(long, value_enum, default_value_t = crate::capacity::Target::Processes)]
+    pub target: crate::capacity::Target,
     /// Solver of OPT1/OPT2, overriding the config's `solver.kind`.
     #[arg(long, value_enum)]
     pub solver: Option<SolverArg>,
@@ -957,6 +966,8 @@ fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
         max,
         resolution,
         duration,
+        release,
+        target,
         solver,
         out,
         quiet,
@@ -995,6 +1006,19 @@ fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
     if let Err(e) = crate::launch::preflight(&sc, max) {
         return bad_input(e);
     }
+    if release == crate::capacity::Release::All {
+        // The floor must hold the largest fleet's starts: said before any run.
+        let big = match sc.clone().with_agents(max) {
+            Ok(big) => big,
+            Err(e) => return bad_input(e),
+        };
+        if let Err(e) = specs::released_at_once(&big, &specs::fleet(&big, 1)) {
+            return bad_input(format!(
+                "{} (lower --max, or --release flow)\n",
+                e.trim_end()
+            ));
+        }
+    }
     let out = match output_dir(out, || format!("capacity-{}-{}", sc.name, sc.solver_name)) {
         Ok(d) => d,
         Err(e) => return bad_input(e),
@@ -1012,6 +1036,8 @@ fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
         )
     };
     let plan = crate::capacity::Plan {
+        release,
+        target,
         min,
         max,
         resolution,
@@ -1028,10 +1054,12 @@ fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
         &mut |p| {
             if !quiet {
                 eprintln!(
-                    "[{:>4.0} s] {} agents, seed {}: cycle p50 {:.1} / p99 {:.1} ms, {} updates over T_c, {} steps late: {}",
+                    "[{:>4.0} s] {} agents, seed {}: {} navigating at most{}, cycle p50 {:.1} / p99 {:.1} ms, {} updates over T_c, {} steps late: {}",
                     started.elapsed().as_secs_f64(),
                     p.agents,
                     p.seed,
+                    p.navigating_peak,
+                    if p.full_load { "" } else { " (not full load)" },
                     p.cycle_p50_ms,
                     p.cycle_p99_ms,
                     p.updates_over_t_c,
@@ -1041,7 +1069,13 @@ fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
             }
         },
     )?;
+    let (largest_full, most_navigating, warnings) = crate::capacity::full_load(&probes, seeds);
     let cap = crate::capacity::Capacity {
+        release,
+        target,
+        largest_fitting_full_load: largest_full,
+        most_navigating_fitting: most_navigating,
+        warnings,
         scenario: sc.name.clone(),
         solver: sc.solver_name.clone(),
         t_c_ms: sc.params.t_c_s * 1e3,

@@ -518,8 +518,13 @@ pub fn capacity(path: &Path, c: &crate::capacity::Capacity) -> anyhow::Result<()
     let root = SVGBackend::new(path, (800, 450)).into_drawing_area();
     root.fill(&WHITE).map_err(plot_err)?;
     let title = format!(
-        "{}: cycle time against fleet size ({}, realtime)",
-        c.scenario, c.solver
+        "{}: cycle time against fleet size ({}, realtime, release {})",
+        c.scenario,
+        c.solver,
+        match c.release {
+            crate::capacity::Release::All => "all at 0 s",
+            crate::capacity::Release::Flow => "flow",
+        }
     );
     let mut chart = ChartBuilder::on(&root)
         .caption(title, ("sans-serif", 16))
@@ -568,6 +573,18 @@ pub fn capacity(path: &Path, c: &crate::capacity::Capacity) -> anyhow::Result<()
             )
         }))
         .map_err(plot_err)?;
+    // Where the load really was: the most agents navigating at once.
+    chart
+        .draw_series(c.probes.iter().filter(|p| !p.full_load).map(|p| {
+            Cross::new(
+                (p.navigating_peak as f64, p.cycle_p99_ms),
+                5,
+                colour(p.fits).stroke_width(2),
+            )
+        }))
+        .map_err(plot_err)?
+        .label("a probe not at full load: its p99 at its peak navigating count (cross)")
+        .legend(move |(x, y)| Cross::new((x + 8, y), 4, ok.stroke_width(2)));
     chart
         .configure_series_labels()
         .position(SeriesLabelPosition::UpperLeft)

@@ -103,6 +103,8 @@ pub struct Summary {
     /// Agent steps (step 1 or 2) that missed their deadline (realtime clock).
     pub step_deadline_misses: u64,
     pub fits_t_c: bool,
+    /// How many agents the run really planned for at once.
+    pub load: Load,
     pub safety_stops: u64,
     pub max_violation_m: f64,
     pub invalid_messages: u64,
@@ -125,6 +127,22 @@ pub struct Summary {
     pub production: Option<crate::production::ProductionSummary>,
     /// Process engine: spawn to every process ready and configured, ms.
     pub startup_ms: Option<f64>,
+}
+
+/// The load a run carried: how many agents were navigating (on the floor,
+/// planning) in an update, and how many of them searched in each step. A
+/// fleet of N processes whose agents are released a few seconds apart never
+/// has N on the floor at once: this is what its timings measured.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct Load {
+    /// The most agents navigating in one update.
+    pub navigating_peak: u32,
+    /// The median over the updates with at least one navigating agent.
+    pub navigating_p50: u32,
+    /// The most agents whose step 1 (OPT1) searched in one update.
+    pub searching_step1_peak: u32,
+    /// The most agents whose step 2 (OPT2) searched in one update.
+    pub searching_step2_peak: u32,
 }
 
 /// Each agent's line of the summary, and its P% (25).
@@ -189,6 +207,9 @@ pub struct Tally {
     /// Agent steps that missed their deadline (realtime).
     step_misses: u64,
     max_violation_m: f64,
+    /// Agents navigating in each update that had any, counted by value.
+    navigating: crate::metrics::Counts,
+    load: Load,
 }
 
 impl Tally {
@@ -208,6 +229,17 @@ impl Tally {
         self.supervisor_us.push(c.supervisor_us);
         self.cycle_us.push(c.cycle_us);
         self.misses += (c.cycle_us > t_c_us) as u64;
+        let navigating = c.agents.len() as u32;
+        if navigating > 0 {
+            self.navigating.extend(&[navigating as u64]);
+        }
+        let searched = |f: fn(&crate::engine::AgentReport) -> bool| {
+            c.agents.iter().filter(|&a| f(a)).count() as u32
+        };
+        let l = &mut self.load;
+        l.navigating_peak = l.navigating_peak.max(navigating);
+        l.searching_step1_peak = l.searching_step1_peak.max(searched(|a| a.searched_step1));
+        l.searching_step2_peak = l.searching_step2_peak.max(searched(|a| a.searched_step2));
         for a in &c.agents {
             match a.searched_step1 {
                 true => self.step1_us.push(a.step1_us),
@@ -310,6 +342,10 @@ pub fn summarize(
         deadline_misses,
         step_deadline_misses: step_misses,
         fits_t_c: deadline_misses == 0,
+        load: Load {
+            navigating_p50: t.navigating.percentiles(1.0).p50 as u32,
+            ..t.load
+        },
         safety_stops,
         max_violation_m: max_violation,
         invalid_messages: rec.invalid_messages,
@@ -499,6 +535,12 @@ fn human_timing(o: &mut String, s: &Summary) {
         p(&s.step2_ms),
         s.max_neighbours_step2,
         s.step2_without_search
+    );
+    let l = &s.load;
+    let _ = writeln!(
+        o,
+        "load: at most {} of {} agents navigating at once (median {}), at most {} searching in step 1, {} in step 2",
+        l.navigating_peak, s.agents, l.navigating_p50, l.searching_step1_peak, l.searching_step2_peak
     );
     let _ = writeln!(o, "supervisor {}", p(&s.supervisor_ms));
     if s.latency_us.n > 0 {

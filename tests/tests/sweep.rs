@@ -4,7 +4,9 @@
 
 use std::time::Duration;
 
-use tests::{assert_clean, orchestrator, run_with_watchdog, stderr, with_prefix, Scratch, LIMIT};
+use tests::{
+    assert_clean, orchestrator, run_with_watchdog, stderr, stdout, with_prefix, Scratch, LIMIT,
+};
 
 /// Runs `orchestrator sweep ARGS --out DIR` (in its own scratch directory
 /// `name`); checks it exits 0 and wrote its plot; returns sweep.json and
@@ -206,6 +208,109 @@ fn capacity_answers_from_its_probes() {
     assert!(why.contains("cycle p99"), "{why}");
 }
 
+/// Every probe says the load it carried. By default every agent is released
+/// at 0 s from its own spot: the probe reaches full load (all 3 navigating in
+/// its first update), and the printed answer and capacity.md say how many
+/// navigated and searched at once. Released as scenario C's flow (agents 3 s
+/// apart at each output), 8 agents never navigate together in 2 s: the probe
+/// is not at full load, and when its timing fits a warning says so, and with
+/// `--target moving` it does not fit.
+#[test]
+fn capacity_states_the_load_it_measured() {
+    let dir = Scratch::new("agvtcapl_");
+    let cfg = with_prefix(&dir, "performance.toml", "agvtcapl_");
+    let out = dir.path("all");
+    let args = [
+        "capacity",
+        cfg.to_str().unwrap_or_default(),
+        "--min",
+        "3",
+        "--max",
+        "3",
+        "--seeds",
+        "1",
+        "--duration",
+        "3",
+        "--out",
+        out.to_str().unwrap_or_default(),
+    ];
+    let o = run_with_watchdog(orchestrator(&args), LIMIT);
+    assert_clean("agvtcapl_");
+    let c: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out.join("capacity.json")).unwrap_or_default(),
+    )
+    .unwrap_or_default();
+    let p = &c["probes"][0];
+    assert_eq!(c["release"], "all", "{c}");
+    assert_eq!(
+        (p["navigating_peak"].as_u64(), p["full_load"].as_bool()),
+        (Some(3), Some(true)),
+        "{c}"
+    );
+    assert!(
+        p["searching_step1_peak"].as_u64().is_some_and(|s| s <= 3),
+        "{p}"
+    );
+    assert!(
+        p["navigating_p50"]
+            .as_u64()
+            .is_some_and(|s| (1..=3).contains(&s)),
+        "{p}"
+    );
+    let md = std::fs::read_to_string(out.join("capacity.md")).unwrap_or_default();
+    assert!(
+        md.contains("| navigating peak (p50) |") && md.contains("| 3 ("),
+        "{md}"
+    );
+    let printed = stdout(&o);
+    if p["fits"] == true {
+        assert!(
+            printed.contains("3 agents (at most 3 navigating at once"),
+            "{printed}"
+        );
+        assert!(
+            printed.contains("at full load (every agent navigating at once): 3 agents fit"),
+            "{printed}"
+        );
+        assert!(!printed.contains("warning"), "{printed}");
+    }
+
+    for target in ["processes", "moving"] {
+        let (code, err, c) = capacity(
+            "agvtcapf_",
+            &[
+                "--release",
+                "flow",
+                "--target",
+                target,
+                "--min",
+                "8",
+                "--max",
+                "8",
+                "--seeds",
+                "1",
+                "--duration",
+                "2",
+            ],
+        );
+        let p = &c["probes"][0];
+        assert_eq!(p["full_load"], false, "{err}{c}");
+        assert!(p["navigating_peak"].as_u64().is_some_and(|n| n < 8), "{c}");
+        assert!(c["largest_fitting_full_load"].is_null(), "{c}");
+        match target {
+            "moving" => {
+                assert_eq!(p["fits"], false, "{c}");
+                assert_eq!(code, Some(5), "{err}");
+            }
+            _ if p["fits"] == true => {
+                let w = c["warnings"][0].as_str().unwrap_or_default();
+                assert!(w.contains("not at full load"), "{c}");
+            }
+            _ => {}
+        }
+    }
+}
+
 /// Bad options and `--set` values exit 2 naming them, before any fleet runs.
 #[test]
 fn capacity_refuses_bad_options() {
@@ -218,6 +323,12 @@ fn capacity_refuses_bad_options() {
         (vec!["--t-c=-1"], "planning.t_c_s"),
         (vec!["--set", "planning.t_c_s=-1"], "planning.t_c_s"),
         (vec!["--duration", "0"], "scenario.time_limit_s"),
+        (vec!["--release", "some"], "--release"),
+        (vec!["--target", "robots"], "--target"),
+        (
+            vec!["--set", "planning.d_safe_m=3.0", "--max", "256"],
+            "--release all",
+        ),
     ] {
         let (code, err, _) = capacity("agvtcapx_", &extra);
         assert_eq!(code, Some(2), "{extra:?}: {err}");
