@@ -342,6 +342,22 @@ impl AgentCore {
         let candidates = self.spec.candidates;
         self.keep_intentions(d);
         let intentions = std::mem::take(&mut self.intentions);
+        if d.yields().is_some() {
+            // Giving way (docs/liveness.md): one plan, back to where the
+            // supervisor said; the resource stays chosen.
+            let b = self.resource;
+            let k = candidates.iter().position(|&c| c == b).unwrap_or(0);
+            let (plan, _, solved) = self.plan_to(d, k, b, waits_s, &intentions, budget);
+            self.intentions = intentions;
+            self.presumed = Some(plan.trajectory);
+            return Step1Result {
+                resource: b,
+                plan,
+                completion_s: completion,
+                conflicts: d.conflicts.len(),
+                solves: solved as usize,
+            };
+        }
         // The current resource keeps a margin (`switch_margin_s`, 0 by
         // default) against dithering.
         let current = self.resource;
@@ -450,14 +466,22 @@ impl AgentCore {
     ) -> (Plan, f64, bool) {
         let tau = d.tau_s;
         let p = self.params;
-        let goal = self.input_of(b);
+        // Giving way: to the supervisor's point, no lateness, no queue.
+        let yielding = d.yields().is_some();
+        let goal = match yielding {
+            true => d.yield_goal,
+            false => self.input_of(b),
+        };
         let layout = self.layout(tau, goal);
         let mut guess = StraightLine::fastest(self.position, goal, tau, p.v_max_mps);
-        if d.guess_duration_s[k] > guess.duration_s {
+        if !yielding && d.guess_duration_s[k] > guess.duration_s {
             guess.duration_s = d.guess_duration_s[k];
         }
         self.gather_near(d, b, &guess);
-        let tail = self.tail_s(d, waits_s, k, b);
+        let tail = match yielding {
+            true => 0.0,
+            false => self.tail_s(d, waits_s, k, b),
+        };
         let conflicts = std::mem::take(&mut self.conflicts);
         let obstacles = std::mem::take(&mut self.near_obstacles);
         let sampling = self.solver.sampling;
@@ -471,7 +495,11 @@ impl AgentCore {
             intentions,
             bodies: d.bodies.as_slice(),
             tail_s: tail,
-            due_s: self.spec.due_s,
+            due_s: if yielding {
+                f64::INFINITY
+            } else {
+                self.spec.due_s
+            },
             arrive_after_s: problem::arrival_bound(goal, intentions, p.deadlock_gap_s()),
             seen: problem::IntentionSamples::new(layout.t0, intentions),
         };

@@ -155,6 +155,11 @@ pub struct Sampling {
     pub due_weight: f64,
     /// Weight of the relaxed (after `T_p`) parts of (22)-(23), per m.
     pub relaxed_weight: f64,
+    /// Passing side \[extension\]: OPT1's deviation to the left of the
+    /// guess costs this much more than to its right (per m s), so that two
+    /// agents meeting head-on both detour to their right and pass, as traffic
+    /// keeps right (docs/liveness.md). 0: the paper's symmetric objective (13).
+    pub pass_side_weight: f64,
 }
 
 impl Default for Sampling {
@@ -165,6 +170,7 @@ impl Default for Sampling {
             window_samples: 24,
             due_weight: 1.0,
             relaxed_weight: 10.0,
+            pass_side_weight: 1.0,
         }
     }
 }
@@ -260,10 +266,12 @@ impl Opt1<'_> {
         let mut obj = 0.0;
         let mut viol = floor_violation(tr, p) + early(t0 + dur, self.arrive_after_s);
         let clear = p.d_safe_m / 2.0 + p.xi_m + p.v_max_mps * h / 2.0;
+        let left = self.guess.velocity().normalized().perp();
         for k in 0..m {
             let t = t0 + (k as f64 + 0.5) * h;
             let q = tr.position(t);
-            obj += q.dist(self.guess.position(t)) * h;
+            let e = q - self.guess.position(t);
+            obj += e.norm() * h + s.pass_side_weight * e.dot(left).max(0.0) * h;
             for o in self.obstacles {
                 viol += (o.radius_m + clear - q.dist(o.center)).max(0.0);
             }

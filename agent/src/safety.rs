@@ -29,9 +29,8 @@ use shared_types::{Obstacle, PlanningParams, Trajectory, Vec2};
 pub const MIN_SPAN_S: f64 = 5e-5;
 /// Initial grid of the proof, s.
 const GRID_S: f64 = 0.02;
-/// Rounding allowance of the proof, m (a nanometre: floating-point evaluation
-/// of a spline at rest is not exactly its control point).
-const ROUNDING_M: f64 = 1e-9;
+// Rounding allowance of the proof, m: the one the metrics share.
+use shared_types::ROUNDING_M;
 
 /// What a trajectory failed first.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

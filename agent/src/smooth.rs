@@ -430,6 +430,8 @@ impl Planning for Opt1<'_> {
         let clear = p.d_safe_m / 2.0 + p.xi_m + p.v_max_mps * h / 2.0 + sm.margin_m;
         let dclear_dt = p.v_max_mps / (2.0 * mf);
         let eps = sm.eps_m;
+        let left = self.guess.velocity().normalized().perp();
+        let wl = s.pass_side_weight;
         for k in 0..m {
             let sk = (k as f64 + 0.5) / mf;
             let tk = t0 + sk * dur;
@@ -437,11 +439,15 @@ impl Planning for Opt1<'_> {
             let e = smp.q - self.guess.position(tk);
             let r = (e.norm_sq() + eps * eps).sqrt();
             cost += h * (r - eps);
+            // The passing side: the guess's velocity is along its line, so the
+            // lateral offset does not move with the duration but through `h`.
+            let (lv, dl) = soft_hinge(e.dot(left), eps);
+            cost += wl * h * lv;
             if want {
                 let u = e / r;
-                c.add(&smp, u * h);
+                c.add(&smp, u * h + left * (wl * h * dl));
                 let gv = guess_velocity(&self.guess, tk);
-                c.grad_t += (r - eps) / mf - h * u.dot(gv) * sk;
+                c.grad_t += (r - eps) / mf - h * u.dot(gv) * sk + wl * lv / mf;
             }
             cost += obstacle_penalty(&mut c, &smp, self.obstacles, (clear, dclear_dt), w, want);
         }

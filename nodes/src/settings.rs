@@ -30,6 +30,7 @@ pub fn solver_settings(c: &SolverConfig) -> SolverSettings {
                 window_samples,
                 due_weight,
                 relaxed_weight,
+                pass_side_weight,
             },
     } = *c;
     SolverSettings {
@@ -47,6 +48,7 @@ pub fn solver_settings(c: &SolverConfig) -> SolverSettings {
         social,
         due_weight,
         relaxed_weight,
+        pass_side_weight,
         panoc_starts: panoc.starts as u32,
         panoc_iterations: panoc.iterations as u32,
         panoc_rounds: panoc.rounds as u32,
@@ -94,6 +96,7 @@ pub fn solver_config(s: &SolverSettings) -> SolverConfig {
             window_samples: s.window_samples as usize,
             due_weight: s.due_weight,
             relaxed_weight: s.relaxed_weight,
+            pass_side_weight: s.pass_side_weight,
         },
     }
 }

@@ -478,18 +478,12 @@ fn stress_cmd(plan: &crate::stress::Plan) -> anyhow::Result<ExitCode> {
     );
     let failures = std::sync::atomic::AtomicUsize::new(0);
     let outcomes = crate::stress::run(plan, &stop, &|done, _, o| {
-        if o.unsafe_() {
+        if o.fails() {
             failures.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             let line = format!(
-                "UNSAFE case {}: {} collisions, {} obstacle, {} floor{}\n  rerun: {}",
+                "case {}: {}\n  rerun: {}",
                 o.case.index,
-                o.collisions,
-                o.obstacle_violations,
-                o.floor_violations,
-                o.error
-                    .as_ref()
-                    .map(|e| format!(", error: {e}"))
-                    .unwrap_or_default(),
+                o.failure(),
                 o.case.command
             );
             match &bar {
@@ -500,7 +494,7 @@ fn stress_cmd(plan: &crate::stress::Plan) -> anyhow::Result<ExitCode> {
         if let Some(b) = &bar {
             b.set_position(done as u64);
             b.set_message(format!(
-                "({} unsafe)",
+                "({} failing)",
                 failures.load(std::sync::atomic::Ordering::Relaxed)
             ));
         }
@@ -516,8 +510,15 @@ fn stress_cmd(plan: &crate::stress::Plan) -> anyhow::Result<ExitCode> {
         crate::stress::table(&outcomes),
         out.display()
     );
-    let bad = outcomes.iter().any(|o| o.unsafe_());
-    Ok(batch_exit(&stop, bad))
+    let unsafe_ = outcomes.iter().any(|o| o.unsafe_());
+    let incomplete = outcomes.iter().any(|o| o.incomplete());
+    Ok(
+        if unsafe_ || !incomplete || stop.load(std::sync::atomic::Ordering::Relaxed) {
+            batch_exit(&stop, unsafe_)
+        } else {
+            ExitCode::from(exit::INCOMPLETE)
+        },
+    )
 }
 
 /// `orchestrator check`: validates a scenario file and prints what it describes
@@ -796,14 +797,14 @@ fn run_exit(ending: Ending, summary: &report::Summary, agents: usize, timing: Ve
     exit_code(Outcome {
         interrupted: ending == Ending::Interrupted,
         failed: !summary.failed_agents.is_empty(),
-        unsafe_or_unfinished: summary.collisions > 0
+        unsafe_: summary.collisions > 0
             || summary.obstacle_violations > 0
-            || summary.floor_violations > 0
-            || match &summary.production {
-                // A shift: every product released was delivered.
-                Some(p) => p.delivered < p.released,
-                None => summary.completed < agents,
-            },
+            || summary.floor_violations > 0,
+        unfinished: match &summary.production {
+            // A shift: every product released was delivered.
+            Some(p) => p.delivered < p.released,
+            None => summary.completed < agents,
+        },
         late: !summary.fits_t_c && timing == Verdict::Exit,
     })
 }
@@ -813,20 +814,25 @@ fn run_exit(ending: Ending, summary: &report::Summary, agents: usize, timing: Ve
 struct Outcome {
     interrupted: bool,
     failed: bool,
-    unsafe_or_unfinished: bool,
+    /// A collision, an obstacle-margin violation, an agent off the floor.
+    unsafe_: bool,
+    /// Agents not done (or products not delivered) when the run ended.
+    unfinished: bool,
     /// Planning did not fit `T_c`, and the verdict is an exit code.
     late: bool,
 }
 
-/// The first that holds: interrupted, failed agents, an unsafe or unfinished
-/// fleet, planning that did not fit `T_c`, OK (README, "Exit codes").
+/// The first that holds: interrupted, failed agents, an unsafe fleet, an
+/// unfinished one, planning that did not fit `T_c`, OK (README, "Exit codes").
 fn exit_code(o: Outcome) -> u8 {
     if o.interrupted {
         exit::INTERRUPTED
     } else if o.failed {
         exit::FAILED
-    } else if o.unsafe_or_unfinished {
+    } else if o.unsafe_ {
         exit::FLEET
+    } else if o.unfinished {
+        exit::INCOMPLETE
     } else if o.late {
         exit::LATE
     } else {
@@ -1121,17 +1127,19 @@ mod tests {
     /// Every combination: a worse outcome always wins over a lesser one.
     #[test]
     fn exit_codes_keep_their_precedence() {
-        for bits in 0..16u8 {
+        for bits in 0..32u8 {
             let o = Outcome {
                 interrupted: bits & 1 != 0,
                 failed: bits & 2 != 0,
-                unsafe_or_unfinished: bits & 4 != 0,
+                unsafe_: bits & 4 != 0,
+                unfinished: bits & 16 != 0,
                 late: bits & 8 != 0,
             };
             let want = [
                 (o.interrupted, exit::INTERRUPTED),
                 (o.failed, exit::FAILED),
-                (o.unsafe_or_unfinished, exit::FLEET),
+                (o.unsafe_, exit::FLEET),
+                (o.unfinished, exit::INCOMPLETE),
                 (o.late, exit::LATE),
             ]
             .iter()
@@ -1142,7 +1150,8 @@ mod tests {
         let clean = Outcome {
             interrupted: false,
             failed: false,
-            unsafe_or_unfinished: false,
+            unsafe_: false,
+            unfinished: false,
             late: false,
         };
         assert_eq!(exit_code(clean), exit::OK);
@@ -1154,10 +1163,17 @@ mod tests {
             exit::LATE
         );
         let unsafe_late = Outcome {
-            unsafe_or_unfinished: true,
+            unsafe_: true,
+            unfinished: true,
             late: true,
             ..clean
         };
         assert_eq!(exit_code(unsafe_late), exit::FLEET);
+        let unfinished_late = Outcome {
+            unfinished: true,
+            late: true,
+            ..clean
+        };
+        assert_eq!(exit_code(unfinished_late), exit::INCOMPLETE);
     }
 }

@@ -185,6 +185,9 @@ pub struct RawSolver {
     pub conflict_samples: u32,
     pub window_samples: u32,
     pub due_weight: f64,
+    /// OPT1's passing side: extra cost of deviating left of the guess (per m
+    /// s); 0: the paper's symmetric objective (docs/liveness.md).
+    pub pass_side_weight: f64,
     /// PANOC: starts optimized per solve (the best by smooth cost).
     pub panoc_starts: u32,
     /// PANOC: iterations per penalty round.
@@ -209,6 +212,7 @@ impl Default for RawSolver {
             conflict_samples: s.conflict_samples as u32,
             window_samples: s.window_samples as u32,
             due_weight: s.due_weight,
+            pass_side_weight: s.pass_side_weight,
             panoc_starts: g.starts as u32,
             panoc_iterations: g.iterations as u32,
             panoc_rounds: g.rounds as u32,
@@ -767,6 +771,27 @@ impl Check {
         v
     }
 
+    /// A point an agent stands on (a start, a resource's input or output, a
+    /// parking place): on the floor with its whole body, at least `d_safe / 2`
+    /// from the edge. A body on the edge could never be proven on the floor
+    /// when it moves (docs/liveness.md).
+    pub(crate) fn body_point(&mut self, path: &str, p: [f64; 2], params: &PlanningParams) -> Vec2 {
+        let (lo, hi) = (params.floor_min, params.floor_max);
+        let v = self.point(path, p, lo, hi);
+        let edge = (v.x - lo.x).min(hi.x - v.x).min(v.y - lo.y).min(hi.y - v.y);
+        let body = params.d_safe_m / 2.0;
+        if v.is_finite() && edge >= 0.0 && edge < body {
+            self.err(
+                path,
+                format!(
+                    "[{}, {}] is {edge:.3} m from the floor's edge, closer than the body (d_safe / 2 = {body} m)",
+                    p[0], p[1]
+                ),
+            );
+        }
+        v
+    }
+
     fn range(&mut self, path: &str, r: [f64; 2]) -> (f64, f64) {
         if !(r[0].is_finite() && r[1].is_finite() && r[0] >= 0.0 && r[0] <= r[1]) {
             self.err(
@@ -1059,7 +1084,6 @@ impl Resources {
 /// Checks `[[resources]]`: count, unique non-empty names, input and output on the
 /// floor, non-negative waits, positive processing times.
 fn resources(raw: &[RawResource], params: &PlanningParams, c: &mut Check) -> Resources {
-    let (lo, hi) = (params.floor_min, params.floor_max);
     if raw.is_empty() || raw.len() > MAX_RESOURCES {
         c.err(
             "resources",
@@ -1086,9 +1110,9 @@ fn resources(raw: &[RawResource], params: &PlanningParams, c: &mut Check) -> Res
             );
         }
         res.names.push(r.name.clone());
-        let input = c.point(&format!("{path}.input"), r.input, lo, hi);
+        let input = c.body_point(&format!("{path}.input"), r.input, params);
         let output = match r.output {
-            Some(o) => c.point(&format!("{path}.output"), o, lo, hi),
+            Some(o) => c.body_point(&format!("{path}.output"), o, params),
             None => input,
         };
         c.non_negative(&format!("{path}.wait_s"), r.wait_s);
@@ -1290,12 +1314,7 @@ fn explicit_agent(
     params: &PlanningParams,
     c: &mut Check,
 ) -> ExplicitAgent {
-    let start = c.point(
-        &format!("{path}.start"),
-        a.start,
-        params.floor_min,
-        params.floor_max,
-    );
+    let start = c.body_point(&format!("{path}.start"), a.start, params);
     for (k, o) in obstacles.iter().enumerate() {
         // The margin the safety gate keeps from obstacles (docs/safety.md), and
         // the tube: a start closer than that violates it from the first instant.
@@ -1491,6 +1510,13 @@ fn solver(s: &RawSolver, c: &mut Check) -> (SolverConfig, Option<f64>) {
         }
     }
     c.non_negative("solver.due_weight", s.due_weight);
+    c.non_negative("solver.pass_side_weight", s.pass_side_weight);
+    c.at_most(
+        "solver.pass_side_weight",
+        s.pass_side_weight,
+        100.0,
+        "weight",
+    );
     for (name, v, max) in [
         ("solver.panoc_starts", s.panoc_starts, 64),
         ("solver.panoc_iterations", s.panoc_iterations, 10_000),
@@ -1525,6 +1551,7 @@ fn solver(s: &RawSolver, c: &mut Check) -> (SolverConfig, Option<f64>) {
             conflict_samples: s.conflict_samples as usize,
             window_samples: s.window_samples as usize,
             due_weight: s.due_weight,
+            pass_side_weight: s.pass_side_weight,
             ..Sampling::default()
         },
     };

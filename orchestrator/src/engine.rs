@@ -116,6 +116,9 @@ pub struct Decision {
     pub conflicts: Vec<AgentId>,
     /// Its higher-priority neighbours (whose presumed trajectories it avoids).
     pub hp: Vec<AgentId>,
+    /// The liveness rule (docs/liveness.md): stalled, and why it gives way.
+    pub stalled: bool,
+    pub yielding: Option<shared_types::Yield>,
 }
 
 impl Decision {
@@ -130,6 +133,8 @@ impl Decision {
                 sch: d.sch != 0,
                 conflicts: d.conflicts.iter().map(|c| c.other).collect(),
                 hp: d.hp.iter().map(|h| h.agent).collect(),
+                stalled: d.stalled != 0,
+                yielding: d.yields(),
             })
             .collect()
     }

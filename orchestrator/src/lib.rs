@@ -11,6 +11,7 @@ pub mod hosts;
 pub mod inject;
 pub mod inprocess;
 pub mod launch;
+pub mod liveness;
 pub mod metrics;
 pub mod morm;
 pub mod placement;
@@ -46,6 +47,11 @@ pub mod exit {
     /// `replay --check`: the re-check from the run log does not agree with
     /// the run's summary.
     pub const DISAGREES: u8 = 6;
+    /// The run was safe but did not complete: agents not done by the time
+    /// limit (a deadlock, agents blocked by a dead agent, a livelock, or
+    /// simply late: summary.json's `liveness.incomplete` says which), or (a
+    /// shift) products not delivered.
+    pub const INCOMPLETE: u8 = 7;
     /// Stopped by SIGINT/SIGTERM (partial results written).
     pub const INTERRUPTED: u8 = 130;
 }

@@ -141,7 +141,7 @@ pub fn recheck(log: &Log) -> Recheck {
                 let c = Vec2::new(o.center[0], o.center[1]);
                 let m = least(p.from, p.to, |t| p.tr.position(t).dist(c)).1 - o.radius_m;
                 r.min_obstacle_margin_m = Some(r.min_obstacle_margin_m.map_or(m, |x| x.min(m)));
-                if m < h.d_safe_m / 2.0 - 1e-9 {
+                if m < h.d_safe_m / 2.0 - shared_types::ROUNDING_M {
                     r.obstacle_violations += 1;
                 }
             }
@@ -151,7 +151,7 @@ pub fn recheck(log: &Log) -> Recheck {
             };
             let m = least(p.from, p.to, edge).1;
             r.min_floor_margin_m = Some(r.min_floor_margin_m.map_or(m, |x| x.min(m)));
-            if m < 0.0 {
+            if m < -shared_types::ROUNDING_M {
                 r.floor_violations += 1;
             }
         }
@@ -173,7 +173,7 @@ pub fn recheck(log: &Log) -> Recheck {
                 if d < reach && r.min_separation.is_none_or(|m| d < m.distance_m) {
                     r.min_separation = Some(e);
                 }
-                if d < h.d_safe_m {
+                if d < h.d_safe_m - shared_types::ROUNDING_M {
                     match r.collisions.iter_mut().find(|c| c.a == x && c.b == y) {
                         Some(c) if c.distance_m <= d => {}
                         Some(c) => *c = e,

@@ -24,7 +24,14 @@ pub struct AgentSummary {
     pub late: bool,
     pub first_resource: Option<String>,
     pub final_resource: Option<String>,
+    /// Resources numbered from 1, as everywhere in the reports.
     pub resource_changes: Vec<ResourceChange>,
+    /// Time navigating without moving, s, and seen stalled by the
+    /// supervisor, s (docs/liveness.md).
+    pub stood_still_s: f64,
+    pub stalled_s: f64,
+    /// Yields it was given.
+    pub yields: u32,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -103,6 +110,9 @@ pub struct Summary {
     /// Agent steps (step 1 or 2) that missed their deadline (realtime clock).
     pub step_deadline_misses: u64,
     pub fits_t_c: bool,
+    /// Stalls, deadlocks and yields, and why the run did not complete
+    /// (docs/liveness.md).
+    pub liveness: crate::liveness::LivenessSummary,
     /// How many agents the run really planned for at once.
     pub load: Load,
     pub safety_stops: u64,
@@ -173,10 +183,67 @@ fn per_agent(sc: &Scenario, rec: &RunRecord) -> (Vec<AgentSummary>, Vec<Option<f
             late: ct.is_some_and(|c| c > s.due_s),
             first_resource: rec.first_resource[i].map(name),
             final_resource: rec.final_resource[i].map(name),
-            resource_changes: rec.resource_changes[i].clone(),
+            resource_changes: rec.resource_changes[i]
+                .iter()
+                .map(|c| ResourceChange {
+                    from: c.from + 1,
+                    to: c.to + 1,
+                    ..*c
+                })
+                .collect(),
+            stood_still_s: rec.liveness.stood_still_s.get(i).copied().unwrap_or(0.0),
+            stalled_s: rec.liveness.stalled_s.get(i).copied().unwrap_or(0.0),
+            yields: rec.liveness.yields.get(i).map_or(0, |y| y.iter().sum()),
         });
     }
     (per_agent, ps)
+}
+
+/// The liveness summary of `rec`: who did not complete (a run stopped by a
+/// signal or by a lost supervisor is not judged).
+fn liveness_of(sc: &Scenario, rec: &RunRecord) -> crate::liveness::LivenessSummary {
+    let judged = matches!(rec.ending, Ending::Done | Ending::TimeLimit);
+    let failed = |i: usize| rec.failed.iter().any(|&(a, _)| a.index() == i);
+    let not_done: Vec<usize> = match &rec.production {
+        Some(_) => Vec::new(),
+        None => (0..rec.fleet.specs.len())
+            .filter(|&i| judged && rec.completion_s[i].is_none() && !failed(i))
+            .collect(),
+    };
+    let released: Vec<bool> = rec.release_s.iter().map(|r| r.is_some()).collect();
+    let changes: Vec<usize> = rec.resource_changes.iter().map(Vec::len).collect();
+    // A dead agent within reach of where the agent last stood.
+    let reach = sc.params.d_safe_m + supervisor::liveness::BLOCK_GAP_M;
+    let last_at = |i: usize| {
+        rec.cycles.last().and_then(|c| {
+            c.agents
+                .iter()
+                .find(|a| a.agent.index() == i)
+                .map(|a| a.state_after.position)
+        })
+    };
+    let dead: Vec<shared_types::Vec2> = rec
+        .cycles
+        .last()
+        .map(|c| c.resting.iter().map(|&(_, q)| q).collect())
+        .unwrap_or_default();
+    let dead_near = |i: usize| {
+        last_at(i).is_some_and(|p| dead.iter().any(|q| q.dist(p) < reach)) && !rec.failed.is_empty()
+    };
+    let mut s =
+        crate::liveness::summarize(&rec.liveness, &not_done, &released, &changes, &dead_near);
+    if let (Some(p), true) = (&rec.production, judged) {
+        let (delivered, total) = p.delivered();
+        if delivered < total && rec.ending == Ending::TimeLimit {
+            s.incomplete = Some(crate::liveness::Incomplete {
+                reason: "time_limit",
+                agents: Vec::new(),
+                stalled: Vec::new(),
+                text: format!("{} of {total} products not delivered", total - delivered),
+            });
+        }
+    }
+    s
 }
 
 /// The timings and counts of every update and every agent report, kept as the
@@ -342,6 +409,7 @@ pub fn summarize(
         deadline_misses,
         step_deadline_misses: step_misses,
         fits_t_c: deadline_misses == 0,
+        liveness: liveness_of(sc, rec),
         load: Load {
             navigating_p50: t.navigating.percentiles(1.0).p50 as u32,
             ..t.load
@@ -476,6 +544,27 @@ fn human_outcome(o: &mut String, s: &Summary) {
             pct(s.p_percent_min),
             pct(s.p_percent_max)
         );
+    }
+    let l = &s.liveness;
+    let total: u32 = l.yields.values().sum();
+    if total > 0 || l.agents_stalled > 0 || l.incomplete.is_some() {
+        let kinds: Vec<String> = l
+            .yields
+            .iter()
+            .filter(|(_, &n)| n > 0)
+            .map(|(k, n)| format!("{k} {n}"))
+            .collect();
+        let _ = writeln!(
+            o,
+            "liveness: {} agents stalled at some update, {} deadlocks resolved, {total} yields{}, longest standstill {:.1} s",
+            l.agents_stalled,
+            l.deadlocks_resolved,
+            if kinds.is_empty() { String::new() } else { format!(" ({})", kinds.join(", ")) },
+            l.stood_still_max_s
+        );
+    }
+    if let Some(i) = &l.incomplete {
+        let _ = writeln!(o, "NOT COMPLETE ({}): {}", i.reason, i.text);
     }
     let _ = writeln!(
         o,

@@ -141,6 +141,8 @@ pub struct RunRecord {
     /// Only the last update stays in `cycles`: the others went to the run
     /// log and the CSVs as they came (a shift: memory stays flat).
     pub streamed: bool,
+    /// Standing still, stalls and yields per agent (docs/liveness.md).
+    pub liveness: crate::liveness::Tracker,
 }
 
 impl RunRecord {
@@ -177,6 +179,7 @@ impl RunRecord {
             breakdowns: Vec::new(),
             tally: crate::report::Tally::default(),
             streamed: false,
+            liveness: crate::liveness::Tracker::new(n),
         }
     }
 
@@ -615,6 +618,20 @@ impl<'a> Player<'a> {
             .iter()
             .map(|s| (AgentId(s.agent), s.from_s, s.to_s))
             .collect();
+        for s in &segments {
+            let moved = s
+                .trajectory
+                .position(s.from_s)
+                .dist(s.trajectory.position(s.to_s));
+            self.rec
+                .liveness
+                .executed(AgentId(s.agent), moved, s.from_s, s.to_s);
+        }
+        for d in &out.decisions {
+            self.rec
+                .liveness
+                .decided(d.agent, d.stalled, d.yielding, input.t_c_s);
+        }
         self.check_margins(&segments);
         // Bodies at rest over the period: the dead, and the parked (one that
         // parked in it is already there by its own path).
@@ -758,7 +775,8 @@ impl<'a> Player<'a> {
                 {
                     rec.min_obstacle_margin = Some(m);
                 }
-                if m.margin_m < promised {
+                // The gate's own rounding allowance (shared_types::ROUNDING_M).
+                if m.margin_m < promised - shared_types::ROUNDING_M {
                     keep_least(&mut rec.obstacle_violations, m, same_place, margin);
                 }
             });
@@ -766,7 +784,7 @@ impl<'a> Player<'a> {
             if rec.min_floor_margin.is_none_or(|x| m.margin_m < x.margin_m) {
                 rec.min_floor_margin = Some(m);
             }
-            if m.margin_m < 0.0 {
+            if m.margin_m < -shared_types::ROUNDING_M {
                 keep_least(&mut rec.floor_violations, m, same_place, margin);
             }
         }
@@ -796,7 +814,7 @@ impl<'a> Player<'a> {
                     rec.min_separation = Some(e);
                 }
                 for (limit, list) in [
-                    (p.d_safe_m, &mut rec.collisions),
+                    (p.d_safe_m - shared_types::ROUNDING_M, &mut rec.collisions),
                     (p.d_safe_m + NEAR_MISS_M, &mut rec.near_misses),
                 ] {
                     if e.distance_m < limit {

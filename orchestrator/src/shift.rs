@@ -202,7 +202,6 @@ pub(crate) fn shift(
             ),
         );
     }
-    let (lo, hi) = (params.floor_min, params.floor_max);
     // A parked agent is a body every plan keeps d_safe from: it must leave
     // room at every input and output, and between places.
     let room = 2.0 * params.d_safe_m + params.xi_m;
@@ -225,7 +224,7 @@ pub(crate) fn shift(
             c.err(&path, format!("must be [x, y], got {} numbers", p.len()));
             continue;
         };
-        let q = c.point(&path, [x, y], lo, hi);
+        let q = c.body_point(&path, [x, y], params);
         for (name, at) in &stations {
             if q.dist(*at) < room {
                 c.err(

@@ -114,6 +114,10 @@ pub struct Outcome {
     pub failed_agents: usize,
     pub p_percent_mean: Option<f64>,
     pub wall_s: f64,
+    /// Yields the supervisor gave (docs/liveness.md).
+    pub yields: u32,
+    /// Why the run did not complete, if it did not.
+    pub incomplete: Option<crate::liveness::Incomplete>,
     /// A runtime error (the case could not be played), if any.
     pub error: Option<String>,
 }
@@ -126,6 +130,38 @@ impl Outcome {
             || self.obstacle_violations > 0
             || self.floor_violations > 0
             || self.error.is_some()
+    }
+
+    /// A liveness failure: agents that did not complete. An agent lost to an
+    /// injected fault is not counted (it failed, it did not deadlock).
+    pub fn incomplete(&self) -> bool {
+        self.incomplete.is_some()
+    }
+
+    /// What failed, in one line.
+    pub fn failure(&self) -> String {
+        if self.unsafe_() {
+            format!(
+                "UNSAFE, {} collisions, {} obstacle, {} floor{}",
+                self.collisions,
+                self.obstacle_violations,
+                self.floor_violations,
+                self.error
+                    .as_ref()
+                    .map(|e| format!(", error: {e}"))
+                    .unwrap_or_default()
+            )
+        } else {
+            match &self.incomplete {
+                Some(i) => format!("INCOMPLETE, {}", i.text),
+                None => "ok".into(),
+            }
+        }
+    }
+
+    /// The case fails the suite: unsafe, or incomplete.
+    pub fn fails(&self) -> bool {
+        self.unsafe_() || self.incomplete()
     }
 }
 
@@ -556,6 +592,8 @@ pub fn play(case: Case, sc: &Scenario, stop: &Arc<AtomicBool>) -> Outcome {
             failed_agents: s.failed_agents.len(),
             p_percent_mean: s.p_percent_mean,
             wall_s,
+            yields: s.liveness.yields.values().sum(),
+            incomplete: s.liveness.incomplete.clone(),
             error: None,
         },
         Err(e) => Outcome {
@@ -574,6 +612,8 @@ pub fn play(case: Case, sc: &Scenario, stop: &Arc<AtomicBool>) -> Outcome {
             failed_agents: 0,
             p_percent_mean: None,
             wall_s,
+            yields: 0,
+            incomplete: None,
             error: Some(format!("{e:#}")),
         },
     }
@@ -668,21 +708,15 @@ pub fn table(outcomes: &[Outcome]) -> String {
         }
     }
     row(&mut t, "all", "", &all);
-    let bad: Vec<&Outcome> = outcomes.iter().filter(|o| o.unsafe_()).collect();
+    let bad: Vec<&Outcome> = outcomes.iter().filter(|o| o.fails()).collect();
     if !bad.is_empty() {
         let _ = writeln!(t, "\nFailing cases:\n");
         for o in bad {
             let _ = writeln!(
                 t,
-                "- case {}: {} collisions, {} obstacle, {} floor{}: `{}`",
+                "- case {}: {}: `{}`",
                 o.case.index,
-                o.collisions,
-                o.obstacle_violations,
-                o.floor_violations,
-                o.error
-                    .as_ref()
-                    .map(|e| format!(", error: {e}"))
-                    .unwrap_or_default(),
+                o.failure(),
                 o.case.command
             );
         }
@@ -723,7 +757,7 @@ fn row(t: &mut String, kind: &str, band: &str, rows: &[&Outcome]) {
         fmt(min_ratio),
         fmt(min_obs),
         sum(&|o| o.near_misses),
-        count(&|o| o.completed + o.failed_agents < o.case.agents),
+        count(&|o| o.incomplete()),
     );
 }
 

@@ -168,6 +168,8 @@ pub fn write(path: &Path, rec: &RunRecord, faults: &[Fault], engine: &str) -> an
     for i in 0..rec.fleet.specs.len() {
         t.track(agent_pid(i), &format!("A{}", i + 1))?;
     }
+    // The liveness rule's decisions as they begin (docs/liveness.md).
+    let mut flags = vec![(false, None); rec.fleet.specs.len()];
     for c in &rec.cycles {
         let s = c.stamps;
         if s.tick_ns == 0 {
@@ -176,6 +178,25 @@ pub fn write(path: &Path, rec: &RunRecord, faults: &[Fault], engine: &str) -> an
         }
         let at = json!({ "cycle": c.cycle, "tau_s": c.tau_s });
         t.instant(ORCHESTRATOR_PID, "tick", s.tick_ns, false, at.clone())?;
+        for d in &c.decisions {
+            let Some(last) = flags.get_mut(d.agent.index()) else {
+                continue;
+            };
+            let pid = agent_pid(d.agent.index());
+            if d.stalled && !last.0 {
+                t.instant(pid, "stalled", s.tick_ns, false, at.clone())?;
+            }
+            if let Some(y) = d.yielding.filter(|&y| last.1 != Some(y)) {
+                t.instant(
+                    pid,
+                    &format!("yield: {}", y.name()),
+                    s.tick_ns,
+                    false,
+                    at.clone(),
+                )?;
+            }
+            *last = (d.stalled, d.yielding);
+        }
         let mut cycle_args = json!({
             "cycle": c.cycle,
             "tau_s": c.tau_s,

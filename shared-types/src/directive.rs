@@ -55,7 +55,13 @@ pub struct Directive {
     pub hp_dropped: u16,
     /// Bodies that did not fit in `bodies` (the nearest are kept).
     pub bodies_dropped: u16,
-    pub reserved: [u8; 6],
+    /// 1 when the supervisor sees the agent stalled: no closer to its goal
+    /// for a while (docs/liveness.md).
+    pub stalled: u8,
+    /// A [`Yield`] as an integer: why the agent gives way this update (0: it
+    /// does not, it plans to its resource).
+    pub yielding: u8,
+    pub reserved: [u8; 4],
     pub cycle: u64,
     /// Update time `tau_k`, s.
     pub tau_s: f64,
@@ -74,6 +80,9 @@ pub struct Directive {
     pub hp_dropped_nearest_m: f64,
     /// Same for `bodies`.
     pub bodies_dropped_nearest_m: f64,
+    /// Where a yielding agent plans to instead of its resource: a point back
+    /// along the way it came (meaningful only when `yielding != 0`).
+    pub yield_goal: Vec2,
     pub hp: FixedVec<HpEntry, MAX_NEIGHBOURS>,
     pub conflicts: FixedVec<Conflict, MAX_CONFLICTS>,
     /// Where every other agent on the floor (navigating or dead) within the
@@ -93,7 +102,9 @@ impl Default for Directive {
             conflicts_dropped: 0,
             hp_dropped: 0,
             bodies_dropped: 0,
-            reserved: [0; 6],
+            stalled: 0,
+            yielding: 0,
+            reserved: [0; 4],
             cycle: 0,
             tau_s: 0.0,
             ip: 0.0,
@@ -102,6 +113,7 @@ impl Default for Directive {
             guess_duration_s: [0.0; MAX_CANDIDATES],
             hp_dropped_nearest_m: f64::INFINITY,
             bodies_dropped_nearest_m: f64::INFINITY,
+            yield_goal: Vec2::ZERO,
             hp: FixedVec::default(),
             conflicts: FixedVec::default(),
             bodies: FixedVec::default(),
@@ -112,5 +124,52 @@ impl Default for Directive {
 impl Directive {
     pub fn may_schedule(&self) -> bool {
         self.sch != 0
+    }
+
+    /// Why the agent gives way this update, if it does.
+    pub fn yields(&self) -> Option<Yield> {
+        Yield::from_u8(self.yielding)
+    }
+}
+
+/// Why the supervisor has an agent give way (back along the way it came, to
+/// [`Directive::yield_goal`]) instead of planning to its resource: the
+/// liveness rule of docs/liveness.md.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
+#[repr(u8)]
+pub enum Yield {
+    /// It is the chosen agent of a deadlock: stalled agents waiting for one
+    /// another in a cycle.
+    Deadlock = 1,
+    /// An agent giving way backs towards it: it makes room in turn.
+    Cascade = 2,
+    /// It is stalled with nothing ahead of it but agents at rest (dead or
+    /// parked).
+    DeadAgent = 3,
+    /// It is stalled with nothing ahead of it at all (its planner finds no
+    /// way on): backing off gives it another start.
+    Stuck = 4,
+}
+
+impl Yield {
+    pub const ALL: [Yield; 4] = [
+        Yield::Deadlock,
+        Yield::Cascade,
+        Yield::DeadAgent,
+        Yield::Stuck,
+    ];
+
+    /// The value of a directive's `yielding` (0 and unknown values: none).
+    pub fn from_u8(v: u8) -> Option<Yield> {
+        Yield::ALL.into_iter().find(|y| *y as u8 == v)
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Yield::Deadlock => "deadlock",
+            Yield::Cascade => "cascade",
+            Yield::DeadAgent => "dead_agent",
+            Yield::Stuck => "stuck",
+        }
     }
 }

@@ -19,7 +19,7 @@ pub mod spline;
 pub mod state;
 pub mod world;
 
-pub use directive::{Conflict, Directive, HpEntry};
+pub use directive::{Conflict, Directive, HpEntry, Yield};
 pub use fixed::FixedVec;
 pub use geometry::Vec2;
 pub use ids::{AgentId, ResourceId};
@@ -30,6 +30,13 @@ pub use world::{JobSpec, Obstacle, PlanningParams, ResourceSite};
 
 /// Largest fleet a run may have (message capacity).
 pub const MAX_AGENTS: usize = 256;
+
+/// The one rounding allowance of every distance check, m (a nanometre:
+/// floating-point evaluation of a spline at rest is not exactly its control
+/// point): the safety gate proves `g >= -ROUNDING_M`, and the run's metrics
+/// and `replay --check` count a violation only below it, so what the gate
+/// let through is never a violation of the metrics for rounding alone.
+pub const ROUNDING_M: f64 = 1e-9;
 /// Largest number of resources on a floor (machines, stations and parking
 /// places: a shift config names every place an agent drives to).
 pub const MAX_RESOURCES: usize = 64;

@@ -4,9 +4,12 @@
 //! highest priority down, detects the collision conflicts of each agent's
 //! straight-line guesses against those of all higher-priority agents.
 //!
-//! Pure: no I/O, no clock, no iceoryx2. Time is an argument; the only state kept
-//! between updates is how many updates each agent has waited to schedule.
+//! Pure: no I/O, no clock, no iceoryx2. Time is an argument; the state kept
+//! between updates is how many updates each agent has waited to schedule, the
+//! last priority order, and the liveness watch ([`liveness`]: each agent's
+//! progress, trail and yields).
 
+pub mod liveness;
 pub mod priority;
 
 use shared_types::distance::{close_intervals, Interval};
@@ -30,6 +33,8 @@ pub struct UpdateStats {
     pub neighbours_dropped: usize,
     /// Bodies that did not fit in a directive (the nearest are kept).
     pub bodies_dropped: usize,
+    /// The liveness rule's findings (docs/liveness.md).
+    pub liveness: liveness::LivenessStats,
 }
 
 /// An agent resolved earlier in the current update: its guess to its presumed
@@ -50,6 +55,8 @@ pub struct Supervisor {
     order: Vec<usize>,
     /// Whether each agent was navigating at the last update.
     was_active: Vec<bool>,
+    /// Progress, trails and yields (docs/liveness.md).
+    liveness: liveness::Liveness,
     // Scratch, reused across updates.
     resolved: Vec<Resolved>,
     intervals: Vec<Interval>,
@@ -64,6 +71,7 @@ impl Supervisor {
             waited: vec![0; n_agents],
             order: Vec::new(),
             was_active: vec![false; n_agents],
+            liveness: liveness::Liveness::new(n_agents),
             resolved: Vec::with_capacity(n_agents),
             intervals: Vec::new(),
             found: Vec::new(),
@@ -107,6 +115,15 @@ impl Supervisor {
             active: ranking.order.len(),
             ..Default::default()
         };
+        stats.liveness = self.liveness.update(
+            tau_s,
+            states,
+            &self.resources,
+            &ranking.rank,
+            resting,
+            &self.params,
+            out,
+        );
         self.fill_neighbours_and_bodies(&inp, &ranking, out, &mut stats);
 
         stats.scheduling = self.grant_permissions(&inp, &ranking, out);
@@ -269,7 +286,18 @@ impl Supervisor {
         for &i in order {
             let st = &states[i];
             self.found.clear();
-            let best = self.best_candidate(inp, i, &mut out[i]);
+            let best = match out[i].yields() {
+                // Giving way: its guess heads back to where it yields.
+                Some(_) => {
+                    let g =
+                        StraightLine::fastest(st.position, out[i].yield_goal, tau_s, p.v_max_mps);
+                    if p.anticipation != 0 {
+                        self.collect_conflicts(tau_s, &g, st.resource);
+                    }
+                    Some((0.0, st.resource, g))
+                }
+                None => self.best_candidate(inp, i, &mut out[i]),
+            };
             let (_, presumed, guess) = best.unwrap_or((
                 0.0,
                 st.resource,

@@ -109,6 +109,16 @@ fn config_error_table() {
             vec!["agents[3].start", "d_safe"],
         ),
         (
+            "resource input on the floor's edge",
+            n.replace("input = [8.0, 0.25]", "input = [8.0, 0.1]"),
+            vec!["resources[2].input", "floor's edge", "d_safe / 2"],
+        ),
+        (
+            "start on the floor's edge",
+            n.replace("start = [4.0, 10.0]", "start = [0.0, 10.0]"),
+            vec!["agents[3].start", "0.000 m from the floor's edge"],
+        ),
+        (
             "due before release",
             n.replace("due_s = 43.0", "due_s = -3.0"),
             vec!["agents[3].due_s", "-3"],

@@ -50,7 +50,8 @@ fn navigation_4_tells_the_papers_story() {
         );
     }
 
-    // Agent 4: first R2, ends at R3, switched after it started moving.
+    // Agent 4: first R2, ends at R3, switched after it started moving
+    // (resources numbered from 1, as everywhere in the reports).
     let a4 = &s["per_agent"][3];
     assert_eq!(a4["first_resource"], "R2");
     assert_eq!(a4["final_resource"], "R3");
@@ -61,7 +62,7 @@ fn navigation_4_tells_the_papers_story() {
     assert!(
         changes
             .iter()
-            .any(|c| c["from"] == 1 && c["to"] == 2 && c["cycle"].as_u64().unwrap_or(0) >= 1),
+            .any(|c| c["from"] == 2 && c["to"] == 3 && c["cycle"].as_u64().unwrap_or(0) >= 1),
         "agent 4 changes: {changes:?}"
     );
 }

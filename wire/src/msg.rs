@@ -46,6 +46,8 @@ pub enum MsgError {
     NotFinite(&'static str),
     #[error("{0}: flag is neither 0 nor 1")]
     Flag(&'static str),
+    #[error("{field}: unknown value {value}")]
+    Value { field: &'static str, value: u32 },
     #[error("{0}: invalid trajectory")]
     Trajectory(&'static str),
     #[error("resource id {0} out of range")]
@@ -380,14 +382,16 @@ pub struct SolverSettings {
     pub panoc_tolerance: f64,
     pub panoc_margin_m: f64,
     pub panoc_proximal: f64,
+    /// OPT1's passing side (agent::problem::Sampling::pass_side_weight).
+    pub pass_side_weight: f64,
 }
-const _: () = assert!(core::mem::size_of::<SolverSettings>() == 128);
+const _: () = assert!(core::mem::size_of::<SolverSettings>() == 136);
 
 /// Orchestrator -> supervisor and agents, once after every process is ready: the
 /// world, the method's parameters and every job spec.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::Setup.v6")]
+#[type_name("agv::Setup.v7")]
 pub struct Setup {
     pub run_seed: u64,
     pub stamp_ns: u64,
@@ -402,7 +406,7 @@ pub struct Setup {
     pub obstacles: FixedVec<Obstacle, MAX_OBSTACLES>,
     pub specs: FixedVec<JobSpec, MAX_AGENTS>,
 }
-const _: () = assert!(core::mem::size_of::<Setup>() == 36648);
+const _: () = assert!(core::mem::size_of::<Setup>() == 36656);
 
 impl Setup {
     pub fn validate(&self, n_agents: usize) -> Result<(), MsgError> {
@@ -433,6 +437,7 @@ impl Setup {
             (self.solver.social, "solver.social"),
             (self.solver.due_weight, "solver.due_weight"),
             (self.solver.relaxed_weight, "solver.relaxed_weight"),
+            (self.solver.pass_side_weight, "solver.pass_side_weight"),
             (self.solver.panoc_weight, "solver.panoc_weight"),
             (
                 self.solver.panoc_weight_growth,
@@ -507,7 +512,7 @@ const _: () = assert!(core::mem::size_of::<LostAgent>() == 24);
 /// zero-copy sample (one publication per update).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::DirectiveBatch.v6")]
+#[type_name("agv::DirectiveBatch.v7")]
 pub struct DirectiveBatch {
     /// A [`BatchKind`] as an integer.
     pub kind: u32,
@@ -526,8 +531,8 @@ pub struct DirectiveBatch {
     /// `active = 0`), with its last known position.
     pub lost: FixedVec<LostAgent, MAX_AGENTS>,
 }
-const _: () = assert!(core::mem::size_of::<Directive>() == 3488);
-const _: () = assert!(core::mem::size_of::<DirectiveBatch>() == 899136);
+const _: () = assert!(core::mem::size_of::<Directive>() == 3504);
+const _: () = assert!(core::mem::size_of::<DirectiveBatch>() == 903232);
 
 impl DirectiveBatch {
     pub fn batch(&self) -> Result<BatchKind, MsgError> {
@@ -577,6 +582,16 @@ pub fn validate_directive(d: &Directive, n: usize, n_resources: usize) -> Result
     agent_ok(d.agent, n)?;
     flag(d.sch, "directive.sch")?;
     flag(d.active, "directive.active")?;
+    flag(d.stalled, "directive.stalled")?;
+    if d.yielding != 0 && d.yields().is_none() {
+        return Err(MsgError::Value {
+            field: "directive.yielding",
+            value: d.yielding as u32,
+        });
+    }
+    if !d.yield_goal.is_finite() {
+        return Err(MsgError::NotFinite("directive.yield_goal"));
+    }
     finite(d.tau_s, "directive.tau_s")?;
     finite(d.ip, "directive.ip")?;
     resource_ok(d.current_resource, n_resources)?;

@@ -1,0 +1,487 @@
+//! The liveness rule (docs/liveness.md): the supervisor watches every
+//! navigating agent's progress towards its goal, finds the agents that stand
+//! waiting for one another, and has one of them give way, back along the way
+//! it came, so that the others can pass.
+//!
+//! - **Stalled**: an agent that has not come [`PROGRESS_M`] closer to its
+//!   goal than ever before (since the goal was set) for [`STALL_S`].
+//! - **Waits for**: a stalled agent waits for every agent on the floor
+//!   (navigating, or at rest: dead or parked) within `d_safe +`
+//!   [`BLOCK_GAP_M`] of it and ahead of it (towards its goal).
+//! - **Deadlock**: a set of stalled agents whose waits-for edges all stay
+//!   inside the set, or end at agents at rest (a sink of the waits-for graph):
+//!   nobody in it will move unless one of them does. A sink of two or more is
+//!   a cycle (a deadlock proper); a sink of one waits only for agents at rest
+//!   (dead) or for nothing (its planner finds no way on).
+//! - **Giving way**: in each sink one agent yields (the one that yielded most
+//!   before, then the lowest priority, then the highest id: deterministic): it
+//!   plans to a point [`YIELD_BACK_M`] back along its own trail (where it
+//!   drove, so clear of the static obstacles), doubled each time it yields
+//!   again before arriving, and holds it for the time to get there plus
+//!   [`YIELD_HOLD_S`]. Every agent it backs towards yields in turn (a cascade:
+//!   a column backs up as a whole).
+//!
+//! The safety gate is untouched: a yielding agent plans and is checked as any
+//! other (docs/safety.md); only its goal changes. The state is the agents'
+//! past positions, kept here; everything is a function of the updates' inputs,
+//! so the same run gives the same yields in both engines.
+
+use shared_types::{AgentState, Directive, PlanningParams, ResourceSite, Vec2, Yield};
+
+use crate::priority::input_of;
+
+/// Progress: this much closer to the goal than ever since it was set, m.
+pub const PROGRESS_M: f64 = 0.25;
+/// An agent without progress for this long is stalled, s.
+pub const STALL_S: f64 = 5.0;
+/// A stalled agent waits for the agents within `d_safe` plus this of it, m.
+pub const BLOCK_GAP_M: f64 = 1.5;
+/// The first retreat, along the agent's own trail, m.
+pub const YIELD_BACK_M: f64 = 3.0;
+/// A retreat is held this long after the time needed to drive it, s.
+pub const YIELD_HOLD_S: f64 = 4.0;
+/// An agent with less trail than this behind it cannot back up, m.
+pub const MIN_BACK_M: f64 = 0.5;
+/// Retreats double up to this many times.
+const MAX_DOUBLINGS: u32 = 3;
+/// Trail points: one each time the agent is this far from the last, m.
+const TRAIL_STEP_M: f64 = 0.25;
+/// Trail points kept per agent (the oldest go first).
+const TRAIL_POINTS: usize = 256;
+
+/// One agent's watch.
+#[derive(Debug, Clone, Default)]
+struct Watch {
+    /// The goal its progress is measured to (`None`: not navigating).
+    goal: Option<Vec2>,
+    /// The least distance to `goal` so far, m, and when it was reached.
+    best_m: f64,
+    since_s: f64,
+    /// Where it drove, oldest first.
+    trail: std::collections::VecDeque<Vec2>,
+    /// Giving way: why, to where, until when.
+    yielding: Option<(Yield, Vec2, f64)>,
+    /// How often it gave way on this goal.
+    yields: u32,
+}
+
+/// The liveness state of every agent, kept between updates.
+#[derive(Debug, Clone, Default)]
+pub struct Liveness {
+    watch: Vec<Watch>,
+}
+
+/// What the rule decided in one update, for reports.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct LivenessStats {
+    /// Navigating agents stalled.
+    pub stalled: usize,
+    /// Sinks of the waits-for graph found (each resolved by a yield).
+    pub deadlocks: usize,
+    /// Agents that began to give way.
+    pub new_yields: usize,
+}
+
+impl Liveness {
+    pub fn new(n_agents: usize) -> Self {
+        Self {
+            watch: vec![Watch::default(); n_agents],
+        }
+    }
+
+    /// Watches the update at `tau_s`: marks each active agent's directive
+    /// `stalled` and, for those that give way, `yielding` and `yield_goal`.
+    /// `rank` is the priority rank by agent (0 highest); `resting` the agents
+    /// at rest on the floor.
+    #[allow(clippy::too_many_arguments)]
+    pub fn update(
+        &mut self,
+        tau_s: f64,
+        states: &[AgentState],
+        resources: &[ResourceSite],
+        rank: &[u16],
+        resting: &[Vec2],
+        p: &PlanningParams,
+        out: &mut [Directive],
+    ) -> LivenessStats {
+        let n = states.len().min(self.watch.len()).min(out.len());
+        let mut stats = LivenessStats::default();
+        for (i, st) in states.iter().enumerate().take(n) {
+            self.watch[i].observe(tau_s, st, input_of(resources, st.resource));
+        }
+        let stalled: Vec<bool> = (0..n)
+            .map(|i| {
+                let w = &self.watch[i];
+                w.goal.is_some() && w.yielding.is_none() && tau_s - w.since_s >= STALL_S - 1e-9
+            })
+            .collect();
+        stats.stalled = stalled.iter().filter(|&&s| s).count();
+        // Waits-for: i -> j (an agent) or i -> rest (an agent at rest).
+        let reach = p.d_safe_m + BLOCK_GAP_M;
+        let ahead = |i: usize, q: Vec2| {
+            let pi = states[i].position;
+            let to_goal = self.watch[i].goal.unwrap_or(pi) - pi;
+            pi.dist(q) < reach && (q - pi).dot(to_goal) > 0.0
+        };
+        let mut waits: Vec<Vec<usize>> = vec![Vec::new(); n];
+        let mut on_rest = vec![false; n];
+        for i in (0..n).filter(|&i| stalled[i]) {
+            for j in (0..n).filter(|&j| j != i && self.watch[j].goal.is_some()) {
+                if ahead(i, states[j].position) {
+                    waits[i].push(j);
+                }
+            }
+            on_rest[i] = resting.iter().any(|&q| ahead(i, q));
+        }
+        // Sinks: stalled agents all of whose waits lead to stalled agents
+        // (transitively) or to agents at rest. Anyone waiting for a moving or
+        // yielding agent may still get through.
+        let mut sink = stalled.clone();
+        loop {
+            let before = sink.clone();
+            for i in 0..n {
+                if sink[i] && waits[i].iter().any(|&j| !before[j]) {
+                    sink[i] = false;
+                }
+            }
+            if sink == before {
+                break;
+            }
+        }
+        // One yield per connected group of the sinks' agents.
+        let mut seen = vec![false; n];
+        for start in 0..n {
+            if !sink[start] || seen[start] {
+                continue;
+            }
+            let mut group = vec![start];
+            seen[start] = true;
+            let mut k = 0;
+            while k < group.len() {
+                let i = group[k];
+                k += 1;
+                for j in 0..n {
+                    let linked = waits[i].contains(&j) || waits[j].contains(&i);
+                    if sink[j] && !seen[j] && linked {
+                        seen[j] = true;
+                        group.push(j);
+                    }
+                }
+            }
+            // The one to give way: on a cycle of the group if there is one,
+            // else a head of it (waiting for no stalled agent).
+            let on_cycle = |i: usize| reaches(&waits, &sink, i, i);
+            let heads = |i: usize| waits[i].iter().all(|&j| !sink[j]);
+            let cyclic: Vec<usize> = group.iter().copied().filter(|&i| on_cycle(i)).collect();
+            let pool: Vec<usize> = if cyclic.is_empty() {
+                group.iter().copied().filter(|&i| heads(i)).collect()
+            } else {
+                cyclic
+            };
+            // One that can back up (its trail long enough) before one that
+            // cannot; then the one that gave way most before (a side that
+            // yields keeps yielding, further each time, rather than taking
+            // turns), the lowest priority, the highest id.
+            let Some(&victim) = pool.iter().max_by(|&&a, &&b| {
+                let (wa, wb) = (&self.watch[a], &self.watch[b]);
+                (wa.trail_m() >= MIN_BACK_M)
+                    .cmp(&(wb.trail_m() >= MIN_BACK_M))
+                    .then(wa.yields.cmp(&wb.yields))
+                    .then(rank.get(a).cmp(&rank.get(b)))
+                    .then(a.cmp(&b))
+            }) else {
+                continue;
+            };
+            let why = if on_cycle(victim) {
+                Yield::Deadlock
+            } else if on_rest[victim] {
+                Yield::DeadAgent
+            } else {
+                Yield::Stuck
+            };
+            let given = self.give_way(victim, why, tau_s, p);
+            stats.deadlocks += given;
+            stats.new_yields += given;
+        }
+        // The cascade: whoever an agent giving way backs towards makes room
+        // (each agent asked once: one that cannot back up stays).
+        let mut asked = vec![false; n];
+        loop {
+            let mut more = Vec::new();
+            for j in (0..n).filter(|&j| self.watch[j].yielding.is_some()) {
+                let Some((_, goal, _)) = self.watch[j].yielding else {
+                    continue;
+                };
+                let pj = states[j].position;
+                let back = goal - pj;
+                for k in 0..n {
+                    let w = &self.watch[k];
+                    let pk = states[k].position;
+                    if k != j
+                        && !asked[k]
+                        && w.goal.is_some()
+                        && w.yielding.is_none()
+                        && pk.dist(pj) < reach
+                        && (pk - pj).dot(back) > 0.0
+                        && !more.contains(&k)
+                    {
+                        more.push(k);
+                    }
+                }
+            }
+            if more.is_empty() {
+                break;
+            }
+            for k in more {
+                asked[k] = true;
+                stats.new_yields += self.give_way(k, Yield::Cascade, tau_s, p);
+            }
+        }
+        for (i, d) in out.iter_mut().enumerate().take(n) {
+            d.stalled = stalled[i] as u8;
+            if let Some((why, goal, _)) = self.watch[i].yielding {
+                d.yielding = why as u8;
+                d.yield_goal = goal;
+            }
+        }
+        stats
+    }
+
+    /// Agent `i` gives way from `tau_s`: back along its trail, further each
+    /// time. Returns 1 (a new yield).
+    fn give_way(&mut self, i: usize, why: Yield, tau_s: f64, p: &PlanningParams) -> usize {
+        let w = &mut self.watch[i];
+        if w.trail_m() < MIN_BACK_M {
+            // Nowhere to back up to: standing still gives nobody room.
+            return 0;
+        }
+        let back_m = YIELD_BACK_M * f64::from(1u32 << w.yields.min(MAX_DOUBLINGS));
+        let Some(here) = w.trail.back().copied() else {
+            return 0;
+        };
+        let goal = w.back_along_trail(back_m).unwrap_or(here);
+        let until = tau_s + here.dist(goal) / p.v_max_mps + YIELD_HOLD_S;
+        w.yielding = Some((why, goal, until));
+        w.yields += 1;
+        1
+    }
+}
+
+impl Watch {
+    /// Records the agent's state at `tau_s`, heading to `goal`.
+    fn observe(&mut self, tau_s: f64, st: &AgentState, goal: Vec2) {
+        if !st.is_active() {
+            *self = Watch::default();
+            return;
+        }
+        let q = st.position;
+        if self.goal != Some(goal) {
+            let yields = if self.goal.is_some() { self.yields } else { 0 };
+            let trail = std::mem::take(&mut self.trail);
+            *self = Watch {
+                goal: Some(goal),
+                best_m: q.dist(goal),
+                since_s: tau_s,
+                trail,
+                yielding: None,
+                yields,
+            };
+        }
+        // Its way back is not recorded: a second retreat goes on further back.
+        let moved = self.trail.back().is_none_or(|&l| l.dist(q) >= TRAIL_STEP_M);
+        if moved && self.yielding.is_none() {
+            if self.trail.len() == TRAIL_POINTS {
+                self.trail.pop_front();
+            }
+            self.trail.push_back(q);
+        }
+        let d = q.dist(goal);
+        if d < self.best_m - PROGRESS_M {
+            self.best_m = d;
+            self.since_s = tau_s;
+        }
+        if let Some((_, _, until)) = self.yielding {
+            if tau_s >= until - 1e-9 {
+                // Back on its way: it gets the full time again before it
+                // counts as stalled, measured from here.
+                self.yielding = None;
+                self.best_m = d;
+                self.since_s = tau_s;
+            }
+        }
+    }
+
+    /// The length of the trail behind the agent, m.
+    fn trail_m(&self) -> f64 {
+        let mut it = self.trail.iter();
+        let Some(mut last) = it.next() else {
+            return 0.0;
+        };
+        let mut m = 0.0;
+        for q in it {
+            m += last.dist(*q);
+            last = q;
+        }
+        m
+    }
+
+    /// The point `back_m` back along the trail from its newest point (the
+    /// oldest point when the trail is shorter); the trail is cut there, so
+    /// that a later retreat goes on further back.
+    fn back_along_trail(&mut self, back_m: f64) -> Option<Vec2> {
+        let mut left = back_m;
+        while let Some(last) = self.trail.pop_back() {
+            let Some(&prev) = self.trail.back() else {
+                self.trail.push_back(last);
+                return Some(last);
+            };
+            let step = last.dist(prev);
+            if step > left {
+                let q = last.lerp(prev, left / step);
+                self.trail.push_back(q);
+                return Some(q);
+            }
+            left -= step;
+        }
+        None
+    }
+}
+
+/// Whether `to` is reachable from `from` by one or more waits-for edges
+/// among the agents of `sink`.
+fn reaches(waits: &[Vec<usize>], sink: &[bool], from: usize, to: usize) -> bool {
+    let mut seen = vec![false; waits.len()];
+    let mut stack: Vec<usize> = waits[from].iter().copied().filter(|&j| sink[j]).collect();
+    while let Some(j) = stack.pop() {
+        if j == to {
+            return true;
+        }
+        if !std::mem::replace(&mut seen[j], true) {
+            stack.extend(waits[j].iter().copied().filter(|&k| sink[k]));
+        }
+    }
+    false
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use shared_types::{AgentId, ResourceId};
+
+    fn state(i: u16, x: f64, y: f64, r: u8) -> AgentState {
+        AgentState {
+            agent: AgentId(i),
+            active: 1,
+            arrived: 0,
+            resource: ResourceId(r),
+            reserved: [0; 3],
+            cycle: 0,
+            position: Vec2::new(x, y),
+            velocity: Vec2::ZERO,
+        }
+    }
+
+    fn sites() -> Vec<ResourceSite> {
+        [(0.0, 0.0), (30.0, 0.0)]
+            .iter()
+            .enumerate()
+            .map(|(k, &(x, y))| ResourceSite {
+                id: ResourceId(k as u8),
+                input: Vec2::new(x, y),
+                output: Vec2::new(x, y),
+            })
+            .collect()
+    }
+
+    /// Runs `updates` updates of 0.5 s of agents moving by `step` (x per
+    /// update) from `x0` until they stop at `stop` (or yield: then they stand).
+    fn directives(live: &mut Liveness, states: &[AgentState], tau: f64) -> Vec<Directive> {
+        let p = PlanningParams::default();
+        let mut out = vec![Directive::default(); states.len()];
+        let rank: Vec<u16> = (0..states.len() as u16).collect();
+        live.update(tau, states, &sites(), &rank, &[], &p, &mut out);
+        out
+    }
+
+    /// Two agents face to face 1.5 m apart in a corridor, each bound past the
+    /// other: after `STALL_S` both are stalled, they wait for each other, and
+    /// the one of lower priority (the higher rank) backs off along the way it
+    /// came; the other does not.
+    #[test]
+    fn a_head_on_pair_is_a_deadlock_and_the_lower_priority_backs_off() {
+        let mut live = Liveness::new(2);
+        // A1 drives from x = 5 to 14.25 bound for x = 30; A2 from 25 to 15.75
+        // bound for x = 0; then both stand.
+        let mut tau = 0.0;
+        let mut out = Vec::new();
+        for k in 0..40 {
+            let a = (5.0 + 0.75 * k as f64).min(14.25);
+            let b = (25.0 - 0.75 * k as f64).max(15.75);
+            out = directives(&mut live, &[state(0, a, 5.0, 1), state(1, b, 5.0, 0)], tau);
+            if out[1].yielding != 0 {
+                break;
+            }
+            tau += 0.5;
+        }
+        assert_eq!(out[1].yields(), Some(Yield::Deadlock), "{:?}", out[1]);
+        assert_eq!(out[0].yielding, 0);
+        // Back 3 m along its own trail: towards where it came from.
+        let g = out[1].yield_goal;
+        assert!(
+            (g.x - 18.75).abs() < 1e-9 && (g.y - 5.0).abs() < 1e-9,
+            "{g:?}"
+        );
+        assert!(tau >= STALL_S);
+    }
+
+    /// An agent that keeps coming closer is never stalled, and nobody waits
+    /// for an agent behind it or beside it out of reach.
+    #[test]
+    fn progress_and_agents_behind_are_no_deadlock() {
+        let mut live = Liveness::new(2);
+        for k in 0..40 {
+            let tau = 0.5 * k as f64;
+            let a = 5.0 + 0.3 * k as f64;
+            // A2 stands still 1 m behind A1's start: it is behind, not ahead.
+            let out = directives(
+                &mut live,
+                &[state(0, a, 5.0, 1), state(1, 4.0, 5.0, 1)],
+                tau,
+            );
+            assert_eq!(out[0].stalled, 0, "update {k}");
+            assert_eq!(out[0].yielding, 0);
+            // A2 is stalled (no progress) but waits for nobody ahead once A1
+            // has moved on: it gets a fresh start (stuck), never a deadlock.
+            assert_ne!(out[1].yields(), Some(Yield::Deadlock));
+        }
+    }
+
+    /// A column backs up as a whole: the agent behind the one giving way, in
+    /// the way of its retreat, gives way too.
+    #[test]
+    fn the_agent_behind_a_retreat_gives_way_in_turn() {
+        let mut live = Liveness::new(3);
+        let mut out = Vec::new();
+        for k in 0..40 {
+            let tau = 0.5 * k as f64;
+            let a = (5.0 + 0.75 * k as f64).min(14.25);
+            let b = (25.0 - 0.75 * k as f64).max(15.75);
+            let c = (27.0 - 0.75 * k as f64).max(17.25);
+            out = directives(
+                &mut live,
+                &[
+                    state(0, a, 5.0, 1),
+                    state(1, b, 5.0, 0),
+                    state(2, c, 5.0, 0),
+                ],
+                tau,
+            );
+            if out[1].yielding != 0 {
+                break;
+            }
+        }
+        assert_eq!(out[1].yields(), Some(Yield::Deadlock));
+        assert_eq!(out[2].yields(), Some(Yield::Cascade));
+        assert_eq!(out[0].yielding, 0);
+    }
+}
