@@ -87,6 +87,7 @@ def trajectory(r):
 def agent(r):
     a = {"agent": r.u16(), "resource_before": r.u8(), "resource": r.u8()}
     a["rank"], a["sch"] = r.u16(), r.boolean()
+    a["stalled"], a["yielding"] = r.boolean(), r.u8()
     a["conflicts"], a["hp"] = r.vec(r.u16), r.vec(r.u16)
     a["n_conflicts"], a["n_neighbours"] = r.u32(), r.u32()
     for k in ["step1_us", "step2_us", "step1_start_ns", "step2_start_ns"]:

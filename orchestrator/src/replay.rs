@@ -481,6 +481,7 @@ pub fn html(log: &Log, p_percent: Option<&serde_json::Value>) -> String {
                     json!({
                         "id": a.agent, "r": a.resource, "rb": a.resource_before, "rank": a.rank,
                         "sch": a.sch, "cf": a.conflicts, "hp": a.hp, "s1": a.step1_us, "s2": a.step2_us,
+                        "stall": a.stalled, "yield": shared_types::Yield::from_u8(a.yielding).map(|y| y.name()),
                         "stop": a.stopped, "ex": a.executed,
                         "f": traj_json(&a.final_trajectory),
                         "pr": a.presumed.as_ref().map(traj_json),

@@ -22,7 +22,7 @@ use crate::specs::Fleet;
 
 pub const MAGIC: [u8; 8] = *b"AGVLOG01";
 /// The layout of the records: raised whenever a field changes.
-pub const LOG_VERSION: u32 = 1;
+pub const LOG_VERSION: u32 = 2;
 /// A record longer than this is corruption, not data.
 const MAX_RECORD: u32 = 256 << 20;
 
@@ -146,6 +146,10 @@ pub struct AgentRec {
     /// permission, conflicts, higher-priority neighbours (1-based agents).
     pub rank: u16,
     pub sch: bool,
+    /// The liveness rule (docs/liveness.md): seen stalled, and why it gives
+    /// way (`shared_types::Yield` as an integer; 0: it does not).
+    pub stalled: bool,
+    pub yielding: u8,
     pub conflicts: Vec<u16>,
     pub hp: Vec<u16>,
     /// The report's counts: conflicts seen in step 1, neighbours avoided in
@@ -308,6 +312,8 @@ pub fn update(c: &CycleRecord, completion_s: &[Option<f64>]) -> UpdateRec {
                     resource: r.resource.0 + 1,
                     rank: d.map_or(u16::MAX, |d| d.rank),
                     sch: r.sch,
+                    stalled: d.is_some_and(|d| d.stalled),
+                    yielding: d.and_then(|d| d.yielding).map_or(0, |y| y as u8),
                     conflicts: d.map_or(Vec::new(), |d| {
                         d.conflicts.iter().map(|&a| one(a)).collect()
                     }),
@@ -578,6 +584,8 @@ mod tests {
                 resource: 2,
                 rank: 0,
                 sch: true,
+                stalled: true,
+                yielding: 2,
                 conflicts: vec![2],
                 hp: vec![],
                 n_conflicts: 1,

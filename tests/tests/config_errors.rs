@@ -110,7 +110,7 @@ fn config_error_table() {
         ),
         (
             "resource input on the floor's edge",
-            n.replace("input = [8.0, 0.25]", "input = [8.0, 0.1]"),
+            n.replace("input = [8.0, 0.25]", "input = [8.0, -0.9]"),
             vec!["resources[2].input", "floor's edge", "d_safe / 2"],
         ),
         (

@@ -160,3 +160,55 @@ fn embedded_default_runs() {
     assert!(out.join("timings.csv").exists());
     assert!(out.join("trajectories.csv").exists());
 }
+
+/// A run that cannot complete says why and exits 7 (README, "Exit codes"): at
+/// a 3 s time limit scenario A's agents are still on their way.
+#[test]
+fn an_incomplete_run_says_why_and_exits_7() {
+    let dir = Scratch::new("incomplete");
+    let out = dir.path("run");
+    let cfg = config("navigation-4.toml");
+    let o = run_with_watchdog(
+        orchestrator(&[
+            "run",
+            cfg.to_str().unwrap_or_default(),
+            "--engine",
+            "inprocess",
+            "--set",
+            "scenario.time_limit_s=3",
+            "--out",
+            out.to_str().unwrap_or_default(),
+        ]),
+        LIMIT,
+    );
+    let printed = tests::stdout(&o);
+    assert_eq!(o.status.code(), Some(7), "{printed}{}", stderr(&o));
+    assert!(
+        printed.contains("NOT COMPLETE (time_limit): still on their way"),
+        "{printed}"
+    );
+    let s = summary(&out);
+    let i = &s["liveness"]["incomplete"];
+    assert_eq!(i["reason"], "time_limit", "{s}");
+    let agents = i["agents"].as_array().cloned().unwrap_or_default();
+    assert_eq!(
+        agents.len() as u64,
+        4 - s["completed"].as_u64().unwrap_or(0),
+        "{i}"
+    );
+    assert!(
+        agents
+            .iter()
+            .all(|a| (1..=4).contains(&a.as_u64().unwrap_or(0))),
+        "{i}"
+    );
+    for key in [
+        "yields",
+        "deadlocks_resolved",
+        "agents_stalled",
+        "stood_still_max_s",
+    ] {
+        assert!(!s["liveness"][key].is_null(), "{key}: {s}");
+    }
+    assert!(s["per_agent"][0]["stood_still_s"].is_number(), "{s}");
+}
