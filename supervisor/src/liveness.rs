@@ -456,6 +456,32 @@ mod tests {
         }
     }
 
+    /// Agents with no trail behind them (released into a jam) cannot back
+    /// up: nobody yields, and an agent giving way whose way back is held by
+    /// one of them leaves it where it is (the update returns: it once looped).
+    #[test]
+    fn an_agent_that_cannot_back_up_is_not_asked_forever() {
+        let mut live = Liveness::new(3);
+        let mut out = Vec::new();
+        for k in 0..30 {
+            let tau = 0.5 * k as f64;
+            let b = (25.0 - 0.75 * k as f64).max(15.75);
+            // A1 and A3 stand where they were released; A2 drives up to A1.
+            out = directives(
+                &mut live,
+                &[
+                    state(0, 14.25, 5.0, 1),
+                    state(1, b, 5.0, 0),
+                    state(2, 17.25, 5.0, 0),
+                ],
+                tau,
+            );
+        }
+        assert_eq!(out[0].yielding, 0, "A1 has no trail");
+        assert_eq!(out[2].yielding, 0, "A3 has no trail");
+        assert_eq!(out[1].yields(), Some(Yield::Deadlock));
+    }
+
     /// A column backs up as a whole: the agent behind the one giving way, in
     /// the way of its retreat, gives way too.
     #[test]
