@@ -13,13 +13,15 @@
 //!   nobody in it will move unless one of them does. A sink of two or more is
 //!   a cycle (a deadlock proper); a sink of one waits only for agents at rest
 //!   (dead) or for nothing (its planner finds no way on).
-//! - **Giving way**: in each sink one agent yields (the one that yielded most
-//!   before, then the lowest priority, then the highest id: deterministic): it
-//!   plans to a point [`YIELD_BACK_M`] back along its own trail (where it
-//!   drove, so clear of the static obstacles), doubled each time it yields
-//!   again before arriving, and holds it for the time to get there plus
-//!   [`YIELD_HOLD_S`]. Every agent it backs towards yields in turn (a cascade:
-//!   a column backs up as a whole).
+//! - **Giving way**: in each sink one agent yields (on a cycle of the sink if
+//!   there is one, else its head; the one that yielded most before, then the
+//!   lowest priority, then the highest id: deterministic): it plans to a point
+//!   [`YIELD_BACK_M`] back along its own trail (where it drove, so clear of
+//!   the static obstacles), doubled each time it yields again before
+//!   arriving, and holds it for the time to get there plus [`YIELD_HOLD_S`]
+//!   (an agent with no trail left holds where it is: a pause). Every agent it
+//!   backs towards yields in turn, each asked once (a cascade: a column backs
+//!   up as a whole).
 //!
 //! The safety gate is untouched: a yielding agent plans and is checked as any
 //! other (docs/safety.md); only its goal changes. The state is the agents'
@@ -35,13 +37,11 @@ pub const PROGRESS_M: f64 = 0.25;
 /// An agent without progress for this long is stalled, s.
 pub const STALL_S: f64 = 5.0;
 /// A stalled agent waits for the agents within `d_safe` plus this of it, m.
-pub const BLOCK_GAP_M: f64 = 1.5;
+pub const BLOCK_GAP_M: f64 = 1.0;
 /// The first retreat, along the agent's own trail, m.
 pub const YIELD_BACK_M: f64 = 3.0;
 /// A retreat is held this long after the time needed to drive it, s.
 pub const YIELD_HOLD_S: f64 = 4.0;
-/// An agent with less trail than this behind it cannot back up, m.
-pub const MIN_BACK_M: f64 = 0.5;
 /// Retreats double up to this many times.
 const MAX_DOUBLINGS: u32 = 3;
 /// Trail points: one each time the agent is this far from the last, m.
@@ -178,15 +178,13 @@ impl Liveness {
             } else {
                 cyclic
             };
-            // One that can back up (its trail long enough) before one that
-            // cannot; then the one that gave way most before (a side that
-            // yields keeps yielding, further each time, rather than taking
-            // turns), the lowest priority, the highest id.
+            // The one that gave way most before (a side that yields keeps
+            // yielding, further each time, rather than taking turns), then
+            // the lowest priority, then the highest id.
             let Some(&victim) = pool.iter().max_by(|&&a, &&b| {
                 let (wa, wb) = (&self.watch[a], &self.watch[b]);
-                (wa.trail_m() >= MIN_BACK_M)
-                    .cmp(&(wb.trail_m() >= MIN_BACK_M))
-                    .then(wa.yields.cmp(&wb.yields))
+                wa.yields
+                    .cmp(&wb.yields)
                     .then(rank.get(a).cmp(&rank.get(b)))
                     .then(a.cmp(&b))
             }) else {
@@ -251,10 +249,6 @@ impl Liveness {
     /// time. Returns 1 (a new yield).
     fn give_way(&mut self, i: usize, why: Yield, tau_s: f64, p: &PlanningParams) -> usize {
         let w = &mut self.watch[i];
-        if w.trail_m() < MIN_BACK_M {
-            // Nowhere to back up to: standing still gives nobody room.
-            return 0;
-        }
         let back_m = YIELD_BACK_M * f64::from(1u32 << w.yields.min(MAX_DOUBLINGS));
         let Some(here) = w.trail.back().copied() else {
             return 0;
@@ -309,20 +303,6 @@ impl Watch {
                 self.since_s = tau_s;
             }
         }
-    }
-
-    /// The length of the trail behind the agent, m.
-    fn trail_m(&self) -> f64 {
-        let mut it = self.trail.iter();
-        let Some(mut last) = it.next() else {
-            return 0.0;
-        };
-        let mut m = 0.0;
-        for q in it {
-            m += last.dist(*q);
-            last = q;
-        }
-        m
     }
 
     /// The point `back_m` back along the trail from its newest point (the
@@ -456,11 +436,11 @@ mod tests {
         }
     }
 
-    /// Agents with no trail behind them (released into a jam) cannot back
-    /// up: nobody yields, and an agent giving way whose way back is held by
-    /// one of them leaves it where it is (the update returns: it once looped).
+    /// Agents with no trail behind them (released into a jam) hold where
+    /// they are when they give way, and the update returns (an early version,
+    /// which refused them, looped here for ever in the cascade).
     #[test]
-    fn an_agent_that_cannot_back_up_is_not_asked_forever() {
+    fn an_agent_with_no_trail_holds_where_it_is() {
         let mut live = Liveness::new(3);
         let mut out = Vec::new();
         for k in 0..30 {
@@ -477,9 +457,16 @@ mod tests {
                 tau,
             );
         }
-        assert_eq!(out[0].yielding, 0, "A1 has no trail");
-        assert_eq!(out[2].yielding, 0, "A3 has no trail");
-        assert_eq!(out[1].yields(), Some(Yield::Deadlock));
+        // A1 and A3, standing with nothing ahead, paused first (stuck); when
+        // A2 closes in, A1 (it gave way before) is the deadlock's choice, and
+        // with no trail behind it, it holds where it is.
+        assert_eq!(out[0].yields(), Some(Yield::Deadlock));
+        assert_eq!(
+            out[0].yield_goal,
+            Vec2::new(14.25, 5.0),
+            "no trail: it holds"
+        );
+        assert_eq!(out[1].yielding, 0);
     }
 
     /// A column backs up as a whole: the agent behind the one giving way, in
