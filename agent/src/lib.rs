@@ -601,6 +601,9 @@ impl AgentCore {
             .iter()
             .position(|&c| c == b)
             .unwrap_or(0);
+        // Giving way (docs/liveness.md) changes step 1's goal only: OPT2 keeps
+        // the resource's (the final stays within `xi` of the presumed retreat
+        // over the window; ending OPT2 at the yield point measured worse).
         let tail_s = self.tail_s(d, waits_s, k, b);
         let layout = self.layout(tau, self.input_of(b));
         let sampling = self.solver.sampling;

@@ -961,6 +961,18 @@ fn replay_cmd(run_dir: &Path, check: bool, out: Option<PathBuf>) -> anyhow::Resu
     }))
 }
 
+/// With `--release all`, the floor must hold the largest fleet's starts:
+/// said before any run.
+fn floor_holds(sc: &Scenario, release: crate::capacity::Release, max: usize) -> Result<(), String> {
+    if release == crate::capacity::Release::Flow {
+        return Ok(());
+    }
+    let big = sc.clone().with_agents(max).map_err(|e| e.to_string())?;
+    specs::released_at_once(&big, &specs::fleet(&big, 1))
+        .map(|_| ())
+        .map_err(|e| format!("{} (lower --max, or --release flow)\n", e.trim_end()))
+}
+
 /// `orchestrator capacity`: the search, its table, files and figure.
 fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
     let CapacityOpts {
@@ -1012,18 +1024,8 @@ fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
     if let Err(e) = crate::launch::preflight(&sc, max) {
         return bad_input(e);
     }
-    if release == crate::capacity::Release::All {
-        // The floor must hold the largest fleet's starts: said before any run.
-        let big = match sc.clone().with_agents(max) {
-            Ok(big) => big,
-            Err(e) => return bad_input(e),
-        };
-        if let Err(e) = specs::released_at_once(&big, &specs::fleet(&big, 1)) {
-            return bad_input(format!(
-                "{} (lower --max, or --release flow)\n",
-                e.trim_end()
-            ));
-        }
+    if let Err(e) = floor_holds(&sc, release, max) {
+        return bad_input(e);
     }
     let out = match output_dir(out, || format!("capacity-{}-{}", sc.name, sc.solver_name)) {
         Ok(d) => d,

@@ -105,7 +105,7 @@ pub struct CycleOutput {
 }
 
 /// The supervisor's decision for one agent in one update.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Decision {
     pub agent: AgentId,
     /// Position in the priority order, 0 = highest.
@@ -119,6 +119,8 @@ pub struct Decision {
     /// The liveness rule (docs/liveness.md): stalled, and why it gives way.
     pub stalled: bool,
     pub yielding: Option<shared_types::Yield>,
+    /// Where it gives way to (meaningful when `yielding` is some).
+    pub yield_goal: shared_types::Vec2,
 }
 
 impl Decision {
@@ -135,6 +137,7 @@ impl Decision {
                 hp: d.hp.iter().map(|h| h.agent).collect(),
                 stalled: d.stalled != 0,
                 yielding: d.yields(),
+                yield_goal: d.yield_goal,
             })
             .collect()
     }

@@ -3,7 +3,7 @@
 //! it was given and why, and, for a run that did not complete, why not.
 
 use serde::Serialize;
-use shared_types::{AgentId, Yield};
+use shared_types::{AgentId, Vec2, Yield};
 
 /// Per agent, over the run.
 #[derive(Debug, Clone, Default)]
@@ -15,7 +15,7 @@ pub struct Tracker {
     /// Yields begun, by kind ([`Yield`] as index - 1).
     pub yields: Vec<[u32; 4]>,
     /// Its supervisor flags at the last update it navigated in.
-    last: Vec<(bool, Option<Yield>)>,
+    last: Vec<(bool, Option<(Yield, Vec2)>)>,
 }
 
 /// Less than this over a period counts as standing still, m.
@@ -32,7 +32,14 @@ impl Tracker {
     }
 
     /// One update's supervisor decision for agent `a` over a period of `t_c_s`.
-    pub fn decided(&mut self, a: AgentId, stalled: bool, yielding: Option<Yield>, t_c_s: f64) {
+    /// (a yield begins when its kind or its goal changes).
+    pub fn decided(
+        &mut self,
+        a: AgentId,
+        stalled: bool,
+        yielding: Option<(Yield, Vec2)>,
+        t_c_s: f64,
+    ) {
         let i = a.index();
         if i >= self.last.len() {
             return;
@@ -40,8 +47,8 @@ impl Tracker {
         if stalled {
             self.stalled_s[i] += t_c_s;
         }
-        if let Some(y) = yielding {
-            if self.last[i].1 != Some(y) {
+        if let Some((y, _)) = yielding {
+            if self.last[i].1 != yielding {
                 self.yields[i][y as usize - 1] += 1;
             }
         }
@@ -59,7 +66,9 @@ impl Tracker {
 
     /// The agent's flags at the last update it navigated in.
     pub fn last(&self, i: usize) -> (bool, Option<Yield>) {
-        self.last.get(i).copied().unwrap_or((false, None))
+        self.last
+            .get(i)
+            .map_or((false, None), |&(s, y)| (s, y.map(|(y, _)| y)))
     }
 }
 
@@ -209,7 +218,9 @@ mod tests {
     fn yields_count_once_and_stillness_adds_up() {
         let mut t = Tracker::new(2);
         for k in 0..6 {
-            let y = (2..5).contains(&k).then_some(Yield::Deadlock);
+            let y = (2..5)
+                .contains(&k)
+                .then_some((Yield::Deadlock, Vec2::new(1.0, 2.0)));
             t.decided(AgentId(0), k >= 1, y, 0.5);
             t.executed(
                 AgentId(0),

@@ -222,14 +222,19 @@ fn liveness_of(sc: &Scenario, rec: &RunRecord) -> crate::liveness::LivenessSumma
                 .map(|a| a.state_after.position)
         })
     };
+    // The dead among the agents at rest (the others are parked).
     let dead: Vec<shared_types::Vec2> = rec
         .cycles
         .last()
-        .map(|c| c.resting.iter().map(|&(_, q)| q).collect())
+        .map(|c| {
+            c.resting
+                .iter()
+                .filter(|(a, _)| rec.failed.iter().any(|(f, _)| f == a))
+                .map(|&(_, q)| q)
+                .collect()
+        })
         .unwrap_or_default();
-    let dead_near = |i: usize| {
-        last_at(i).is_some_and(|p| dead.iter().any(|q| q.dist(p) < reach)) && !rec.failed.is_empty()
-    };
+    let dead_near = |i: usize| last_at(i).is_some_and(|p| dead.iter().any(|q| q.dist(p) < reach));
     let mut s =
         crate::liveness::summarize(&rec.liveness, &not_done, &released, &changes, &dead_near);
     if let (Some(p), true) = (&rec.production, judged) {

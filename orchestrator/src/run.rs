@@ -628,9 +628,12 @@ impl<'a> Player<'a> {
                 .executed(AgentId(s.agent), moved, s.from_s, s.to_s);
         }
         for d in &out.decisions {
-            self.rec
-                .liveness
-                .decided(d.agent, d.stalled, d.yielding, input.t_c_s);
+            self.rec.liveness.decided(
+                d.agent,
+                d.stalled,
+                d.yielding.map(|y| (y, d.yield_goal)),
+                input.t_c_s,
+            );
         }
         self.check_margins(&segments);
         // Bodies at rest over the period: the dead, and the parked (one that

@@ -139,6 +139,37 @@ pub fn agent_pid(index: usize) -> u32 {
 /// Writes `trace.json` of `rec` to `path`; `faults` are the injected faults
 /// carried out, `engine` names the engine (in-process: the tracks are threads
 /// of one process).
+/// Instants on each agent's track where the liveness rule's decisions begin
+/// (stalled, a yield and why), given each agent's flags at its last update.
+fn liveness_marks<W: Write>(
+    t: &mut Trace<W>,
+    c: &crate::run::CycleRecord,
+    flags: &mut [(bool, Option<shared_types::Yield>)],
+    at: &Value,
+) -> anyhow::Result<()> {
+    let tick = c.stamps.tick_ns;
+    for d in &c.decisions {
+        let Some(last) = flags.get_mut(d.agent.index()) else {
+            continue;
+        };
+        let pid = agent_pid(d.agent.index());
+        if d.stalled && !last.0 {
+            t.instant(pid, "stalled", tick, false, at.clone())?;
+        }
+        if let Some(y) = d.yielding.filter(|&y| last.1 != Some(y)) {
+            t.instant(
+                pid,
+                &format!("yield: {}", y.name()),
+                tick,
+                false,
+                at.clone(),
+            )?;
+        }
+        *last = (d.stalled, d.yielding);
+    }
+    Ok(())
+}
+
 pub fn write(path: &Path, rec: &RunRecord, faults: &[Fault], engine: &str) -> anyhow::Result<()> {
     let f = std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     let origin_ns = rec
@@ -178,25 +209,7 @@ pub fn write(path: &Path, rec: &RunRecord, faults: &[Fault], engine: &str) -> an
         }
         let at = json!({ "cycle": c.cycle, "tau_s": c.tau_s });
         t.instant(ORCHESTRATOR_PID, "tick", s.tick_ns, false, at.clone())?;
-        for d in &c.decisions {
-            let Some(last) = flags.get_mut(d.agent.index()) else {
-                continue;
-            };
-            let pid = agent_pid(d.agent.index());
-            if d.stalled && !last.0 {
-                t.instant(pid, "stalled", s.tick_ns, false, at.clone())?;
-            }
-            if let Some(y) = d.yielding.filter(|&y| last.1 != Some(y)) {
-                t.instant(
-                    pid,
-                    &format!("yield: {}", y.name()),
-                    s.tick_ns,
-                    false,
-                    at.clone(),
-                )?;
-            }
-            *last = (d.stalled, d.yielding);
-        }
+        liveness_marks(&mut t, c, &mut flags, &at)?;
         let mut cycle_args = json!({
             "cycle": c.cycle,
             "tau_s": c.tau_s,
