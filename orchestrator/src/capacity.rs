@@ -226,11 +226,7 @@ pub fn probe_of(s: &crate::report::Summary, margin: f64, stopped_early: bool) ->
 /// navigating at once in a probe that fit, and a warning per probe that fit
 /// without reaching full load (its "fits" is about fewer AGVs than its size).
 pub fn full_load(probes: &[Probe], seeds: u64) -> (Option<usize>, Option<u32>, Vec<String>) {
-    let whole = |n: usize| {
-        let of_n: Vec<&Probe> = probes.iter().filter(|p| p.agents == n).collect();
-        of_n.len() as u64 == seeds && of_n.iter().all(|p| p.fits && p.full_load)
-    };
-    let largest = probes.iter().map(|p| p.agents).filter(|&n| whole(n)).max();
+    let largest = largest_where(probes, seeds, |p| p.fits && p.full_load);
     let most = probes
         .iter()
         .filter(|p| p.fits)
@@ -247,6 +243,15 @@ pub fn full_load(probes: &[Probe], seeds: u64) -> (Option<usize>, Option<u32>, V
         })
         .collect();
     (largest, most, warnings)
+}
+
+/// The largest size all `seeds` of whose probes were run and satisfy `ok`.
+fn largest_where(probes: &[Probe], seeds: u64, ok: impl Fn(&Probe) -> bool) -> Option<usize> {
+    let whole = |n: usize| {
+        let of_n: Vec<&Probe> = probes.iter().filter(|p| p.agents == n).collect();
+        of_n.len() as u64 == seeds && of_n.iter().all(|p| ok(p))
+    };
+    probes.iter().map(|p| p.agents).filter(|&n| whole(n)).max()
 }
 
 /// The answer in the load it measured, as printed and in `capacity.md`.
@@ -492,11 +497,7 @@ pub fn run(
         Ok((lo, hi)) => Ok((lo, hi, probes)),
         // Interrupted: what the finished probes say.
         Err(_) if user_stop.load(Relaxed) => {
-            let whole = |n: usize| {
-                let of_n: Vec<&Probe> = probes.iter().filter(|p| p.agents == n).collect();
-                of_n.len() as u64 == plan.seeds && of_n.iter().all(|p| p.fits)
-            };
-            let lo = probes.iter().map(|p| p.agents).filter(|&n| whole(n)).max();
+            let lo = largest_where(&probes, plan.seeds, |p| p.fits);
             let hi = probes.iter().filter(|p| !p.fits).map(|p| p.agents).min();
             Ok((lo, hi, probes))
         }

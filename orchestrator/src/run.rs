@@ -564,15 +564,7 @@ impl<'a> Player<'a> {
     /// Ideal completion (25): a straight drive at `v_max` from `T_init` into
     /// the queue as it stands at release.
     fn ideal_completion_s(&self, s: &shared_types::JobSpec) -> f64 {
-        let v = self.sc.params.v_max_mps;
-        s.candidates
-            .iter()
-            .enumerate()
-            .map(|(k, &b)| {
-                let t_a = s.t_init_s + s.start.dist(self.sc.resources[b.index()].input) / v;
-                self.morm.completion_if_arriving(b.index(), t_a, s.opt_s[k])
-            })
-            .fold(f64::INFINITY, f64::min)
+        crate::specs::ideal_completion_s(self.sc, &self.morm, s)
     }
 
     /// Everything an update's output says: failures, reports, arrivals, then

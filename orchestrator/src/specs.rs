@@ -133,6 +133,20 @@ fn uniform(rng: &mut ChaCha8Rng, (lo, hi): (f64, f64)) -> f64 {
     }
 }
 
+/// Ideal completion `ct_bar` (25) of `s`: a straight drive at `v_max` from
+/// `T_init` into the queue `morm` has now, at the best candidate.
+pub fn ideal_completion_s(sc: &Scenario, morm: &Morm, s: &JobSpec) -> f64 {
+    let v = sc.params.v_max_mps;
+    s.candidates
+        .iter()
+        .enumerate()
+        .map(|(k, &b)| {
+            let t_a = s.t_init_s + s.start.dist(sc.resources[b.index()].input) / v;
+            morm.completion_if_arriving(b.index(), t_a, s.opt_s[k])
+        })
+        .fold(f64::INFINITY, f64::min)
+}
+
 /// The fleet at full load from the first update (`capacity --release all`):
 /// every agent released at 0 s from its own start, a spot of a grid over the
 /// floor `1.2 (d_safe + xi)` apart, clear of the floor's edge and of every
@@ -179,17 +193,7 @@ pub fn released_at_once(sc: &Scenario, fleet: &Fleet) -> Result<Fleet, String> {
     let mut rng = ChaCha8Rng::seed_from_u64(agent::mix_seed(&[fleet.seed, 0xa11]));
     spots.shuffle(&mut rng);
     let morm = Morm::new(sc.queue, &fleet.initial_wait_s);
-    let v = p.v_max_mps;
-    let ideal = |s: &JobSpec| {
-        s.candidates
-            .iter()
-            .enumerate()
-            .map(|(k, &b)| {
-                let t_a = s.t_init_s + s.start.dist(sc.resources[b.index()].input) / v;
-                morm.completion_if_arriving(b.index(), t_a, s.opt_s[k])
-            })
-            .fold(f64::INFINITY, f64::min)
-    };
+    let ideal = |s: &JobSpec| ideal_completion_s(sc, &morm, s);
     let specs = fleet
         .specs
         .iter()
