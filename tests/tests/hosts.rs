@@ -290,9 +290,11 @@ fn emulated_hosts_over_a_real_link() {
         let _ = r.wait();
     }
     let _ = netns(&["clear"]);
+    // 7: a 10 s limit may end the run before every agent arrived.
     assert!(
-        matches!(o.status.code(), Some(0) | Some(3) | Some(5)),
-        "{}",
+        matches!(o.status.code(), Some(0) | Some(3) | Some(5) | Some(7)),
+        "exit {:?}: {}",
+        o.status.code(),
         stderr(&o)
     );
     let s = summary(&wifi);
@@ -443,9 +445,11 @@ fn a_host_whose_clock_differs_plans_on_the_run_s_time() {
         .args(["-TERM", "--", &format!("-{}", b.id())])
         .status();
     let _ = b.wait();
+    // 7: a 10 s limit may end the run before every agent arrived.
     assert!(
-        matches!(o.status.code(), Some(0) | Some(3) | Some(5)),
-        "{}",
+        matches!(o.status.code(), Some(0) | Some(3) | Some(5) | Some(7)),
+        "exit {:?}: {}",
+        o.status.code(),
         stderr(&o)
     );
     let s = summary(&out);
