@@ -39,15 +39,22 @@ fn until(what: &str, done: impl Fn() -> bool) {
     }
 }
 
-/// The run's shared memory deleted mid-run (lockstep): the run ends with a clear
-/// error, exit 4, a partial summary, and nothing left (no process, no file).
+/// The run's shared memory deleted mid-run: the run ends with a clear error,
+/// exit 4, a partial summary, and nothing left (no process, no file).
+/// Realtime: a lockstep run of 12 agents can end within the half second the
+/// test waits (CI saw it: no child left to name the prefix).
 #[test]
 fn a_run_whose_shared_memory_vanishes_ends_with_exit_4() {
     let prefix = "agvrv_";
     let dir = Scratch::new(prefix);
     let cfg = with_prefix(&dir, "performance.toml", prefix);
     let out = dir.path("vanish");
-    let args = run_args(&cfg, &out, "processes", &["--agents", "12"]);
+    let args = run_args(
+        &cfg,
+        &out,
+        "processes",
+        &["--agents", "12", "--clock", "realtime"],
+    );
     let mut child = spawn_orchestrator(&args);
     await_children(prefix, 13);
     std::thread::sleep(Duration::from_millis(500));
