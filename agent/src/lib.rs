@@ -13,6 +13,7 @@ pub mod panoc;
 pub mod problem;
 pub mod pso;
 pub mod record;
+pub mod roadmap;
 pub mod safety;
 pub mod score;
 pub mod smooth;
@@ -162,6 +163,12 @@ pub struct AgentCore {
     neighbour_paths: Vec<Trajectory>,
     conflicts: Vec<Conflict>,
     near_obstacles: Vec<Obstacle>,
+    /// The resources' inputs (the gate's exits).
+    exits: Vec<Vec2>,
+    /// Free space around the obstacles, built when a straight line to a goal
+    /// is first blocked (`roadmap`), and the last path found on it.
+    roadmap: Option<roadmap::Roadmap>,
+    path: Vec<Vec2>,
     /// Every planning problem solved, when recording (benchmarks).
     recorded: Option<Vec<Recorded>>,
     /// Step 1 skips the candidates whose lower bound cannot win (on by
@@ -202,6 +209,9 @@ impl AgentCore {
             neighbour_paths: Vec::new(),
             conflicts: Vec::new(),
             near_obstacles: Vec::new(),
+            exits: resources.iter().map(|r| r.input).collect(),
+            roadmap: None,
+            path: Vec::new(),
             recorded: None,
             prune_candidates: true,
         }
@@ -477,6 +487,7 @@ impl AgentCore {
         if !yielding && d.guess_duration_s[k] > guess.duration_s {
             guess.duration_s = d.guess_duration_s[k];
         }
+        self.find_path(goal);
         self.gather_near(d, b, &guess);
         let tail = match yielding {
             true => 0.0,
@@ -502,6 +513,7 @@ impl AgentCore {
             },
             arrive_after_s: problem::arrival_bound(goal, intentions, p.deadlock_gap_s()),
             seen: problem::IntentionSamples::new(layout.t0, intentions),
+            path: &self.path,
         };
         let mut rng = self.rng(d.cycle, 1, b.0 as u64);
         let straight = (conflicts.is_empty() && obstacles.is_empty() && intentions.is_empty())
@@ -534,8 +546,25 @@ impl AgentCore {
         (plan, tail, solved)
     }
 
+    /// The shortest path from here to `goal` around the obstacles into
+    /// `self.path`, when the straight segment is not clear (else empty).
+    fn find_path(&mut self, goal: Vec2) {
+        self.path.clear();
+        if self.obstacles.is_empty() {
+            return;
+        }
+        let (obstacles, p) = (&self.obstacles, &self.params);
+        let map = self
+            .roadmap
+            .get_or_insert_with(|| roadmap::Roadmap::new(obstacles, p));
+        if !map.segment_clear(self.position, goal) {
+            map.path(self.position, goal, &mut self.path);
+        }
+    }
+
     /// The directive's conflicts for resource `b` (20) into `self.conflicts`, and
-    /// the obstacles that may matter near `guess` (24) into `self.near_obstacles`.
+    /// the obstacles that may matter near `guess` (24) or near `self.path`
+    /// into `self.near_obstacles`.
     fn gather_near(&mut self, d: &Directive, b: ResourceId, guess: &StraightLine) {
         let p = self.params;
         self.conflicts.clear();
@@ -544,7 +573,12 @@ impl AgentCore {
         let clear = p.d_safe_m / 2.0 + p.xi_m;
         self.near_obstacles.clear();
         for o in &self.obstacles {
-            if guess.distance_to_point(o.center) < o.radius_m + clear + p.d_safe_m {
+            let reach = o.radius_m + clear + p.d_safe_m;
+            let near_path = self
+                .path
+                .windows(2)
+                .any(|w| shared_types::line::segment_point_distance(w[0], w[1], o.center) < reach);
+            if near_path || guess.distance_to_point(o.center) < reach {
                 self.near_obstacles.push(*o);
             }
         }
@@ -650,6 +684,7 @@ impl AgentCore {
             neighbours,
             bodies: d.bodies.as_slice(),
             obstacles: &self.obstacles,
+            exits: &self.exits,
             unchecked: d.hp_dropped_nearest_m < p.interaction_reach_m()
                 || d.bodies_dropped_nearest_m < p.stop_reach_m(),
         };
@@ -741,5 +776,6 @@ impl AgentCore {
     /// Adds a fixed obstacle for the rest of the run (a dead agent where it stopped).
     pub fn add_obstacle(&mut self, o: Obstacle) {
         self.obstacles.push(o);
+        self.roadmap = None;
     }
 }

@@ -238,6 +238,9 @@ pub struct Opt1<'a> {
     pub arrive_after_s: f64,
     /// `IntentionSamples::new` of this problem, or empty.
     pub seen: IntentionSamples,
+    /// The shortest path to the goal around the obstacles, when the straight
+    /// segment is not clear (`roadmap`; empty otherwise): one more start.
+    pub path: &'a [Vec2],
 }
 
 /// Violation of the arrival order: arriving before `after`.
@@ -621,6 +624,7 @@ mod tests {
                 guess: StraightLine::fastest(l.p0, l.goal, l.t0, p.v_max_mps),
                 conflicts: &[], obstacles: &[], intentions: &others, bodies: &[],
                 tail_s: 1.0, due_s: l.t0 + 10.0, arrive_after_s: f64::NEG_INFINITY, seen,
+                path: &[],
             };
             let sampled = opt1(IntentionSamples::new(l.t0, &others)).score(&tr);
             let each = opt1(IntentionSamples::default()).score(&tr);

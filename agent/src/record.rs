@@ -20,6 +20,7 @@ pub enum Inputs {
         obstacles: Vec<Obstacle>,
         intentions: Vec<Trajectory>,
         bodies: Vec<Vec2>,
+        path: Vec<Vec2>,
     },
     Opt2 {
         presumed: Box<Trajectory>,
@@ -56,6 +57,7 @@ impl Recorded {
                 obstacles: p.obstacles.to_vec(),
                 intentions: p.intentions.to_vec(),
                 bodies: p.bodies.to_vec(),
+                path: p.path.to_vec(),
             },
             tail_s: p.tail_s,
             due_s: p.due_s,
@@ -103,6 +105,7 @@ impl Recorded {
                 obstacles,
                 intentions,
                 bodies,
+                path,
             } => {
                 let pb = Opt1 {
                     layout: self.layout,
@@ -117,6 +120,7 @@ impl Recorded {
                     due_s: self.due_s,
                     arrive_after_s: self.arrive_after_s,
                     seen: IntentionSamples::new(self.layout.t0, intentions),
+                    path,
                 };
                 work.opt1(cfg, &pb, self.warm.as_ref(), &mut rng, budget)
             }

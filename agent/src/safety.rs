@@ -6,8 +6,10 @@
 //!   what its lower-priority neighbours avoided, and arrives no later than that
 //!   presumed trajectory when the latter arrives within the period;
 //! - it keeps `d_safe + xi` from the presumed trajectory of every higher-priority
-//!   neighbour (23) until that one ends (its owner has arrived by then, by the
-//!   first rule, or has stopped where it stood, by the third);
+//!   neighbour (23) until that one ends at a resource's input (its owner has
+//!   arrived by then, by the first rule, or has stopped where it stood, by the
+//!   third), and over the whole period from one that ends anywhere else (an
+//!   agent giving way, docs/liveness.md, stays where its retreat ends);
 //! - it keeps `d_safe` from where every other agent on the floor is at `tau_k`
 //!   (the stop-safe rule: any of them may stop there);
 //! - it keeps `r_o + d_safe / 2` from every obstacle (24) and stays on the floor.
@@ -63,6 +65,10 @@ pub struct Gate<'a> {
     /// Where the other agents within stopping reach are at `tau_k`.
     pub bodies: &'a [Vec2],
     pub obstacles: &'a [Obstacle],
+    /// The resources' inputs: a neighbour's trajectory that ends at one
+    /// leaves the floor there (it is processed); ending anywhere else, it
+    /// stays where it ends.
+    pub exits: &'a [Vec2],
     /// Something within reach was left out of the directive.
     pub unchecked: bool,
 }
@@ -118,12 +124,14 @@ impl Gate<'_> {
         if !holds_on(a, b, l, |t| p.xi_m - tr.position(t).dist(pres.position(t))) {
             return Err(Breach::Tube);
         }
-        // Until each neighbour's presumed trajectory ends: by its own G1 it has
-        // arrived by then, or it stopped where it stood (a body, below).
+        // Until each neighbour's presumed trajectory ends at an input: by its
+        // own G1 it has arrived by then, or it stopped where it stood (a body,
+        // below). One that ends elsewhere (a retreat) stays at its end.
         for nb in self.neighbours {
             let l = v + nb.speed_bound();
             let need = p.d_safe_m + p.xi_m;
-            let until = b.min(nb.t_end());
+            let leaves = self.exits.iter().any(|e| e.dist(nb.end()) < 1e-6);
+            let until = if leaves { b.min(nb.t_end()) } else { b };
             if !holds_on(a, until, l, |t| tr.position(t).dist(nb.position(t)) - need) {
                 return Err(Breach::Neighbour);
             }
@@ -179,6 +187,7 @@ mod tests {
             neighbours: &[],
             bodies: &[Vec2::new(5.0, 7.0)],
             obstacles: &[],
+            exits: &[],
             unchecked: false,
         };
         assert_eq!(g.check(&tr), Ok(()));
@@ -198,6 +207,7 @@ mod tests {
             neighbours: &[],
             bodies: &[body],
             obstacles: &[],
+            exits: &[],
             unchecked: false,
         };
         assert_eq!(g.check(&tr), Err(Breach::Body));
@@ -221,6 +231,7 @@ mod tests {
             neighbours: &[],
             bodies: &[],
             obstacles: &[],
+            exits: &[],
             unchecked: false,
         };
         assert_eq!(
@@ -282,6 +293,7 @@ mod tests {
             neighbours: &[],
             bodies: &[],
             obstacles: &[],
+            exits: &[],
             unchecked: false,
         };
         assert_eq!(g.check(&slow), Err(Breach::Tube));
@@ -300,8 +312,36 @@ mod tests {
             neighbours: &[],
             bodies: &[Vec2::new(6.0, 5.0)],
             obstacles: &[],
+            exits: &[],
             unchecked: false,
         };
         assert_eq!(g.check(&stop), Ok(()));
+    }
+
+    /// A neighbour's presumed trajectory that ends within the period: at a
+    /// resource's input its owner leaves the floor, and the plan may pass
+    /// there after it; ending anywhere else (a retreat), its owner stays, and
+    /// the plan must keep clear of it for the whole period (a run of the
+    /// corridor once brought two agents 0.89 m apart through this).
+    #[test]
+    fn a_neighbour_that_stops_short_of_an_input_is_avoided_for_the_whole_period() {
+        let p = params();
+        let end = Vec2::new(6.0, 5.0);
+        let nb = line(Vec2::new(6.0, 6.0), end, 0.0, 0.1);
+        // The plan reaches 0.5 m beside the neighbour's end after 0.4 s.
+        let tr = line(Vec2::new(8.0, 5.5), Vec2::new(6.5, 5.0), 0.0, 0.4);
+        let g = Gate {
+            params: &p,
+            t0: 0.0,
+            presumed: &tr,
+            neighbours: &[nb],
+            bodies: &[],
+            obstacles: &[],
+            exits: &[],
+            unchecked: false,
+        };
+        assert_eq!(g.check(&tr), Err(Breach::Neighbour));
+        let exits = [end];
+        assert_eq!(Gate { exits: &exits, ..g }.check(&tr), Ok(()));
     }
 }

@@ -796,6 +796,7 @@ mod tests {
                 due_s: l.t0 + 12.0,
                 arrive_after_s: f64::NEG_INFINITY,
                 seen: Default::default(),
+                path: &[],
             };
             let sm = Smoothing { weight, ..Smoothing::default() };
             let x = point(&l, &noise, stretch);

@@ -18,6 +18,7 @@ use shared_types::spline::knot;
 use shared_types::{PlanningParams, Trajectory, Vec2, MAX_CONTROL_POINTS};
 
 use crate::problem::{Layout, Opt1, Opt2};
+use crate::roadmap;
 
 /// Greville abscissae (where each control point "sits" in normalized time).
 pub fn greville(n: usize) -> [f64; MAX_CONTROL_POINTS] {
@@ -195,6 +196,9 @@ impl Starts {
         if let Some(w) = warm {
             self.push_warm(&layout, w);
         }
+        if problem.path.len() > 2 {
+            self.push_path(&layout, problem.path, v_max);
+        }
         // Waiting longer.
         for slow in [2.0, 2.6] {
             self.push_copy(0)[ti] = t_ref * slow;
@@ -228,6 +232,28 @@ impl Starts {
                 self.push_bump(0, &g, best.1, width, dir * (side * amp), 1.05);
             }
         }
+        // Around the bodies standing in the way (an agent face to face with
+        // another in open space: the straight start runs into it, and the
+        // symmetric bumps peak too late to pass it).
+        for &b in problem.bodies {
+            let mut best = (f64::INFINITY, 0.5);
+            for k in 0..=32 {
+                let s = k as f64 / 32.0;
+                let d = reference.position(layout.t0 + s * t_ref).dist(b);
+                if d < best.0 {
+                    best = (d, s);
+                }
+            }
+            let clear = p.d_safe_m + 2.0 * p.xi_m + 0.3;
+            if best.0 >= clear {
+                continue;
+            }
+            let amp = (clear - best.0) + 0.5 * clear;
+            let width = (2.0 * clear / (v_max * t_ref)).max(0.15);
+            for side in [1.0, -1.0] {
+                self.push_bump(0, &g, best.1, width, dir * (side * amp), 1.1);
+            }
+        }
     }
 
     /// Appends start `from` plus a Gaussian bump of `offset` centred at normalized
@@ -252,6 +278,27 @@ impl Starts {
             x[2 * j + 1] += offset.y * bump;
         }
         x[ti] = t_ref * slow;
+    }
+
+    /// Appends a start along `path` (a polyline from `P_0` to the goal): the
+    /// interior points at the arc lengths that [`Layout::straight`] gives them
+    /// on a segment, the duration its length at `v_max`.
+    fn push_path(&mut self, layout: &Layout, path: &[Vec2], v_max: f64) {
+        use shared_types::spline::delta;
+        let n = layout.n;
+        let inner: f64 = (1..n - 2).map(|i| delta(n, i)).sum();
+        let len = roadmap::length(path);
+        let t = (len / (v_max * inner)).max(1e-3);
+        let x = self.push_copy(0);
+        let mut acc = 0.0;
+        for k in 0..n - 4 {
+            acc += delta(n, k + 1);
+            let q = roadmap::at_length(path, len * acc / inner);
+            x[2 * k] = q.x;
+            x[2 * k + 1] = q.y;
+        }
+        x[layout.duration_index()] = t;
+        layout.project_speed(x, v_max);
     }
 
     /// Appends the previous plan re-timed onto `layout`: its remaining part

@@ -19,7 +19,8 @@
 //!   [`YIELD_BACK_M`] back along its own trail (where it drove, so clear of
 //!   the static obstacles), doubled each time it yields again before
 //!   arriving, and holds it for the time to get there plus [`YIELD_HOLD_S`]
-//!   (an agent with no trail left holds where it is: a pause). Every agent it
+//!   (an agent with no trail left steps aside, [`ASIDE_M`] beyond `d_safe`
+//!   square to its way, right then left). Every agent it
 //!   backs towards yields in turn, each asked once (a cascade: a column backs
 //!   up as a whole).
 //!
@@ -40,6 +41,8 @@ pub const STALL_S: f64 = 5.0;
 pub const BLOCK_GAP_M: f64 = 1.0;
 /// The first retreat, along the agent's own trail, m.
 pub const YIELD_BACK_M: f64 = 3.0;
+/// A step aside (no trail to back along) goes this far beyond `d_safe`, m.
+pub const ASIDE_M: f64 = 1.0;
 /// A retreat is held this long after the time needed to drive it, s.
 pub const YIELD_HOLD_S: f64 = 4.0;
 /// Retreats double up to this many times.
@@ -279,7 +282,13 @@ impl Liveness {
         let Some(here) = w.trail.back().copied() else {
             return 0;
         };
-        let goal = w.back_along_trail(back_m).unwrap_or(here);
+        let back = w.back_along_trail(back_m).unwrap_or(here);
+        // No trail left to back along (at its start, or backed up to it):
+        // a step aside instead.
+        let goal = match back.dist(here) < p.d_safe_m {
+            true => w.aside(here, p),
+            false => back,
+        };
         let until = tau_s + here.dist(goal) / p.v_max_mps + YIELD_HOLD_S;
         w.yielding = Some((why, goal, until));
         w.yields += 1;
@@ -332,6 +341,37 @@ impl Watch {
                 self.since_s = tau_s;
             }
         }
+    }
+
+    /// A step [`ASIDE_M`] beyond `d_safe` square to the agent's way to its
+    /// goal: to its right the first time, then to the other side each time
+    /// (one side may be a wall); kept `d_safe / 2 + xi` inside the floor.
+    fn aside(&self, here: Vec2, p: &PlanningParams) -> Vec2 {
+        let ahead = self
+            .goal
+            .map_or(Vec2::new(1.0, 0.0), |g| (g - here).normalized());
+        let ahead = if ahead.norm() > 0.0 {
+            ahead
+        } else {
+            Vec2::new(1.0, 0.0)
+        };
+        let side = if self.yields.is_multiple_of(2) {
+            -1.0
+        } else {
+            1.0
+        };
+        let q = here + ahead.perp() * (side * (p.d_safe_m + ASIDE_M));
+        let m = p.d_safe_m / 2.0 + p.xi_m;
+        Vec2::new(
+            q.x.clamp(
+                p.floor_min.x + m,
+                (p.floor_max.x - m).max(p.floor_min.x + m),
+            ),
+            q.y.clamp(
+                p.floor_min.y + m,
+                (p.floor_max.y - m).max(p.floor_min.y + m),
+            ),
+        )
     }
 
     /// The point `back_m` back along the trail from its newest point (the
@@ -483,11 +523,12 @@ mod tests {
         }
     }
 
-    /// Agents with no trail behind them (released into a jam) hold where
-    /// they are when they give way, and the update returns (an early version,
-    /// which refused them, looped here for ever in the cascade).
+    /// Agents with no trail behind them (released into a jam) step aside,
+    /// square to their way, when they give way, and the update returns (an
+    /// early version, which refused them, looped here for ever in the
+    /// cascade).
     #[test]
-    fn an_agent_with_no_trail_holds_where_it_is() {
+    fn an_agent_with_no_trail_steps_aside() {
         let mut live = Liveness::new(3);
         let mut deadlock = false;
         for k in 0..60 {
@@ -500,13 +541,22 @@ mod tests {
                 state(2, 17.25, 5.0, 0),
             ];
             let out = directives(&mut live, &st, tau);
-            for (d, s) in out.iter().zip(&st) {
+            for (i, (d, s)) in out.iter().zip(&st).enumerate() {
                 if d.yields() == Some(Yield::Deadlock) {
                     deadlock = true;
                 }
-                // No trail behind A1 and A3: giving way, they hold.
-                if d.yielding != 0 && d.agent.0 != 1 {
-                    assert_eq!(d.yield_goal, s.position, "update {k}: {d:?}");
+                // No trail behind A1 and A3: giving way, they step aside,
+                // square to their way to their input, d_safe + ASIDE_M.
+                if d.yielding != 0 && i != 1 {
+                    let step = d.yield_goal - s.position;
+                    let way = sites()[s.resource.index()].input - s.position;
+                    let p = PlanningParams::default();
+                    assert!(step.dot(way).abs() < 1e-9, "update {k}: {:?}", d.yield_goal);
+                    assert!(
+                        (step.norm() - p.d_safe_m - ASIDE_M).abs() < 1e-9,
+                        "update {k}: {:?}",
+                        d.yield_goal
+                    );
                 }
             }
         }
