@@ -569,6 +569,161 @@ fn check_cmd(config: &Path, sets: &[String]) -> anyhow::Result<ExitCode> {
     }
 }
 
+/// `--inject` values: breakdowns go into the scenario, faults are returned.
+fn parse_injections(
+    inject: &[String],
+    sc: &mut crate::config::Scenario,
+    n: usize,
+) -> Result<Vec<inject::Fault>, inject::InjectError> {
+    let mut faults = Vec::with_capacity(inject.len());
+    for v in inject {
+        if let Some(b) = inject::parse_breakdown(v, sc)? {
+            sc.breakdowns.push(b);
+            continue;
+        }
+        faults.push(inject::parse(v, n)?);
+    }
+    Ok(faults)
+}
+
+/// Ends the run log with the run's ending, and counts what it cost.
+fn finish_log(
+    w: &mut crate::runlog::Writer,
+    rec: &run::RunRecord,
+    done: &[inject::Fault],
+    summary: &mut report::Summary,
+) {
+    let end = crate::runlog::EndRec {
+        ending: serde_json::to_value(rec.ending)
+            .ok()
+            .and_then(|v| v.as_str().map(str::to_string))
+            .unwrap_or_default(),
+        cycles: rec.tally.updates,
+        trajectory_digest: summary.trajectory_digest.clone(),
+        faults: done.iter().map(|f| (f.cycle(), f.to_string())).collect(),
+    };
+    if let Some(e) = w.finish(end) {
+        summary
+            .warnings
+            .push(format!("the run log run.bin is incomplete: {e}"));
+    }
+    let agent_updates = rec.tally.agent_updates as usize;
+    summary.run_log = Some(crate::runlog::Cost {
+        bytes: w.bytes,
+        records: w.records,
+        write_ms: w.busy.as_secs_f64() * 1e3,
+        bytes_per_agent_update: w.bytes as f64 / agent_updates.max(1) as f64,
+    });
+}
+
+/// The run's files: the report, the trace, the replay page and the figures.
+#[allow(clippy::too_many_arguments)]
+fn write_outputs(
+    out: &Path,
+    sc: &crate::config::Scenario,
+    rec: &run::RunRecord,
+    summary: &report::Summary,
+    done: &[inject::Fault],
+    engine: &str,
+    seed: u64,
+    replay: bool,
+) -> anyhow::Result<()> {
+    report::write_all(out, summary, rec)?;
+    // A streamed run keeps no timeline: `orchestrator replay` draws its
+    // paths from run.bin.
+    if !rec.streamed {
+        trace::write(&out.join("trace.json"), rec, done, engine)?;
+    }
+    if replay {
+        let log = crate::runlog::read(&out.join("run.bin"))?;
+        crate::replay::write_html(&log, Some(out), out)?;
+    }
+    if !rec.streamed {
+        plot::trajectories(&out.join("trajectories.svg"), sc, rec, seed)?;
+    }
+    plot::step_times(&out.join("step_times.svg"), sc, rec)?;
+    if let Some(p) = &rec.production {
+        let end = rec.tally.updates as f64 * sc.params.t_c_s;
+        plot::gantt(&out.join("gantt.svg"), sc, p, &rec.breakdowns, end)?;
+        plot::wip(&out.join("wip.svg"), sc, p, end)?;
+    }
+    Ok(())
+}
+
+/// The run directory's name: scenario, engine, clock, solver, size, seed
+/// and what was changed or injected.
+fn run_dir_name(
+    sc: &Scenario,
+    engine: EngineKind,
+    clock: ClockKind,
+    seed: u64,
+    no_anticipation: bool,
+    inject: &[String],
+) -> String {
+    let n = sc.agent_count();
+    let mut name = format!(
+        "{}-{}-{}-{}-n{n}-s{seed}",
+        sc.name,
+        engine.name(),
+        clock.name(),
+        sc.solver_name
+    );
+    if no_anticipation {
+        name.push_str("-no-anticipation");
+    }
+    for f in inject {
+        name.push('-');
+        name.extend(
+            f.chars()
+                .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' }),
+        );
+    }
+    name
+}
+
+/// What was injected into the run (faults done, breakdowns) and what was
+/// asked for but not done, into the summary.
+fn record_injected(
+    summary: &mut report::Summary,
+    sc: &Scenario,
+    rec: &run::RunRecord,
+    done: &[inject::Fault],
+    faults: &[inject::Fault],
+) {
+    summary.injected = done.iter().map(|f| f.to_string()).collect();
+    summary.injected.extend(rec.breakdowns.iter().map(|b| {
+        format!(
+            "breakdown:resource={},at={},for={}",
+            sc.resource_name(b.resource),
+            b.at_s,
+            b.for_s
+        )
+    }));
+    summary.injected_not_done = faults
+        .iter()
+        .filter(|f| !done.contains(f))
+        .map(|f| f.to_string())
+        .collect();
+}
+
+/// The progress bar of a run (none with `--quiet`).
+fn run_bar(quiet: bool, n: usize, shift: bool) -> Bar {
+    Bar(if quiet {
+        None
+    } else {
+        progress_bar(
+            n as u64,
+            match shift {
+                // A shift counts its products delivered, of all it releases.
+                true => {
+                    "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} products delivered, {msg}"
+                }
+                false => "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} agents done, {msg}",
+            },
+        )
+    })
+}
+
 /// `orchestrator run`: plays one scenario to the end, writes the report and plots,
 /// and prints the summary (or only its path with `--quiet`).
 fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
@@ -606,21 +761,10 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     if engine == EngineKind::Inprocess && clock == ClockKind::Realtime {
         return bad_input("--clock realtime needs --engine processes\n");
     }
-    let mut faults = Vec::with_capacity(inject.len());
-    for v in &inject {
-        match inject::parse_breakdown(v, &sc) {
-            Ok(Some(b)) => {
-                sc.breakdowns.push(b);
-                continue;
-            }
-            Ok(None) => {}
-            Err(e) => return bad_input(format!("error: {e}\n")),
-        }
-        match inject::parse(v, n) {
-            Ok(f) => faults.push(f),
-            Err(e) => return bad_input(format!("error: {e}\n")),
-        }
-    }
+    let faults = match parse_injections(&inject, &mut sc, n) {
+        Ok(f) => f,
+        Err(e) => return bad_input(format!("error: {e}\n")),
+    };
     if !faults.is_empty() && engine != EngineKind::Processes {
         return bad_input("--inject needs --engine processes\n");
     }
@@ -632,24 +776,7 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
         }
     }
     let out = match output_dir(out, || {
-        let mut name = format!(
-            "{}-{}-{}-{}-n{n}-s{seed}",
-            sc.name,
-            engine.name(),
-            clock.name(),
-            sc.solver_name
-        );
-        if no_anticipation {
-            name.push_str("-no-anticipation");
-        }
-        for f in &inject {
-            name.push('-');
-            name.extend(
-                f.chars()
-                    .map(|c| if c.is_ascii_alphanumeric() { c } else { '-' }),
-            );
-        }
-        name
+        run_dir_name(&sc, engine, clock, seed, no_anticipation, &inject)
     }) {
         Ok(d) => d,
         Err(e) => return bad_input(e),
@@ -662,20 +789,7 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
         }
         Err(e) => return Err(e),
     };
-    let mut bar = Bar(if quiet {
-        None
-    } else {
-        progress_bar(
-            n as u64,
-            match sc.shift {
-                // A shift counts its products delivered, of all it releases.
-                Some(_) => {
-                    "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} products delivered, {msg}"
-                }
-                None => "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} agents done, {msg}",
-            },
-        )
-    });
+    let mut bar = run_bar(quiet, n, sc.shift.is_some());
     let mut log = match no_log {
         true => None,
         false => {
@@ -699,42 +813,9 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     let mut summary = report::summarize(&sc, &rec, eng.name(), clock.name(), seed, 0);
     let done = eng.injected();
     summary.startup_ms = eng.startup().map(|d| d.as_secs_f64() * 1e3);
-    summary.injected = done.iter().map(|f| f.to_string()).collect();
-    summary.injected.extend(rec.breakdowns.iter().map(|b| {
-        format!(
-            "breakdown:resource={},at={},for={}",
-            sc.resource_name(b.resource),
-            b.at_s,
-            b.for_s
-        )
-    }));
-    summary.injected_not_done = faults
-        .iter()
-        .filter(|f| !done.contains(f))
-        .map(|f| f.to_string())
-        .collect();
+    record_injected(&mut summary, &sc, &rec, &done, &faults);
     if let Some(w) = log.as_mut() {
-        let end = crate::runlog::EndRec {
-            ending: serde_json::to_value(rec.ending)
-                .ok()
-                .and_then(|v| v.as_str().map(str::to_string))
-                .unwrap_or_default(),
-            cycles: rec.tally.updates,
-            trajectory_digest: summary.trajectory_digest.clone(),
-            faults: done.iter().map(|f| (f.cycle(), f.to_string())).collect(),
-        };
-        if let Some(e) = w.finish(end) {
-            summary
-                .warnings
-                .push(format!("the run log run.bin is incomplete: {e}"));
-        }
-        let agent_updates = rec.tally.agent_updates as usize;
-        summary.run_log = Some(crate::runlog::Cost {
-            bytes: w.bytes,
-            records: w.records,
-            write_ms: w.busy.as_secs_f64() * 1e3,
-            bytes_per_agent_update: w.bytes as f64 / agent_updates.max(1) as f64,
-        });
+        finish_log(w, &rec, &done, &mut summary);
     }
     if let Some(w) = csv {
         if let Some(e) = &w.error {
@@ -744,25 +825,7 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
         }
         w.finish()?;
     }
-    report::write_all(&out, &summary, &rec)?;
-    // A streamed run keeps no timeline: `orchestrator replay` draws its
-    // paths from run.bin.
-    if !rec.streamed {
-        trace::write(&out.join("trace.json"), &rec, &done, eng.name())?;
-    }
-    if replay {
-        let log = crate::runlog::read(&out.join("run.bin"))?;
-        crate::replay::write_html(&log, Some(&out), &out)?;
-    }
-    if !rec.streamed {
-        plot::trajectories(&out.join("trajectories.svg"), &sc, &rec, seed)?;
-    }
-    plot::step_times(&out.join("step_times.svg"), &sc, &rec)?;
-    if let Some(p) = &rec.production {
-        let end = rec.tally.updates as f64 * sc.params.t_c_s;
-        plot::gantt(&out.join("gantt.svg"), &sc, p, &rec.breakdowns, end)?;
-        plot::wip(&out.join("wip.svg"), &sc, p, end)?;
-    }
+    write_outputs(&out, &sc, &rec, &summary, &done, eng.name(), seed, replay)?;
     // A closed stdout (`| head`) must not turn a finished run into a panic.
     let mut stdout = std::io::stdout().lock();
     let _ = if quiet {
@@ -973,6 +1036,53 @@ fn floor_holds(sc: &Scenario, release: crate::capacity::Release, max: usize) -> 
         .map_err(|e| format!("{} (lower --max, or --release flow)\n", e.trim_end()))
 }
 
+/// One probe's line of `capacity`'s progress.
+fn probe_line(elapsed_s: f64, p: &crate::capacity::Probe) -> String {
+    format!(
+        "[{:>4.0} s] {} agents, seed {}: {} navigating at most{}, cycle p50 {:.1} / p99 {:.1} ms, {} updates over T_c, {} steps late: {}",
+        elapsed_s,
+        p.agents,
+        p.seed,
+        p.navigating_peak,
+        if p.full_load { "" } else { " (not full load)" },
+        p.cycle_p50_ms,
+        p.cycle_p99_ms,
+        p.updates_over_t_c,
+        p.step_deadline_misses,
+        if p.fits { "fits".to_string() } else { format!("does not fit ({})", p.why) }
+    )
+}
+
+/// `capacity`'s options, checked before anything runs.
+fn capacity_options_hold(
+    sc: &Scenario,
+    margin: f64,
+    seeds: u64,
+    resolution: usize,
+    (min, max): (usize, usize),
+    release: crate::capacity::Release,
+) -> Result<(), String> {
+    if !(margin.is_finite() && margin > 0.0 && margin <= 1.0) {
+        return Err(format!("error: --margin must be in (0, 1], got {margin}\n"));
+    }
+    if !(1..=100).contains(&seeds) {
+        return Err(format!("error: --seeds must be in 1..=100, got {seeds}\n"));
+    }
+    if resolution == 0 {
+        return Err("error: --resolution must be at least 1, got 0\n".into());
+    }
+    if min == 0 || min > max {
+        return Err(format!(
+            "error: --min must be at least 1 and at most --max ({max}), got {min}\n"
+        ));
+    }
+    for n in [min, max] {
+        sc.clone().with_agents(n).map_err(|e| e.to_string())?;
+    }
+    crate::launch::preflight(sc, max)?;
+    floor_holds(sc, release, max)
+}
+
 /// `orchestrator capacity`: the search, its table, files and figure.
 fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
     let CapacityOpts {
@@ -1002,29 +1112,7 @@ fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
     if let Some(k) = solver {
         set_solver(&mut sc, k);
     }
-    if !(margin.is_finite() && margin > 0.0 && margin <= 1.0) {
-        return bad_input(format!("error: --margin must be in (0, 1], got {margin}\n"));
-    }
-    if !(1..=100).contains(&seeds) {
-        return bad_input(format!("error: --seeds must be in 1..=100, got {seeds}\n"));
-    }
-    if resolution == 0 {
-        return bad_input("error: --resolution must be at least 1, got 0\n");
-    }
-    if min == 0 || min > max {
-        return bad_input(format!(
-            "error: --min must be at least 1 and at most --max ({max}), got {min}\n"
-        ));
-    }
-    for n in [min, max] {
-        if let Err(e) = sc.clone().with_agents(n) {
-            return bad_input(e);
-        }
-    }
-    if let Err(e) = crate::launch::preflight(&sc, max) {
-        return bad_input(e);
-    }
-    if let Err(e) = floor_holds(&sc, release, max) {
+    if let Err(e) = capacity_options_hold(&sc, margin, seeds, resolution, (min, max), release) {
         return bad_input(e);
     }
     let out = match output_dir(out, || format!("capacity-{}-{}", sc.name, sc.solver_name)) {
@@ -1053,30 +1141,12 @@ fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
         margin,
     };
     let started = std::time::Instant::now();
-    let (largest, smallest_bad, probes) = crate::capacity::run(
-        &sc,
-        &plan,
-        &factory,
-        &stop,
-        &out.join("probes"),
-        &mut |p| {
+    let (largest, smallest_bad, probes) =
+        crate::capacity::run(&sc, &plan, &factory, &stop, &out.join("probes"), &mut |p| {
             if !quiet {
-                eprintln!(
-                    "[{:>4.0} s] {} agents, seed {}: {} navigating at most{}, cycle p50 {:.1} / p99 {:.1} ms, {} updates over T_c, {} steps late: {}",
-                    started.elapsed().as_secs_f64(),
-                    p.agents,
-                    p.seed,
-                    p.navigating_peak,
-                    if p.full_load { "" } else { " (not full load)" },
-                    p.cycle_p50_ms,
-                    p.cycle_p99_ms,
-                    p.updates_over_t_c,
-                    p.step_deadline_misses,
-                    if p.fits { "fits".to_string() } else { format!("does not fit ({})", p.why) }
-                );
+                eprintln!("{}", probe_line(started.elapsed().as_secs_f64(), p));
             }
-        },
-    )?;
+        })?;
     let (largest_full, most_navigating, warnings) = crate::capacity::full_load(&probes, seeds);
     let cap = crate::capacity::Capacity {
         release,

@@ -53,13 +53,9 @@ fn budget(ms: Option<f64>) -> Box<dyn Budget> {
     nodes::budget::step_budget(ms, None, wire::monotonic_ns)
 }
 
-impl Engine for InProcess {
-    fn name(&self) -> &'static str {
-        "inprocess"
-    }
-
-    fn cycle(&mut self, input: &CycleInput<'_>) -> anyhow::Result<CycleOutput> {
-        let tick_ns = monotonic_ns();
+impl InProcess {
+    /// The update's new jobs and releases, given to the agents.
+    fn admit(&mut self, input: &CycleInput<'_>) {
         for spec in input.assign {
             if let Some(a) = self.agents.get_mut(spec.agent.index()) {
                 a.assign(*spec);
@@ -71,6 +67,17 @@ impl Engine for InProcess {
                 a.activate(input.waits_s);
             }
         }
+    }
+}
+
+impl Engine for InProcess {
+    fn name(&self) -> &'static str {
+        "inprocess"
+    }
+
+    fn cycle(&mut self, input: &CycleInput<'_>) -> anyhow::Result<CycleOutput> {
+        let tick_ns = monotonic_ns();
+        self.admit(input);
         let states: Vec<_> = self.agents.iter().map(|a| a.state(input.cycle)).collect();
         let resting: Vec<_> = input.resting.iter().map(|&(_, q)| q).collect();
         let supervisor_start_ns = monotonic_ns();

@@ -299,11 +299,64 @@ pub fn report(log: &Log, r: &Recheck, said: Option<&Said>) -> String {
     o
 }
 
+/// A job spec again from the log's (1-based) record.
+fn spec_of(s: &crate::runlog::SpecRec) -> shared_types::JobSpec {
+    use shared_types::{AgentId, FixedVec, JobSpec, ResourceId};
+    let mut candidates = FixedVec::default();
+    let mut opt_s = [0.0; shared_types::MAX_CANDIDATES];
+    for (k, (&c, &o)) in s.candidates.iter().zip(&s.opt_s).enumerate() {
+        candidates.push(ResourceId(c.saturating_sub(1)));
+        if let Some(x) = opt_s.get_mut(k) {
+            *x = o;
+        }
+    }
+    JobSpec {
+        agent: AgentId(s.agent.saturating_sub(1)),
+        start: Vec2::new(s.start[0], s.start[1]),
+        t_init_s: s.t_init_s,
+        due_s: s.due_s,
+        candidates,
+        opt_s,
+    }
+}
+
+/// An agent's report again from the log's record of one update.
+fn report_of(
+    i: usize,
+    a: &crate::runlog::AgentRec,
+    trajectory: shared_types::Trajectory,
+    before: shared_types::ResourceId,
+    after: shared_types::ResourceId,
+) -> crate::engine::AgentReport {
+    use shared_types::AgentId;
+    crate::engine::AgentReport {
+        agent: AgentId(i as u16),
+        trajectory,
+        resource_before: before,
+        resource: after,
+        sch: a.sch,
+        conflicts: a.n_conflicts,
+        neighbours: a.n_neighbours,
+        step1_us: a.step1_us,
+        step2_us: a.step2_us,
+        step1_start_ns: a.step1_start_ns,
+        step2_start_ns: a.step2_start_ns,
+        searched_step1: a.searched_step1,
+        searched_step2: a.searched_step2,
+        violation: a.violation_m,
+        stopped: a.stopped,
+        missed_step1: a.missed_step1,
+        missed_step2: a.missed_step2,
+        arrival_s: a.arrival_s,
+        state_after: shared_types::AgentState::default(),
+    }
+}
+
 /// The scenario and the record of a run again, from its log: what the CSVs
 /// and figures are drawn from (the safety checks of the run are not redone
 /// here: [`recheck`] does its own).
 pub fn rebuild(log: &Log) -> anyhow::Result<(crate::config::Scenario, crate::run::RunRecord)> {
-    use shared_types::{AgentId, FixedVec, JobSpec, ResourceId};
+    use shared_types::{AgentId, ResourceId};
     let h = &log.header;
     let mut sc = crate::config::parse_with(&h.config_toml, &h.scenario, &[])
         .map_err(|e| anyhow::anyhow!("the log's config: {e}"))?;
@@ -313,28 +366,7 @@ pub fn rebuild(log: &Log) -> anyhow::Result<(crate::config::Scenario, crate::run
             .map_err(|e| anyhow::anyhow!("the log's config: {e}"))?;
     }
     sc.solver_name = h.solver.clone();
-    let specs = h
-        .specs
-        .iter()
-        .map(|s| {
-            let mut candidates = FixedVec::default();
-            let mut opt_s = [0.0; shared_types::MAX_CANDIDATES];
-            for (k, (&c, &o)) in s.candidates.iter().zip(&s.opt_s).enumerate() {
-                candidates.push(ResourceId(c.saturating_sub(1)));
-                if let Some(x) = opt_s.get_mut(k) {
-                    *x = o;
-                }
-            }
-            JobSpec {
-                agent: AgentId(s.agent.saturating_sub(1)),
-                start: Vec2::new(s.start[0], s.start[1]),
-                t_init_s: s.t_init_s,
-                due_s: s.due_s,
-                candidates,
-                opt_s,
-            }
-        })
-        .collect();
+    let specs = h.specs.iter().map(spec_of).collect();
     let fleet = crate::specs::Fleet {
         specs,
         initial_wait_s: h.initial_wait_s.clone(),
@@ -369,27 +401,7 @@ pub fn rebuild(log: &Log) -> anyhow::Result<(crate::config::Scenario, crate::run
             if a.arrival_s.is_some() {
                 rec.arrival_s[i] = a.arrival_s;
             }
-            agents.push(crate::engine::AgentReport {
-                agent: AgentId(i as u16),
-                trajectory,
-                resource_before: before,
-                resource: after,
-                sch: a.sch,
-                conflicts: a.n_conflicts,
-                neighbours: a.n_neighbours,
-                step1_us: a.step1_us,
-                step2_us: a.step2_us,
-                step1_start_ns: a.step1_start_ns,
-                step2_start_ns: a.step2_start_ns,
-                searched_step1: a.searched_step1,
-                searched_step2: a.searched_step2,
-                violation: a.violation_m,
-                stopped: a.stopped,
-                missed_step1: a.missed_step1,
-                missed_step2: a.missed_step2,
-                arrival_s: a.arrival_s,
-                state_after: shared_types::AgentState::default(),
-            });
+            agents.push(report_of(i, a, trajectory, before, after));
         }
         for &r in &u.released {
             if let Some(x) = rec.release_s.get_mut(usize::from(r.saturating_sub(1))) {

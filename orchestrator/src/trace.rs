@@ -210,108 +210,8 @@ pub fn write(path: &Path, rec: &RunRecord, faults: &[Fault], engine: &str) -> an
         let at = json!({ "cycle": c.cycle, "tau_s": c.tau_s });
         t.instant(ORCHESTRATOR_PID, "tick", s.tick_ns, false, at.clone())?;
         liveness_marks(&mut t, c, &mut flags, &at)?;
-        let mut cycle_args = json!({
-            "cycle": c.cycle,
-            "tau_s": c.tau_s,
-            "cycle_ms": c.cycle_us as f64 / 1e3,
-            "agents": c.agents.len(),
-        });
-        if c.network_us != (0, 0) {
-            // A run split over hosts: what the network took in this update.
-            cycle_args["network_round_trip_us_max"] = json!(c.network_us.0);
-            cycle_args["latency_remote_us_max"] = json!(c.network_us.1);
-        }
-        t.span(
-            ORCHESTRATOR_PID,
-            "cycle",
-            s.tick_ns,
-            s.end_ns.saturating_sub(s.tick_ns),
-            cycle_args,
-        )?;
-        let (a, b) = c.checks_ns;
-        t.span(
-            ORCHESTRATOR_PID,
-            "checks",
-            a,
-            b.saturating_sub(a),
-            at.clone(),
-        )?;
-        if s.supervisor_start_ns != 0 {
-            t.span(
-                SUPERVISOR_PID,
-                "supervisor update",
-                s.supervisor_start_ns,
-                c.supervisor_us * 1000,
-                at.clone(),
-            )?;
-        }
-        if s.step1_deadline_ns != 0 {
-            t.instant(
-                ORCHESTRATOR_PID,
-                "step 1 deadline",
-                s.step1_deadline_ns,
-                false,
-                at.clone(),
-            )?;
-            t.instant(
-                ORCHESTRATOR_PID,
-                "step 2 deadline",
-                s.step2_deadline_ns,
-                false,
-                at.clone(),
-            )?;
-            t.instant(
-                ORCHESTRATOR_PID,
-                "period end",
-                s.tick_ns + t_c_ns,
-                false,
-                at.clone(),
-            )?;
-        }
-        if c.cycle_us * 1000 > t_c_ns {
-            let args = json!({ "cycle": c.cycle, "cycle_ms": c.cycle_us as f64 / 1e3 });
-            t.instant(
-                ORCHESTRATOR_PID,
-                "miss: cycle over T_c",
-                s.tick_ns + t_c_ns,
-                false,
-                args,
-            )?;
-        }
-        for r in &c.agents {
-            let pid = agent_pid(r.agent.index());
-            if r.step1_start_ns != 0 {
-                let step1_end = r.step1_start_ns + r.step1_us * 1000;
-                t.span(
-                    pid,
-                    "step 1",
-                    r.step1_start_ns,
-                    r.step1_us * 1000,
-                    at.clone(),
-                )?;
-                if r.step2_start_ns != 0 {
-                    let wait = r.step2_start_ns.saturating_sub(step1_end);
-                    t.span(pid, "exchange wait", step1_end, wait, at.clone())?;
-                }
-            }
-            if r.step2_start_ns != 0 {
-                t.span(
-                    pid,
-                    "step 2",
-                    r.step2_start_ns,
-                    r.step2_us * 1000,
-                    at.clone(),
-                )?;
-            }
-            if r.missed_step1 {
-                let when = nonzero_or(s.step1_deadline_ns, s.tick_ns);
-                t.instant(pid, "miss: step 1", when, false, at.clone())?;
-            }
-            if r.missed_step2 {
-                let when = nonzero_or(s.step2_deadline_ns, s.tick_ns);
-                t.instant(pid, "miss: step 2", when, false, at.clone())?;
-            }
-        }
+        cycle_events(&mut t, c, t_c_ns, &at)?;
+        agent_events(&mut t, c, &at)?;
     }
     let tick_of = |cycle: u64| {
         rec.cycles
@@ -339,6 +239,129 @@ pub fn write(path: &Path, rec: &RunRecord, faults: &[Fault], engine: &str) -> an
     t.w.write_all(b"\n]}\n")?;
     t.w.flush()
         .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}
+
+/// One update's spans and marks of the orchestrator and the supervisor.
+fn cycle_events<W: Write>(
+    t: &mut Trace<W>,
+    c: &crate::run::CycleRecord,
+    t_c_ns: u64,
+    at: &Value,
+) -> anyhow::Result<()> {
+    let s = c.stamps;
+    let mut cycle_args = json!({
+        "cycle": c.cycle,
+        "tau_s": c.tau_s,
+        "cycle_ms": c.cycle_us as f64 / 1e3,
+        "agents": c.agents.len(),
+    });
+    if c.network_us != (0, 0) {
+        // A run split over hosts: what the network took in this update.
+        cycle_args["network_round_trip_us_max"] = json!(c.network_us.0);
+        cycle_args["latency_remote_us_max"] = json!(c.network_us.1);
+    }
+    t.span(
+        ORCHESTRATOR_PID,
+        "cycle",
+        s.tick_ns,
+        s.end_ns.saturating_sub(s.tick_ns),
+        cycle_args,
+    )?;
+    let (a, b) = c.checks_ns;
+    t.span(
+        ORCHESTRATOR_PID,
+        "checks",
+        a,
+        b.saturating_sub(a),
+        at.clone(),
+    )?;
+    if s.supervisor_start_ns != 0 {
+        t.span(
+            SUPERVISOR_PID,
+            "supervisor update",
+            s.supervisor_start_ns,
+            c.supervisor_us * 1000,
+            at.clone(),
+        )?;
+    }
+    if s.step1_deadline_ns != 0 {
+        t.instant(
+            ORCHESTRATOR_PID,
+            "step 1 deadline",
+            s.step1_deadline_ns,
+            false,
+            at.clone(),
+        )?;
+        t.instant(
+            ORCHESTRATOR_PID,
+            "step 2 deadline",
+            s.step2_deadline_ns,
+            false,
+            at.clone(),
+        )?;
+        t.instant(
+            ORCHESTRATOR_PID,
+            "period end",
+            s.tick_ns + t_c_ns,
+            false,
+            at.clone(),
+        )?;
+    }
+    if c.cycle_us * 1000 > t_c_ns {
+        let args = json!({ "cycle": c.cycle, "cycle_ms": c.cycle_us as f64 / 1e3 });
+        t.instant(
+            ORCHESTRATOR_PID,
+            "miss: cycle over T_c",
+            s.tick_ns + t_c_ns,
+            false,
+            args,
+        )?;
+    }
+    Ok(())
+}
+
+/// One update's steps and misses of each agent.
+fn agent_events<W: Write>(
+    t: &mut Trace<W>,
+    c: &crate::run::CycleRecord,
+    at: &Value,
+) -> anyhow::Result<()> {
+    let s = c.stamps;
+    for r in &c.agents {
+        let pid = agent_pid(r.agent.index());
+        if r.step1_start_ns != 0 {
+            let step1_end = r.step1_start_ns + r.step1_us * 1000;
+            t.span(
+                pid,
+                "step 1",
+                r.step1_start_ns,
+                r.step1_us * 1000,
+                at.clone(),
+            )?;
+            if r.step2_start_ns != 0 {
+                let wait = r.step2_start_ns.saturating_sub(step1_end);
+                t.span(pid, "exchange wait", step1_end, wait, at.clone())?;
+            }
+        }
+        if r.step2_start_ns != 0 {
+            t.span(
+                pid,
+                "step 2",
+                r.step2_start_ns,
+                r.step2_us * 1000,
+                at.clone(),
+            )?;
+        }
+        if r.missed_step1 {
+            let when = nonzero_or(s.step1_deadline_ns, s.tick_ns);
+            t.instant(pid, "miss: step 1", when, false, at.clone())?;
+        }
+        if r.missed_step2 {
+            let when = nonzero_or(s.step2_deadline_ns, s.tick_ns);
+            t.instant(pid, "miss: step 2", when, false, at.clone())?;
+        }
+    }
     Ok(())
 }
 

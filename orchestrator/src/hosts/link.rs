@@ -191,6 +191,103 @@ pub struct Domain<'a> {
     pub run_id: &'a str,
 }
 
+impl Inner {
+    /// Asks every other host to start its part until all have answered
+    /// (a put before the connection is up reaches nobody), or fails naming
+    /// the host that failed or did not answer by `deadline`.
+    fn await_hosts(
+        &self,
+        specs: &[HostSpec],
+        start: &Start,
+        deadline: Instant,
+    ) -> anyhow::Result<()> {
+        let count = start.hosts;
+        loop {
+            let (all, failed) = match self.state.lock() {
+                Ok(s) => (
+                    s.started.iter().skip(1).all(|&b| b),
+                    s.failed
+                        .iter()
+                        .enumerate()
+                        .find_map(|(k, f)| f.clone().map(|f| (k, f))),
+                ),
+                Err(_) => bail!("the control state is poisoned"),
+            };
+            if let Some((k, f)) = failed {
+                bail!("host {} could not start its agents: {f}", specs[k].name);
+            }
+            if all {
+                break;
+            }
+            if Instant::now() >= deadline {
+                let late: Vec<&str> = match self.state.lock() {
+                    Ok(s) => (1..specs.len())
+                        .filter(|&k| !s.started[k])
+                        .map(|k| specs[k].name.as_str())
+                        .collect(),
+                    Err(_) => Vec::new(),
+                };
+                bail!(
+                "no answer from host {} within runtime.startup_timeout_s: is `orchestrator host --listen {}` running there?",
+                late.join(", "),
+                late.first()
+                    .and_then(|n| specs.iter().find(|h| h.name == *n))
+                    .and_then(|h| h.endpoint.clone())
+                    .unwrap_or_default()
+            );
+            }
+            for k in 1..count {
+                let started = self
+                    .state
+                    .lock()
+                    .map(|s| s.started[k as usize])
+                    .unwrap_or(true);
+                if !started {
+                    let to = Start {
+                        host: k,
+                        ..start.clone()
+                    };
+                    self.send(k, &Control::Start(to));
+                }
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        Ok(())
+    }
+
+    /// A control message of another host about this run: who started,
+    /// failed, ended, and how its agents exited.
+    fn heard(&self, c: Control) {
+        let Ok(mut s) = self.state.lock() else {
+            return;
+        };
+        let slot = |v: &mut Vec<bool>, h: u8| {
+            if let Some(x) = v.get_mut(h as usize) {
+                *x = true;
+            }
+        };
+        match c {
+            Control::Started { host, .. } => slot(&mut s.started, host),
+            Control::Failed { host, error } => {
+                if let Some(f) = s.failed.get_mut(host as usize) {
+                    *f = Some(error);
+                }
+            }
+            Control::Exited {
+                agent,
+                status,
+                why,
+                stderr,
+                ..
+            } => {
+                s.exits.insert(agent, (status, why, stderr));
+            }
+            Control::Ended { host, .. } => slot(&mut s.ended, host),
+            _ => {}
+        }
+    }
+}
+
 impl RemoteRun {
     /// Connects to every other host, asks each to start its agents, and
     /// starts this host's bridge once all have (or fails naming the host).
@@ -228,33 +325,8 @@ impl RemoteRun {
         let answers = {
             let inner = Arc::clone(&inner);
             net::subscribe(&session, &net::run_ctl_key(domain.run_id), move |b| {
-                let Some(c) = decode(&b) else { return };
-                let Ok(mut s) = inner.state.lock() else {
-                    return;
-                };
-                let slot = |v: &mut Vec<bool>, h: u8| {
-                    if let Some(x) = v.get_mut(h as usize) {
-                        *x = true;
-                    }
-                };
-                match c {
-                    Control::Started { host, .. } => slot(&mut s.started, host),
-                    Control::Failed { host, error } => {
-                        if let Some(f) = s.failed.get_mut(host as usize) {
-                            *f = Some(error);
-                        }
-                    }
-                    Control::Exited {
-                        agent,
-                        status,
-                        why,
-                        stderr,
-                        ..
-                    } => {
-                        s.exits.insert(agent, (status, why, stderr));
-                    }
-                    Control::Ended { host, .. } => slot(&mut s.ended, host),
-                    _ => {}
+                if let Some(c) = decode(&b) {
+                    inner.heard(c);
                 }
             })?
         };
@@ -277,64 +349,16 @@ impl RemoteRun {
         let frames = net::receive_frames(&session, domain.run_id, 0, to_bridge.clone())?;
         // Ask until every host answers (a put before the connection is up
         // reaches nobody).
-        let deadline = Instant::now() + timeout;
-        loop {
-            let (all, failed) = match inner.state.lock() {
-                Ok(s) => (
-                    s.started.iter().skip(1).all(|&b| b),
-                    s.failed
-                        .iter()
-                        .enumerate()
-                        .find_map(|(k, f)| f.clone().map(|f| (k, f))),
-                ),
-                Err(_) => bail!("the control state is poisoned"),
-            };
-            if let Some((k, f)) = failed {
-                bail!("host {} could not start its agents: {f}", specs[k].name);
-            }
-            if all {
-                break;
-            }
-            if Instant::now() >= deadline {
-                let late: Vec<&str> = match inner.state.lock() {
-                    Ok(s) => (1..specs.len())
-                        .filter(|&k| !s.started[k])
-                        .map(|k| specs[k].name.as_str())
-                        .collect(),
-                    Err(_) => Vec::new(),
-                };
-                bail!(
-                    "no answer from host {} within runtime.startup_timeout_s: is `orchestrator host --listen {}` running there?",
-                    late.join(", "),
-                    late.first()
-                        .and_then(|n| specs.iter().find(|h| h.name == *n))
-                        .and_then(|h| h.endpoint.clone())
-                        .unwrap_or_default()
-                );
-            }
-            for k in 1..count {
-                let started = inner
-                    .state
-                    .lock()
-                    .map(|s| s.started[k as usize])
-                    .unwrap_or(true);
-                if !started {
-                    inner.send(
-                        k,
-                        &Control::Start(Start {
-                            run: domain.run_id.to_string(),
-                            host: k,
-                            placement: placement.clone(),
-                            hosts: count,
-                            prefix_base: prefix_base.to_string(),
-                            lock_memory,
-                            lease_ms,
-                        }),
-                    );
-                }
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
+        let start = Start {
+            run: domain.run_id.to_string(),
+            host: 0,
+            placement: placement.clone(),
+            hosts: count,
+            prefix_base: prefix_base.to_string(),
+            lock_memory,
+            lease_ms,
+        };
+        inner.await_hosts(specs, &start, Instant::now() + timeout)?;
         // Every host was heard from just now.
         for t in &inner.shared.last_heard_ns {
             t.store(wire::monotonic_ns(), Ordering::Relaxed);

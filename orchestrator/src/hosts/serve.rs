@@ -97,13 +97,9 @@ fn reply(session: &Session, run: &str, c: &Control) {
     let _ = net::put(session, &net::run_ctl_key(run), encode(c));
 }
 
-/// One run's part on this host.
-fn run_one(
-    session: &Session,
-    s: &Start,
-    rx: &mpsc::Receiver<Control>,
-    stop: &AtomicBool,
-) -> anyhow::Result<()> {
+/// A start message's fields, checked before anything is created: its
+/// prefix and run id name files under /dev/shm and zenoh keys.
+fn check_start(s: &Start) -> anyhow::Result<()> {
     let n = s.placement.len();
     if n == 0 || n > shared_types::MAX_AGENTS || s.host == 0 || s.host >= s.hosts {
         anyhow::bail!(
@@ -130,6 +126,81 @@ fn run_one(
             s.hosts
         );
     }
+    Ok(())
+}
+
+/// Reports this host's agents' exits and obeys the orchestrator's controls
+/// until the run ends, this host is stopped, or the orchestrator is gone or
+/// silent for longer than `lease`.
+#[allow(clippy::too_many_arguments)]
+fn serve_until_end(
+    session: &Session,
+    s: &Start,
+    rx: &mpsc::Receiver<Control>,
+    stop: &AtomicBool,
+    part: &mut Part,
+    shared: &Shared,
+    lease: Duration,
+    orchestrator_gone: &AtomicBool,
+) {
+    loop {
+        for (a, p, reported) in part.agents.iter_mut() {
+            if !*reported && p.poll_exit().is_some() {
+                *reported = true;
+                reply(session, &s.run, &exited(s.host, *a, p));
+            }
+        }
+        match rx.recv_timeout(Duration::from_millis(20)) {
+            Ok(Control::End { run }) if run == s.run => break,
+            Ok(Control::Start(again)) if again.run == s.run => reply(
+                session,
+                &s.run,
+                &Control::Started {
+                    host: s.host,
+                    pid: std::process::id(),
+                },
+            ),
+            Ok(Control::Signal { run, agent, sig }) if run == s.run => {
+                if let Some((_, p, _)) = part.agents.iter_mut().find(|(a, _, _)| a.0 == agent) {
+                    if sig == libc::SIGKILL {
+                        p.kill();
+                    } else {
+                        p.signal(sig);
+                    }
+                }
+            }
+            _ => {}
+        }
+        if stop.load(Ordering::Relaxed) {
+            eprintln!("host: interrupted; stopping run {}", s.run);
+            break;
+        }
+        if orchestrator_gone.load(Ordering::Relaxed) {
+            eprintln!(
+                "host: the orchestrator of run {} is gone (its session closed or its link's lease expired); stopping its agents",
+                s.run
+            );
+            break;
+        }
+        if Duration::from_nanos(shared.silent_ns(0)) > lease {
+            eprintln!(
+                "host: the orchestrator of run {} is silent for more than {lease:?}; stopping its agents",
+                s.run
+            );
+            break;
+        }
+    }
+}
+
+/// One run's part on this host.
+fn run_one(
+    session: &Session,
+    s: &Start,
+    rx: &mpsc::Receiver<Control>,
+    stop: &AtomicBool,
+) -> anyhow::Result<()> {
+    check_start(s)?;
+    let n = s.placement.len();
     let bins = launcher()?;
     // What runs of this base left when this host was killed before.
     let stale = ipc::clean_stale_runs(&s.prefix_base);
@@ -221,53 +292,16 @@ fn run_one(
         })?
     };
     let lease = Duration::from_millis(s.lease_ms.max(100));
-    loop {
-        for (a, p, reported) in part.agents.iter_mut() {
-            if !*reported && p.poll_exit().is_some() {
-                *reported = true;
-                reply(session, &s.run, &exited(s.host, *a, p));
-            }
-        }
-        match rx.recv_timeout(Duration::from_millis(20)) {
-            Ok(Control::End { run }) if run == s.run => break,
-            Ok(Control::Start(again)) if again.run == s.run => reply(
-                session,
-                &s.run,
-                &Control::Started {
-                    host: s.host,
-                    pid: std::process::id(),
-                },
-            ),
-            Ok(Control::Signal { run, agent, sig }) if run == s.run => {
-                if let Some((_, p, _)) = part.agents.iter_mut().find(|(a, _, _)| a.0 == agent) {
-                    if sig == libc::SIGKILL {
-                        p.kill();
-                    } else {
-                        p.signal(sig);
-                    }
-                }
-            }
-            _ => {}
-        }
-        if stop.load(Ordering::Relaxed) {
-            eprintln!("host: interrupted; stopping run {}", s.run);
-            break;
-        }
-        if orchestrator_gone.load(Ordering::Relaxed) {
-            eprintln!(
-                "host: the orchestrator of run {} is gone (its session closed or its link's lease expired); stopping its agents",
-                s.run
-            );
-            break;
-        }
-        if Duration::from_nanos(shared.silent_ns(0)) > lease {
-            eprintln!(
-                "host: the orchestrator of run {} is silent for more than {lease:?}; stopping its agents",
-                s.run
-            );
-            break;
-        }
-    }
+    serve_until_end(
+        session,
+        s,
+        rx,
+        stop,
+        &mut part,
+        &shared,
+        lease,
+        &orchestrator_gone,
+    );
     for (a, p) in part.stop_agents() {
         reply(session, &s.run, &exited(s.host, a, p));
     }
