@@ -95,6 +95,8 @@ pub struct RawConfig {
     #[serde(default)]
     pub obstacles: Vec<RawObstacle>,
     #[serde(default)]
+    pub passages: Vec<RawPassage>,
+    #[serde(default)]
     pub agents: Vec<RawAgent>,
     pub random: Option<RawRandom>,
     #[serde(default)]
@@ -262,6 +264,17 @@ pub struct RawObstacle {
     pub radius_m: f64,
 }
 
+/// A one-way passage: a rectangle crossed along its longer side
+/// (docs/liveness.md).
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RawPassage {
+    #[serde(deserialize_with = "pair")]
+    pub min: [f64; 2],
+    #[serde(deserialize_with = "pair")]
+    pub max: [f64; 2],
+}
+
 #[derive(Debug, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RawAgent {
@@ -410,6 +423,8 @@ pub struct Scenario {
     /// Initial (fifo) or fixed waiting time per resource, s.
     pub wait_s: Vec<f64>,
     pub obstacles: Vec<Obstacle>,
+    /// One-way passages (`[[passages]]`).
+    pub passages: Vec<shared_types::Passage>,
     pub queue: QueueMode,
     pub agents: AgentsSpec,
     pub solver: SolverConfig,
@@ -820,6 +835,7 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
     let params = planning_params(&raw.planning, floor_min, floor_max, &mut c);
     let mut res = resources(&raw.resources, &params, &mut c);
     let obstacles = obstacles(&raw.obstacles, &res.sites, &params, &mut c);
+    let passages = passages(&raw.passages, &res.sites, &params, &mut c);
     let kinds = crate::shift::kinds(&raw.resources, &mut c);
     let agents = match &raw.shift {
         None => {
@@ -880,6 +896,7 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
         resource_names: res.names,
         wait_s: res.wait_s,
         obstacles,
+        passages,
         queue,
         agents,
         solver_name: solver.kind.name().into(),
@@ -1179,6 +1196,57 @@ fn obstacles(
         });
     }
     obstacles
+}
+
+/// Checks `[[passages]]`: count, corners on the floor, `min` below `max`, and
+/// no resource input inside one (an agent bound there would never leave it).
+fn passages(
+    raw: &[RawPassage],
+    sites: &[ResourceSite],
+    params: &PlanningParams,
+    c: &mut Check,
+) -> Vec<shared_types::Passage> {
+    use shared_types::MAX_PASSAGES;
+    if raw.len() > MAX_PASSAGES {
+        c.err(
+            "passages",
+            format!(
+                "at most {MAX_PASSAGES} passages (message capacity), got {}",
+                raw.len()
+            ),
+        );
+    }
+    let mut out = Vec::new();
+    for (k, r) in raw.iter().enumerate().take(MAX_PASSAGES) {
+        let path = format!("passages[{k}]");
+        let (lo, hi) = (params.floor_min, params.floor_max);
+        let min = c.point(&format!("{path}.min"), r.min, lo, hi);
+        let max = c.point(&format!("{path}.max"), r.max, lo, hi);
+        if !(min.x < max.x && min.y < max.y) {
+            c.err(
+                format!("{path}.max"),
+                format!(
+                    "[{}, {}] must be above and right of min [{}, {}]",
+                    max.x, max.y, min.x, min.y
+                ),
+            );
+            continue;
+        }
+        let z = shared_types::Passage { min, max };
+        for (ri, s) in sites.iter().enumerate() {
+            if z.contains(s.input) {
+                c.err(
+                    path.clone(),
+                    format!(
+                        "contains resources[{ri}].input [{}, {}]",
+                        s.input.x, s.input.y
+                    ),
+                );
+            }
+        }
+        out.push(z);
+    }
+    out
 }
 
 /// Checks that exactly one of `[[agents]]` and `[random]` is given and validates it.

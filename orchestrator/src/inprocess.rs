@@ -39,7 +39,11 @@ impl InProcess {
             })
             .collect();
         Self {
-            supervisor: Supervisor::new(sc.params, &sc.resources, fleet.specs.len()),
+            supervisor: {
+                let mut s = Supervisor::new(sc.params, &sc.resources, fleet.specs.len());
+                s.set_passages(&sc.passages, &sc.obstacles);
+                s
+            },
             agents,
             specs: fleet.specs.clone(),
             directives: Vec::new(),

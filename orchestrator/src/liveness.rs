@@ -13,7 +13,7 @@ pub struct Tracker {
     /// Time the supervisor saw it stalled, s.
     pub stalled_s: Vec<f64>,
     /// Yields begun, by kind ([`Yield`] as index - 1).
-    pub yields: Vec<[u32; 4]>,
+    pub yields: Vec<[u32; Yield::ALL.len()]>,
     /// Its supervisor flags at the last update it navigated in.
     last: Vec<(bool, Option<(Yield, Vec2)>)>,
 }
@@ -26,7 +26,7 @@ impl Tracker {
         Tracker {
             stood_still_s: vec![0.0; n],
             stalled_s: vec![0.0; n],
-            yields: vec![[0; 4]; n],
+            yields: vec![[0; Yield::ALL.len()]; n],
             last: vec![(false, None); n],
         }
     }
@@ -78,9 +78,10 @@ pub struct LivenessSummary {
     /// Yields begun, by why: `deadlock` (the chosen agent of a cycle of
     /// stalled agents), `cascade` (backing towards an agent giving way),
     /// `dead_agent` (stalled before agents at rest only), `stuck` (stalled
-    /// with nothing ahead).
+    /// with nothing ahead), `passage` (waits for a one-way passage).
     pub yields: std::collections::BTreeMap<&'static str, u32>,
-    /// Deadlocks found and resolved: every yield but the cascades.
+    /// Deadlocks found and resolved: every yield but the cascades and the
+    /// passage waits.
     pub deadlocks_resolved: u32,
     /// Agents the supervisor saw stalled at some update.
     pub agents_stalled: usize,
@@ -127,7 +128,7 @@ pub fn summarize(
     }
     let deadlocks_resolved = yields
         .iter()
-        .filter(|(k, _)| **k != Yield::Cascade.name())
+        .filter(|(k, _)| **k != Yield::Cascade.name() && **k != Yield::Passage.name())
         .map(|(_, v)| v)
         .sum();
     let incomplete = (!not_done.is_empty()).then(|| {
@@ -229,7 +230,7 @@ mod tests {
                 0.5 * (k + 1) as f64,
             );
         }
-        assert_eq!(t.yields[0], [1, 0, 0, 0]);
+        assert_eq!(t.yields[0], [1, 0, 0, 0, 0]);
         assert_eq!(t.stalled_s[0], 2.5);
         assert_eq!(t.stood_still_s[0], 2.0);
         let s = summarize(&t, &[], &[true, true], &[0, 0], &|_| false);

@@ -149,14 +149,18 @@ pub enum Yield {
     /// It is stalled with nothing ahead of it at all (its planner finds no
     /// way on): backing off gives it another start.
     Stuck = 4,
+    /// Its way crosses a one-way passage that others cross the other way: it
+    /// waits beside the passage's mouth until the passage is its way's.
+    Passage = 5,
 }
 
 impl Yield {
-    pub const ALL: [Yield; 4] = [
+    pub const ALL: [Yield; 5] = [
         Yield::Deadlock,
         Yield::Cascade,
         Yield::DeadAgent,
         Yield::Stuck,
+        Yield::Passage,
     ];
 
     /// The value of a directive's `yielding` (0 and unknown values: none).
@@ -170,6 +174,7 @@ impl Yield {
             Yield::Cascade => "cascade",
             Yield::DeadAgent => "dead_agent",
             Yield::Stuck => "stuck",
+            Yield::Passage => "passage",
         }
     }
 }

@@ -26,7 +26,7 @@ pub use ids::{AgentId, ResourceId};
 pub use line::StraightLine;
 pub use spline::Trajectory;
 pub use state::AgentState;
-pub use world::{JobSpec, Obstacle, PlanningParams, ResourceSite};
+pub use world::{JobSpec, Obstacle, Passage, PlanningParams, ResourceSite};
 
 /// Largest fleet a run may have (message capacity).
 pub const MAX_AGENTS: usize = 256;
@@ -54,3 +54,5 @@ pub const MAX_NEIGHBOURS: usize = 32;
 pub const MAX_BODIES: usize = 32;
 /// Largest number of obstacles on a floor (a wall is a row of discs).
 pub const MAX_OBSTACLES: usize = 128;
+/// One-way passages of a floor.
+pub const MAX_PASSAGES: usize = 8;

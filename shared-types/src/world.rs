@@ -29,6 +29,27 @@ pub struct Obstacle {
     pub radius_m: f64,
 }
 
+/// A one-way passage (a corridor, a door): a rectangle that agents cross
+/// along its longer side, one direction at a time (docs/liveness.md).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[repr(C)]
+pub struct Passage {
+    pub min: Vec2,
+    pub max: Vec2,
+}
+
+impl Passage {
+    /// Along x (0) or y (1): its longer side.
+    pub fn axis(&self) -> usize {
+        usize::from(self.max.y - self.min.y > self.max.x - self.min.x)
+    }
+
+    pub fn contains(&self, q: Vec2) -> bool {
+        q.x >= self.min.x && q.x <= self.max.x && q.y >= self.min.y && q.y <= self.max.y
+    }
+}
+
 /// One agent's production spec for its single operation (given by M.O.R.M.).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]

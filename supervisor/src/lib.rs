@@ -10,6 +10,7 @@
 //! progress, trail and yields).
 
 pub mod liveness;
+pub mod passage;
 pub mod priority;
 
 use shared_types::distance::{close_intervals, Interval};
@@ -57,6 +58,7 @@ pub struct Supervisor {
     was_active: Vec<bool>,
     /// Progress, trails and yields (docs/liveness.md).
     liveness: liveness::Liveness,
+    passages: passage::Passages,
     // Scratch, reused across updates.
     resolved: Vec<Resolved>,
     intervals: Vec<Interval>,
@@ -72,10 +74,21 @@ impl Supervisor {
             order: Vec::new(),
             was_active: vec![false; n_agents],
             liveness: liveness::Liveness::new(n_agents),
+            passages: passage::Passages::default(),
             resolved: Vec::with_capacity(n_agents),
             intervals: Vec::new(),
             found: Vec::new(),
         }
+    }
+
+    /// The floor's one-way passages (docs/liveness.md), on a floor with
+    /// `obstacles` (where their waiting places may not be).
+    pub fn set_passages(
+        &mut self,
+        zones: &[shared_types::Passage],
+        obstacles: &[shared_types::Obstacle],
+    ) {
+        self.passages = passage::Passages::new(zones, obstacles, &self.params);
     }
 
     pub fn params(&self) -> &PlanningParams {
@@ -115,15 +128,20 @@ impl Supervisor {
             active: ranking.order.len(),
             ..Default::default()
         };
+        let held = self
+            .passages
+            .update(tau_s, states, &self.resources, &ranking.rank, out);
         stats.liveness = self.liveness.update(
             tau_s,
             states,
             &self.resources,
             &ranking.rank,
             resting,
+            &held,
             &self.params,
             out,
         );
+        stats.liveness.waiting = held.iter().filter(|&&h| h).count();
         self.fill_neighbours_and_bodies(&inp, &ranking, out, &mut stats);
 
         stats.scheduling = self.grant_permissions(&inp, &ranking, out);

@@ -83,6 +83,8 @@ pub struct LivenessStats {
     pub deadlocks: usize,
     /// Agents that began to give way.
     pub new_yields: usize,
+    /// Agents waiting for a one-way passage (`passage`).
+    pub waiting: usize,
 }
 
 impl Liveness {
@@ -95,7 +97,9 @@ impl Liveness {
     /// Watches the update at `tau_s`: marks each active agent's directive
     /// `stalled` and, for those that give way, `yielding` and `yield_goal`.
     /// `rank` is the priority rank by agent (0 highest); `resting` the agents
-    /// at rest on the floor.
+    /// at rest on the floor; `held` the agents waiting for a passage
+    /// (`passage`): they wait on purpose, are not stalled, and are not asked
+    /// to give way.
     #[allow(clippy::too_many_arguments)]
     pub fn update(
         &mut self,
@@ -104,13 +108,18 @@ impl Liveness {
         resources: &[ResourceSite],
         rank: &[u16],
         resting: &[Vec2],
+        held: &[bool],
         p: &PlanningParams,
         out: &mut [Directive],
     ) -> LivenessStats {
         let n = states.len().min(self.watch.len()).min(out.len());
         let mut stats = LivenessStats::default();
+        let held = |i: usize| held.get(i).copied().unwrap_or(false);
         for (i, st) in states.iter().enumerate().take(n) {
             self.watch[i].observe(tau_s, st, input_of(resources, st.resource));
+            if held(i) {
+                self.watch[i].wait(tau_s, st.position);
+            }
         }
         let stalled: Vec<bool> = (0..n)
             .map(|i| {
@@ -124,9 +133,12 @@ impl Liveness {
         let sink = sinks(&stalled, &waits);
         let given = self.resolve_sinks(&waits, &sink, &on_rest, rank, tau_s, p);
         stats.deadlocks = given;
-        stats.new_yields = given + self.cascade(states, reach, tau_s, p);
+        stats.new_yields = given + self.cascade(states, &held, reach, tau_s, p);
         for (i, d) in out.iter_mut().enumerate().take(n) {
             d.stalled = stalled[i] as u8;
+            if held(i) {
+                continue;
+            }
             if let Some((why, goal, _)) = self.watch[i].yielding {
                 d.yielding = why as u8;
                 d.yield_goal = goal;
@@ -234,6 +246,7 @@ impl Liveness {
     fn cascade(
         &mut self,
         states: &[AgentState],
+        held: &impl Fn(usize) -> bool,
         reach: f64,
         tau_s: f64,
         p: &PlanningParams,
@@ -254,6 +267,7 @@ impl Liveness {
                     let pk = states[k].position;
                     if k != j
                         && !asked[k]
+                        && !held(k)
                         && w.goal.is_some()
                         && w.yielding.is_none()
                         && pk.dist(pj) < reach
@@ -297,6 +311,16 @@ impl Liveness {
 }
 
 impl Watch {
+    /// Waiting for a passage at `tau_s`, at `q`: no retreat, and its progress
+    /// counts afresh from here.
+    fn wait(&mut self, tau_s: f64, q: Vec2) {
+        self.yielding = None;
+        if let Some(g) = self.goal {
+            self.best_m = q.dist(g);
+        }
+        self.since_s = tau_s;
+    }
+
     /// Records the agent's state at `tau_s`, heading to `goal`.
     fn observe(&mut self, tau_s: f64, st: &AgentState, goal: Vec2) {
         if !st.is_active() {
@@ -466,7 +490,7 @@ mod tests {
         let p = PlanningParams::default();
         let mut out = vec![Directive::default(); states.len()];
         let rank: Vec<u16> = (0..states.len() as u16).collect();
-        live.update(tau, states, &sites(), &rank, &[], &p, &mut out);
+        live.update(tau, states, &sites(), &rank, &[], &[], &p, &mut out);
         out
     }
 

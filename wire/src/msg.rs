@@ -25,8 +25,8 @@ use iceoryx2::prelude::ZeroCopySend;
 use shared_types::FixedVec;
 use shared_types::{AgentId, ResourceId};
 use shared_types::{
-    AgentState, Directive, JobSpec, Obstacle, PlanningParams, ResourceSite, Trajectory, Vec2,
-    MAX_AGENTS, MAX_CANDIDATES, MAX_OBSTACLES, MAX_RESOURCES,
+    AgentState, Directive, JobSpec, Obstacle, Passage, PlanningParams, ResourceSite, Trajectory,
+    Vec2, MAX_AGENTS, MAX_CANDIDATES, MAX_OBSTACLES, MAX_PASSAGES, MAX_RESOURCES,
 };
 
 /// Why a received message was dropped.
@@ -391,7 +391,7 @@ const _: () = assert!(core::mem::size_of::<SolverSettings>() == 136);
 /// world, the method's parameters and every job spec.
 #[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
 #[repr(C)]
-#[type_name("agv::Setup.v7")]
+#[type_name("agv::Setup.v8")]
 pub struct Setup {
     pub run_seed: u64,
     pub stamp_ns: u64,
@@ -404,9 +404,11 @@ pub struct Setup {
     pub solver: SolverSettings,
     pub resources: FixedVec<ResourceSite, MAX_RESOURCES>,
     pub obstacles: FixedVec<Obstacle, MAX_OBSTACLES>,
+    /// One-way passages (docs/liveness.md).
+    pub passages: FixedVec<Passage, MAX_PASSAGES>,
     pub specs: FixedVec<JobSpec, MAX_AGENTS>,
 }
-const _: () = assert!(core::mem::size_of::<Setup>() == 36656);
+const _: () = assert!(core::mem::size_of::<Setup>() == 36920);
 
 impl Setup {
     pub fn validate(&self, n_agents: usize) -> Result<(), MsgError> {
@@ -420,6 +422,7 @@ impl Setup {
         count_ok(&self.specs, "specs", n_agents)?;
         count_ok(&self.resources, "resources", MAX_RESOURCES)?;
         count_ok(&self.obstacles, "obstacles", MAX_OBSTACLES)?;
+        count_ok(&self.passages, "passages", MAX_PASSAGES)?;
         flag(self.realtime as u8, "realtime")?;
         finite(self.wall_budget_ms, "wall_budget_ms")?;
         let p = &self.params;
@@ -465,6 +468,11 @@ impl Setup {
         for o in &self.obstacles {
             if !(o.center.is_finite() && o.radius_m.is_finite()) {
                 return Err(MsgError::NotFinite("obstacles"));
+            }
+        }
+        for z in &self.passages {
+            if !(z.min.is_finite() && z.max.is_finite()) {
+                return Err(MsgError::NotFinite("passages"));
             }
         }
         for (i, s) in self.specs.iter().enumerate() {

@@ -392,6 +392,8 @@ impl ProcessEngine {
         setup.resources = r;
         let (o, dropped_o) = FixedVec::from_slice_truncated(&sc.obstacles);
         setup.obstacles = o;
+        // At most MAX_PASSAGES: config validation refuses more.
+        setup.passages = FixedVec::from_slice_truncated(&sc.passages).0;
         let (s, dropped_s) = FixedVec::from_slice_truncated(&fleet.specs);
         setup.specs = s;
         if dropped + dropped_o + dropped_s > 0 {
