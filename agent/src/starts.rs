@@ -189,15 +189,16 @@ impl Starts {
             }
             x[ti] = t_ref * slow;
         }
+        // Along the shortest path around the obstacles, when it bends.
+        if problem.path.len() > 2 {
+            self.push_path(&layout, problem.path, v_max);
+        }
         self.base = self.count;
         if !extra {
             return;
         }
         if let Some(w) = warm {
             self.push_warm(&layout, w);
-        }
-        if problem.path.len() > 2 {
-            self.push_path(&layout, problem.path, v_max);
         }
         // Waiting longer.
         for slow in [2.0, 2.6] {

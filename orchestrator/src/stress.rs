@@ -45,15 +45,19 @@ pub enum Kind {
     Circle,
     /// Two halls joined by a narrow corridor between walls of discs.
     Corridor,
+    /// Two halls joined by a corridor 2-3 d_safe wide (one agent at a time),
+    /// declared a one-way passage; head-on traffic through it.
+    Narrow,
 }
 
 impl Kind {
-    pub const ALL: [Kind; 5] = [
+    pub const ALL: [Kind; 6] = [
         Kind::Rows,
         Kind::Cells,
         Kind::Pillars,
         Kind::Circle,
         Kind::Corridor,
+        Kind::Narrow,
     ];
 
     pub fn name(self) -> &'static str {
@@ -63,6 +67,7 @@ impl Kind {
             Kind::Pillars => "pillars",
             Kind::Circle => "circle",
             Kind::Corridor => "corridor",
+            Kind::Narrow => "narrow",
         }
     }
 }
@@ -182,7 +187,7 @@ pub struct Plan {
         long,
         value_enum,
         value_delimiter = ',',
-        default_value = "rows,cells,pillars,circle,corridor"
+        default_value = "rows,cells,pillars,circle,corridor,narrow"
     )]
     pub kinds: Vec<Kind>,
     /// Fleet sizes drawn from (uniformly, repeats weigh), comma separated.
@@ -272,16 +277,20 @@ struct Layout {
     obstacles: Vec<((f64, f64), f64)>,
     /// Circle: every agent goes to the resource opposite its start.
     antipodal: bool,
+    /// One-way passages (min, max).
+    passages: Vec<((f64, f64), (f64, f64))>,
 }
 
-fn layout(kind: Kind, rng: &mut ChaCha8Rng) -> Layout {
+fn layout(kind: Kind, rng: &mut ChaCha8Rng, d_safe: f64) -> Layout {
     let mut l = Layout {
         floor: (30.0, 30.0),
         resources: Vec::new(),
         obstacles: Vec::new(),
         antipodal: false,
+        passages: Vec::new(),
     };
     match kind {
+        Kind::Narrow => narrow(&mut l, rng, d_safe),
         Kind::Rows => {
             // Aisle of 6 m at y = 10 between two rows of 5 machines (discs of
             // 1.2 m); inputs and outputs on the aisle side; pillars behind.
@@ -384,6 +393,43 @@ fn layout(kind: Kind, rng: &mut ChaCha8Rng) -> Layout {
     l
 }
 
+/// Two halls joined by a corridor 2-3 `d_safe` wide and 8-12 m long: walls
+/// of small discs along it, big discs behind them to the floor's edge, four
+/// machines on each hall's far wall; the corridor is a one-way passage.
+fn narrow(l: &mut Layout, rng: &mut ChaCha8Rng, d_safe: f64) {
+    let w = d_safe * rng.random_range(2.0..3.0);
+    let len = rng.random_range(8.0..12.0);
+    let (x0, x1) = (14.0, 14.0 + len);
+    let half = 0.5 * w + 6.0;
+    l.floor = (x1 + 14.0, 2.0 * half);
+    let yc = half;
+    let small = 0.5;
+    let steps = ((x1 - x0) / 0.75).round() as usize;
+    for k in 0..=steps {
+        let x = x0 + (x1 - x0) * k as f64 / steps as f64;
+        for side in [-1.0, 1.0] {
+            l.obstacles.push(((x, yc + side * (0.5 * w + small)), small));
+        }
+    }
+    let big = 2.5;
+    let bigs = ((x1 - x0) / 2.0).ceil() as usize;
+    for k in 0..=bigs {
+        let x = x0 + (x1 - x0) * k as f64 / bigs as f64;
+        for side in [-1.0, 1.0] {
+            l.obstacles.push(((x, yc + side * (0.5 * w + 1.0 + big)), big));
+        }
+    }
+    l.passages.push(((x0 - small, yc - 0.5 * w), (x1 + small, yc + 0.5 * w)));
+    let rows = 4;
+    for k in 0..rows {
+        let y = 1.5 + (l.floor.1 - 3.0) * (k as f64 + 0.5) / rows as f64;
+        let (x, y) = jit(rng, 1.5, y, 0.2);
+        l.resources.push(((x, y), (x + 2.5, y)));
+        let (x2, y2) = jit(rng, l.floor.0 - 1.5, y, 0.2);
+        l.resources.push(((x2, y2), (x2 - 2.5, y2)));
+    }
+}
+
 /// The config file of a case (a valid scenario: it goes through `config::parse`).
 fn config_text(
     kind: Kind,
@@ -392,7 +438,7 @@ fn config_text(
     d_safe: f64,
     time_limit_s: f64,
 ) -> String {
-    let l = layout(kind, rng);
+    let l = layout(kind, rng, d_safe);
     let xi = 0.25 * d_safe;
     let mut t = String::new();
     let _ = writeln!(
@@ -428,6 +474,13 @@ fn config_text(
             t,
             "[[obstacles]]\ncenter = [{:.3}, {:.3}]\nradius_m = {r:.3}\n",
             c.0, c.1
+        );
+    }
+    for (lo, hi) in &l.passages {
+        let _ = writeln!(
+            t,
+            "[[passages]]\nmin = [{:.3}, {:.3}]\nmax = [{:.3}, {:.3}]\n",
+            lo.0, lo.1, hi.0, hi.1
         );
     }
     if l.antipodal {

@@ -81,6 +81,30 @@ fn config_error_table() {
             vec!["planning.t_p_s", "0.4"],
         ),
         (
+            "a passage upside down",
+            n.replace(
+                "[floor]",
+                "[[passages]]\nmin = [4.0, 6.0]\nmax = [2.0, 8.0]\n\n[floor]",
+            ),
+            vec!["passages[0].max", "[2, 8]"],
+        ),
+        (
+            "a passage off the floor",
+            n.replace(
+                "[floor]",
+                "[[passages]]\nmin = [4.0, 6.0]\nmax = [40.0, 8.0]\n\n[floor]",
+            ),
+            vec!["passages[0].max", "40"],
+        ),
+        (
+            "a resource input in a passage",
+            n.replace(
+                "[floor]",
+                "[[passages]]\nmin = [1.0, 0.0]\nmax = [2.0, 4.0]\n\n[floor]",
+            ),
+            vec!["passages[0]", "resources[0].input"],
+        ),
+        (
             "too many control points",
             n.replace("control_points = 10", "control_points = 40"),
             vec!["planning.control_points", "40"],

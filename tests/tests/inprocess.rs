@@ -212,3 +212,38 @@ fn an_incomplete_run_says_why_and_exits_7() {
     }
     assert!(s["per_agent"][0]["stood_still_s"].is_number(), "{s}");
 }
+
+/// configs/corridor.toml: twelve agents head-on through a corridor one agent
+/// wide, declared a one-way passage (docs/liveness.md): with both solvers
+/// every agent arrives, nobody collides, and the agents bound the other way
+/// waited for the passage (the summary counts the waits). Without the
+/// passage no solver got all twelve through.
+#[test]
+fn the_corridor_is_crossed_one_way_at_a_time_and_everyone_arrives() {
+    let dir = Scratch::new("corridor");
+    let cfg = config("corridor.toml");
+    for solver in ["pso", "panoc"] {
+        let out = dir.path(solver);
+        let o = run_with_watchdog(
+            orchestrator(&[
+                "run",
+                "--report-only",
+                "--quiet",
+                cfg.to_str().unwrap_or_default(),
+                "--engine",
+                "inprocess",
+                "--solver",
+                solver,
+                "--out",
+                out.to_str().unwrap_or_default(),
+            ]),
+            LIMIT,
+        );
+        let s = summary(&out);
+        assert_eq!(o.status.code(), Some(0), "{solver}: {s}{}", stderr(&o));
+        assert_eq!(s["completed"], 12, "{solver}");
+        assert_eq!(s["collisions"], 0, "{solver}");
+        let waits = s["liveness"]["yields"]["passage"].as_u64().unwrap_or(0);
+        assert!(waits > 0, "{solver}: nobody waited for the passage: {s}");
+    }
+}
