@@ -18,11 +18,12 @@ use shared_types::{line::segment_point_distance, Obstacle, PlanningParams, Vec2}
 
 /// Cells of a grid at most (the cell grows on a large floor).
 const MAX_CELLS: usize = 1 << 20;
-/// Cell size on a floor small enough, m.
+/// Cell size on a floor small enough, m (at most a quarter of the
+/// clearance: a passage barely wider than an agent still has cells).
 const CELL_M: f64 = 0.25;
 /// Clearance beyond `d_safe / 2 + xi` that a path keeps from a disc, m: the
 /// spline through the path's corners cuts them.
-const EXTRA_CLEAR_M: f64 = 0.1;
+const EXTRA_CLEAR_M: f64 = 0.05;
 /// Goals whose fields are kept (an agent's candidates, its yield goals).
 const KEEP_FIELDS: usize = 16;
 
@@ -50,7 +51,7 @@ impl Roadmap {
             (p.floor_max.x - p.floor_min.x - 2.0 * edge).max(0.0),
             (p.floor_max.y - p.floor_min.y - 2.0 * edge).max(0.0),
         );
-        let mut cell = CELL_M;
+        let mut cell = CELL_M.min(clear / 4.0);
         while ((size.x / cell) as usize + 1) * ((size.y / cell) as usize + 1) > MAX_CELLS {
             cell *= 1.5;
         }

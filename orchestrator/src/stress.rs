@@ -396,8 +396,13 @@ fn layout(kind: Kind, rng: &mut ChaCha8Rng, d_safe: f64) -> Layout {
 /// Two halls joined by a corridor 2-3 `d_safe` wide and 8-12 m long: walls
 /// of small discs along it, big discs behind them to the floor's edge, four
 /// machines on each hall's far wall; the corridor is a one-way passage.
+/// At least `d_safe + 2 xi + 0.8 m` wide: the planners keep their sampling
+/// margin (`v_max h / 2`, about 0.3 m on a 14 s plan) from walls, so a
+/// narrower corridor, which the safety gate would allow, they do not plan
+/// through (docs/liveness.md, "What cannot be done").
 fn narrow(l: &mut Layout, rng: &mut ChaCha8Rng, d_safe: f64) {
-    let w = d_safe * rng.random_range(2.0..3.0);
+    let xi = 0.25 * d_safe;
+    let w = (d_safe * rng.random_range(2.0..3.0)).max(d_safe + 2.0 * xi + 0.8);
     let len = rng.random_range(8.0..12.0);
     let (x0, x1) = (14.0, 14.0 + len);
     let half = 0.5 * w + 6.0;
@@ -408,7 +413,8 @@ fn narrow(l: &mut Layout, rng: &mut ChaCha8Rng, d_safe: f64) {
     for k in 0..=steps {
         let x = x0 + (x1 - x0) * k as f64 / steps as f64;
         for side in [-1.0, 1.0] {
-            l.obstacles.push(((x, yc + side * (0.5 * w + small)), small));
+            l.obstacles
+                .push(((x, yc + side * (0.5 * w + small)), small));
         }
     }
     let big = 2.5;
@@ -416,10 +422,12 @@ fn narrow(l: &mut Layout, rng: &mut ChaCha8Rng, d_safe: f64) {
     for k in 0..=bigs {
         let x = x0 + (x1 - x0) * k as f64 / bigs as f64;
         for side in [-1.0, 1.0] {
-            l.obstacles.push(((x, yc + side * (0.5 * w + 1.0 + big)), big));
+            l.obstacles
+                .push(((x, yc + side * (0.5 * w + 1.0 + big)), big));
         }
     }
-    l.passages.push(((x0 - small, yc - 0.5 * w), (x1 + small, yc + 0.5 * w)));
+    l.passages
+        .push(((x0 - small, yc - 0.5 * w), (x1 + small, yc + 0.5 * w)));
     let rows = 4;
     for k in 0..rows {
         let y = 1.5 + (l.floor.1 - 3.0) * (k as f64 + 0.5) / rows as f64;

@@ -330,14 +330,20 @@ impl Watch {
         let q = st.position;
         if self.goal != Some(goal) {
             // A new goal: its progress counts from here; the trail stays (it
-            // is still where the agent drove), and so does the count of its
-            // yields while it navigates (a resource change is no fresh start).
-            let yields = if self.goal.is_some() { self.yields } else { 0 };
+            // is still where the agent drove), and so do the count of its
+            // yields and the time since its last progress while it navigates
+            // (a resource change is no fresh start: an agent switching
+            // between two resources every few updates stood at a corridor's
+            // mouth for ever, never stalled).
+            let (yields, since_s) = match self.goal {
+                Some(_) => (self.yields, self.since_s),
+                None => (0, tau_s),
+            };
             let trail = std::mem::take(&mut self.trail);
             *self = Watch {
                 goal: Some(goal),
                 best_m: q.dist(goal),
-                since_s: tau_s,
+                since_s,
                 trail,
                 yielding: None,
                 yields,
