@@ -917,6 +917,14 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
 fn check_scenario(s: &RawScenario, c: &mut Check) {
     if s.name.trim().is_empty() {
         c.err("scenario.name", "must not be empty");
+    } else if !plain_name(&s.name) {
+        c.err(
+            "scenario.name",
+            format!(
+                "{:?} is not a plain file name (it names the run's directory): letters, digits, spaces and - _ . ( ), not starting with '.', at most {MAX_NAME_LEN} characters",
+                s.name
+            ),
+        );
     }
     c.positive("scenario.time_limit_s", s.time_limit_s);
     c.at_most(
@@ -925,6 +933,19 @@ fn check_scenario(s: &RawScenario, c: &mut Check) {
         MAX_TIME_S,
         "11.6 days",
     );
+}
+
+/// The longest scenario name (it names directories).
+pub const MAX_NAME_LEN: usize = 64;
+
+/// A name that can only be one file name in a directory: no separator, no
+/// `..`, no hidden name, no control character.
+pub fn plain_name(name: &str) -> bool {
+    name.chars().count() <= MAX_NAME_LEN
+        && !name.starts_with('.')
+        && name
+            .chars()
+            .all(|c| c.is_alphanumeric() || " -_.()".contains(c))
 }
 
 /// Checks that the run has at most [`MAX_UPDATES`] updates (`time_limit_s / T_c`).

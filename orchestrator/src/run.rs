@@ -10,6 +10,8 @@ use shared_types::{AgentId, ResourceId, StraightLine, Trajectory, Vec2};
 /// How far ahead M.O.R.M. checks that no navigating agent's plan passes the start
 /// of an agent it releases, s.
 pub const RELEASE_LOOKAHEAD_S: f64 = 3.0;
+/// Rings 0.25 m apart searched around a start a dead agent blocks.
+const RELEASE_RINGS: usize = 20;
 
 use crate::config::Scenario;
 use crate::engine::{AgentReport, CycleInput, Dropped, Engine, Stamps};
@@ -522,6 +524,8 @@ impl<'a> Player<'a> {
             if !self.pending[i] || self.finished[i] || s.t_init_s > tau + 1e-9 {
                 continue;
             }
+            let moved = self.beside_the_dead(i);
+            let s = &self.specs[i];
             let still = StraightLine::fastest(s.start, s.start, tau, p.v_max_mps);
             let until = tau + RELEASE_LOOKAHEAD_S;
             let room = p.d_safe_m + p.xi_m;
@@ -533,8 +537,12 @@ impl<'a> Player<'a> {
                 .zip(&self.following)
                 .enumerate()
                 .filter(|&(j, _)| j != i)
-                .all(|(_, (q, tr))| match (q, tr) {
+                .all(|(j, (q, tr))| match (q, tr) {
                     (Some(q), _) if q.dist(s.start) < room => false,
+                    // A dead agent stands still: its distance is exact, no
+                    // sampling margin (a start 1.28 m from one, room 1.25 m,
+                    // was never released).
+                    (Some(_), _) if self.dead_at[j].is_some() => true,
                     // A plan whose control-point box stays that far is clear
                     // without sampling (the convex-hull property): the same
                     // answer as the samples would give, at a fraction of the cost.
@@ -556,9 +564,52 @@ impl<'a> Player<'a> {
                     p.released(i, tau, ideal);
                     self.parked_at[i] = None;
                     self.assign.push(self.specs[i]);
+                } else if moved {
+                    self.assign.push(self.specs[i]);
                 }
             }
         }
+    }
+
+    /// A start a dead agent stands on (within `d_safe + xi`) would never
+    /// clear: the agent is released beside it instead (docs/liveness.md),
+    /// at the nearest point of rings around its start that is that far from
+    /// every dead agent, clear of the obstacles' margin and inside the floor
+    /// by the body. Returns whether the start moved (its spec is then
+    /// assigned again, in both engines).
+    fn beside_the_dead(&mut self, i: usize) -> bool {
+        let p = self.sc.params;
+        let room = p.d_safe_m + p.xi_m;
+        let start = self.specs[i].start;
+        let dead: Vec<Vec2> = self.dead_at.iter().flatten().copied().collect();
+        if dead.iter().all(|q| q.dist(start) >= room) {
+            return false;
+        }
+        let edge = p.d_safe_m / 2.0 + p.xi_m;
+        let fits = |q: Vec2| {
+            dead.iter().all(|d| d.dist(q) >= room + 0.05)
+                && q.x >= p.floor_min.x + edge
+                && q.x <= p.floor_max.x - edge
+                && q.y >= p.floor_min.y + edge
+                && q.y <= p.floor_max.y - edge
+                && self
+                    .sc
+                    .obstacles
+                    .iter()
+                    .all(|o| q.dist(o.center) >= o.radius_m + edge)
+        };
+        for ring in 1..=RELEASE_RINGS {
+            let r = ring as f64 * 0.25;
+            for k in 0..16 {
+                let a = k as f64 * std::f64::consts::TAU / 16.0;
+                let q = start + Vec2::new(a.cos(), a.sin()) * r;
+                if fits(q) {
+                    self.specs[i].start = q;
+                    return true;
+                }
+            }
+        }
+        false
     }
 
     /// Ideal completion (25): a straight drive at `v_max` from `T_init` into

@@ -81,6 +81,16 @@ fn config_error_table() {
             vec!["planning.t_p_s", "0.4"],
         ),
         (
+            "a scenario name that is a path",
+            n.replace("name = \"navigation-4\"", "name = \"../escaped\""),
+            vec!["scenario.name", "../escaped", "plain file name"],
+        ),
+        (
+            "a scenario name that is absolute",
+            n.replace("name = \"navigation-4\"", "name = \"/tmp/x\""),
+            vec!["scenario.name", "/tmp/x"],
+        ),
+        (
             "a passage upside down",
             n.replace(
                 "[floor]",

@@ -346,3 +346,47 @@ fn bad_messages_are_dropped_counted_and_change_nothing() {
     assert_eq!(s["failed_agents"], serde_json::json!([]));
     assert_clean(prefix);
 }
+
+/// A start that a dead agent stands on would never clear: agent 3 is to
+/// start where agent 2 stood, 3 s later, and agent 2 dies at update 1 within
+/// `d_safe + xi` of that start. Agent 3 is released beside the body instead
+/// (docs/liveness.md), keeps `d_safe + xi` from it, and arrives.
+#[test]
+fn an_agent_whose_start_a_dead_agent_blocks_is_released_beside_it() {
+    let prefix = "agvfb_";
+    let dir = Scratch::new(prefix);
+    let text = std::fs::read_to_string(tests::config("faults.toml")).unwrap_or_default();
+    let cfg = dir.path("beside.toml");
+    let third =
+        "[[agents]]\nstart = [5.0, 5.0]\nt_init_s = 3.0\ndue_s = 60.0\ncandidates = [\"R1\"]\n";
+    std::fs::write(
+        &cfg,
+        format!("{text}\n{third}\n[global]\nprefix = \"{prefix}\"\n"),
+    )
+    .unwrap_or_else(|e| panic!("write {}: {e}", cfg.display()));
+    let out = dir.path("run");
+    let args = run_args(
+        &cfg,
+        &out,
+        "processes",
+        &["--inject", "kill:agent=2,cycle=1"],
+    );
+    let o = run_with_watchdog(orchestrator(&args), LIMIT);
+    assert_eq!(code(&o), Some(4), "stderr: {}", stderr(&o));
+    let s = summary(&out);
+    assert_eq!(s["completed"], 2, "{s}");
+    assert!(s["liveness"]["incomplete"].is_null(), "{s}");
+    let t = trajectories(&out);
+    let first = |a: u32| t.iter().find(|r| r.1 == a).map(|r| (r.2, r.3));
+    let last = |a: u32| t.iter().rev().find(|r| r.1 == a).map(|r| (r.2, r.3));
+    let (Some(start), Some(body)) = (first(3), last(2)) else {
+        panic!("no trajectory of agents 2 and 3");
+    };
+    let gap = ((start.0 - body.0).powi(2) + (start.1 - body.1).powi(2)).sqrt();
+    assert!(gap >= 1.25, "released {gap:.3} m from the body");
+    assert!(
+        (start.0 - 5.0).abs() + (start.1 - 5.0).abs() > 1e-6,
+        "not moved"
+    );
+    assert_clean(prefix);
+}
