@@ -518,9 +518,29 @@ pub fn html(log: &Log, p_percent: Option<&serde_json::Value>) -> String {
         .collect();
     let data =
         json!({ "header": header, "updates": updates, "queued": queued, "p_percent": p_percent });
-    // Inside <script>: "</" would end it; "<\/" is the same JSON.
-    let text = data.to_string().replace("</", "<\\/");
+    let text = script_safe(&data.to_string());
     include_str!("replay.html").replace("__AGV_REPLAY_DATA__", &text)
+}
+
+/// JSON text that can stand inside a `<script>` element: every `<`, `>` and
+/// `&` written as its `\u` escape (the same JSON value), so that no `</script`,
+/// `<!--` or `<script` in a name can end the element or switch the parser into
+/// its double-escaped state (a scenario named `<!--<script>` blanked the page
+/// when only `</` was escaped); U+2028 and U+2029 too (line ends to older
+/// JavaScript parsers).
+fn script_safe(json: &str) -> String {
+    let mut out = String::with_capacity(json.len());
+    for c in json.chars() {
+        match c {
+            '<' => out.push_str("\\u003c"),
+            '>' => out.push_str("\\u003e"),
+            '&' => out.push_str("\\u0026"),
+            '\u{2028}' => out.push_str("\\u2028"),
+            '\u{2029}' => out.push_str("\\u2029"),
+            c => out.push(c),
+        }
+    }
+    out
 }
 
 /// Writes `replay.html` of the log into `dir`, with the P% of the summary
@@ -533,4 +553,20 @@ pub fn write_html(log: &Log, summary_dir: Option<&Path>, dir: &Path) -> anyhow::
     let path = dir.join("replay.html");
     std::fs::write(&path, html(log, p.as_ref()))
         .map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::script_safe;
+
+    /// A name with `<!--<script>` in it neither ends the page's data
+    /// element nor changes the JSON it carries.
+    #[test]
+    fn names_cannot_end_or_escape_the_script_element() {
+        let v = serde_json::json!({ "name": "<!--<script></script>&\u{2028}x" });
+        let text = script_safe(&v.to_string());
+        assert!(!text.contains(['<', '>', '&', '\u{2028}']), "{text}");
+        let back: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+        assert_eq!(back, v);
+    }
 }

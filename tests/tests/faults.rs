@@ -353,7 +353,7 @@ fn bad_messages_are_dropped_counted_and_change_nothing() {
 /// (docs/liveness.md), keeps `d_safe + xi` from it, and arrives.
 #[test]
 fn an_agent_whose_start_a_dead_agent_blocks_is_released_beside_it() {
-    let prefix = "agvfb_";
+    let prefix = "agvfd_";
     let dir = Scratch::new(prefix);
     let text = std::fs::read_to_string(tests::config("faults.toml")).unwrap_or_default();
     let cfg = dir.path("beside.toml");
