@@ -6,7 +6,7 @@ use rayon::prelude::*;
 
 use agent::budget::Budget;
 use agent::AgentCore;
-use shared_types::{Directive, Trajectory};
+use shared_types::{AgentState, Directive, Trajectory};
 use supervisor::Supervisor;
 use wire::monotonic_ns;
 
@@ -58,6 +58,27 @@ fn budget(ms: Option<f64>) -> Box<dyn Budget> {
 }
 
 impl InProcess {
+    /// The supervisor's update on the agents' states: when it started and
+    /// how long it took, us.
+    fn supervise(&mut self, input: &CycleInput<'_>, states: &[AgentState]) -> (u64, u64) {
+        let resting: Vec<_> = input.resting.iter().map(|&(_, q)| q).collect();
+        let supervisor_start_ns = monotonic_ns();
+        self.supervisor.update(
+            input.cycle,
+            input.tau_s,
+            states,
+            &self.specs,
+            supervisor::Published {
+                waits_s: input.waits_s,
+                down: input.down,
+            },
+            &resting,
+            &mut self.directives,
+        );
+        let supervisor_us = monotonic_ns().saturating_sub(supervisor_start_ns) / 1000;
+        (supervisor_start_ns, supervisor_us)
+    }
+
     /// The update's new jobs and releases, given to the agents.
     fn admit(&mut self, input: &CycleInput<'_>) {
         for spec in input.assign {
@@ -83,21 +104,7 @@ impl Engine for InProcess {
         let tick_ns = monotonic_ns();
         self.admit(input);
         let states: Vec<_> = self.agents.iter().map(|a| a.state(input.cycle)).collect();
-        let resting: Vec<_> = input.resting.iter().map(|&(_, q)| q).collect();
-        let supervisor_start_ns = monotonic_ns();
-        self.supervisor.update(
-            input.cycle,
-            input.tau_s,
-            &states,
-            &self.specs,
-            supervisor::Published {
-                waits_s: input.waits_s,
-                down: input.down,
-            },
-            &resting,
-            &mut self.directives,
-        );
-        let supervisor_us = monotonic_ns().saturating_sub(supervisor_start_ns) / 1000;
+        let (supervisor_start_ns, supervisor_us) = self.supervise(input, &states);
 
         let directives = &self.directives;
         let states = &states;

@@ -594,6 +594,34 @@ impl Product {
     }
 }
 
+/// The flow, tardiness and P% of the released products of type `k`.
+fn type_summary(name: &str, k: usize, released: &[&Product]) -> TypeSummary {
+    let of: Vec<&&Product> = released.iter().filter(|p| p.kind == k).collect();
+    let done: Vec<(&Product, f64)> = of
+        .iter()
+        .filter_map(|p| p.delivered_s.map(|d| (**p, d)))
+        .collect();
+    let flow: Vec<f64> = done.iter().map(|(p, d)| d - p.released_s).collect();
+    let tard: Vec<f64> = done.iter().map(|(p, d)| (d - p.due_s).max(0.0)).collect();
+    let early: Vec<f64> = done.iter().map(|(p, d)| (p.due_s - d).max(0.0)).collect();
+    let pp: Vec<f64> = done
+        .iter()
+        .filter_map(|(p, d)| p_percent(p.due_s, *d, p.ideal_s))
+        .collect();
+    TypeSummary {
+        name: name.to_string(),
+        released: of.len(),
+        delivered: done.len(),
+        flow_mean_s: mean(&flow),
+        flow_max_s: max(&flow),
+        tardiness_mean_s: mean(&tard),
+        tardiness_max_s: max(&tard),
+        earliness_mean_s: mean(&early),
+        late: tard.iter().filter(|&&x| x > 0.0).count(),
+        p_percent_mean: mean(&pp),
+    }
+}
+
 impl Production {
     /// The metrics of the run, `simulated_s` long, with its breakdowns.
     pub fn summary(
@@ -613,32 +641,7 @@ impl Production {
             .products
             .iter()
             .enumerate()
-            .map(|(k, t)| {
-                let of: Vec<&&Product> = released.iter().filter(|p| p.kind == k).collect();
-                let done: Vec<(&Product, f64)> = of
-                    .iter()
-                    .filter_map(|p| p.delivered_s.map(|d| (**p, d)))
-                    .collect();
-                let flow: Vec<f64> = done.iter().map(|(p, d)| d - p.released_s).collect();
-                let tard: Vec<f64> = done.iter().map(|(p, d)| (d - p.due_s).max(0.0)).collect();
-                let early: Vec<f64> = done.iter().map(|(p, d)| (p.due_s - d).max(0.0)).collect();
-                let pp: Vec<f64> = done
-                    .iter()
-                    .filter_map(|(p, d)| p_percent(p.due_s, *d, p.ideal_s))
-                    .collect();
-                TypeSummary {
-                    name: t.name.clone(),
-                    released: of.len(),
-                    delivered: done.len(),
-                    flow_mean_s: mean(&flow),
-                    flow_max_s: max(&flow),
-                    tardiness_mean_s: mean(&tard),
-                    tardiness_max_s: max(&tard),
-                    earliness_mean_s: mean(&early),
-                    late: tard.iter().filter(|&&x| x > 0.0).count(),
-                    p_percent_mean: mean(&pp),
-                }
-            })
+            .map(|(k, t)| type_summary(&t.name, k, &released))
             .collect();
         let work: Vec<&Leg> = self
             .legs

@@ -164,16 +164,9 @@ pub(crate) struct Places<'a> {
     pub kinds: &'a mut Vec<ResourceKind>,
 }
 
-/// Checks `[shift]` and `[[products]]`; appends the parking places to the
-/// resources (named P1, P2, ...).
-pub(crate) fn shift(
-    raw: &RawShift,
-    products: &[RawProduct],
-    places: &mut Places<'_>,
-    obstacles: &[shared_types::Obstacle],
-    params: &PlanningParams,
-    c: &mut Check,
-) -> Shift {
+/// `[shift]`'s duration, fleet and parking places against the limits, with
+/// `resources` machines and stations before the parking places.
+fn check_sizes(raw: &RawShift, resources: usize, c: &mut Check) {
     c.positive("shift.duration_s", raw.duration_s);
     c.at_most("shift.duration_s", raw.duration_s, MAX_TIME_S, "s");
     if raw.agents == 0 || raw.agents as usize > MAX_AGENTS {
@@ -192,16 +185,29 @@ pub(crate) fn shift(
             ),
         );
     }
-    if places.sites.len() + raw.parking.len() > MAX_RESOURCES {
+    if resources + raw.parking.len() > MAX_RESOURCES {
         c.err(
             "shift.parking",
             format!(
                 "{} resources and {} parking places exceed {MAX_RESOURCES} (message capacity)",
-                places.sites.len(),
+                resources,
                 raw.parking.len()
             ),
         );
     }
+}
+
+/// Checks `[shift]` and `[[products]]`; appends the parking places to the
+/// resources (named P1, P2, ...).
+pub(crate) fn shift(
+    raw: &RawShift,
+    products: &[RawProduct],
+    places: &mut Places<'_>,
+    obstacles: &[shared_types::Obstacle],
+    params: &PlanningParams,
+    c: &mut Check,
+) -> Shift {
+    check_sizes(raw, places.sites.len(), c);
     // A parked agent is a body every plan keeps d_safe from: it must leave
     // room at every input and output, and between places.
     let room = 2.0 * params.d_safe_m + params.xi_m;

@@ -184,9 +184,10 @@ pub fn write(path: &Path, rec: &RunRecord, faults: &[Fault], engine: &str) -> an
         first: true,
     };
     let t_c_ns = (rec.t_c_s * 1e9).round() as u64;
+    t.w.write_all(b"{\"displayTimeUnit\":\"ms\",\"otherData\":")?;
     writeln!(
         t.w,
-        "{{\"displayTimeUnit\":\"ms\",\"otherData\":{},\"traceEvents\":[",
+        "{},\"traceEvents\":[",
         json!({
             "clock": "CLOCK_MONOTONIC",
             "origin_ns": origin_ns,

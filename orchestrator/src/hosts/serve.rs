@@ -192,6 +192,28 @@ fn serve_until_end(
     }
 }
 
+/// The command line this host's agents share (this process stands for the
+/// parent and the supervisor they watch).
+fn agent_args(prefix: &str, root: &std::path::Path, n: usize, lock_memory: bool) -> Vec<String> {
+    let me = std::process::id().to_string();
+    let mut common: Vec<String> = vec![
+        "--prefix".into(),
+        prefix.to_string(),
+        "--root".into(),
+        root.to_string_lossy().into_owned(),
+        "--agents".into(),
+        n.to_string(),
+        "--parent-pid".into(),
+        me.clone(),
+        "--supervisor-pid".into(),
+        me,
+    ];
+    if lock_memory {
+        common.push("--lock-memory".into());
+    }
+    common
+}
+
 /// One run's part on this host.
 fn run_one(
     session: &Session,
@@ -252,22 +274,7 @@ fn run_one(
         me: s.host,
     };
     part.threads = bridge_threads(session, run, Arc::clone(&shared), to_bridge, inputs)?;
-    let me = std::process::id().to_string();
-    let mut common: Vec<String> = vec![
-        "--prefix".into(),
-        prefix.clone(),
-        "--root".into(),
-        root.to_string_lossy().into_owned(),
-        "--agents".into(),
-        n.to_string(),
-        "--parent-pid".into(),
-        me.clone(),
-        "--supervisor-pid".into(),
-        me,
-    ];
-    if s.lock_memory {
-        common.push("--lock-memory".into());
-    }
+    let common = agent_args(&prefix, &root, n, s.lock_memory);
     let placement = Placement::default();
     for a in here(s) {
         let p = Proc::spawn(Role::Agent(a), &bins.agent, &common, &run_dir, &placement)?;
