@@ -550,16 +550,16 @@ impl AgentCore {
     /// `self.path`, when the straight segment is not clear (else empty).
     fn find_path(&mut self, goal: Vec2) {
         self.path.clear();
-        if self.obstacles.is_empty() {
+        let (obstacles, p) = (&self.obstacles, &self.params);
+        let clear = roadmap::Roadmap::clearance(p);
+        if roadmap::segment_clear(obstacles, clear, self.position, goal) {
             return;
         }
-        let (obstacles, p) = (&self.obstacles, &self.params);
+        // The grid only once a straight line is blocked.
         let map = self
             .roadmap
             .get_or_insert_with(|| roadmap::Roadmap::new(obstacles, p));
-        if !map.segment_clear(self.position, goal) {
-            map.path(self.position, goal, &mut self.path);
-        }
+        map.path(self.position, goal, &mut self.path);
     }
 
     /// The directive's conflicts for resource `b` (20) into `self.conflicts`, and

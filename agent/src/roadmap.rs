@@ -97,9 +97,7 @@ impl Roadmap {
 
     /// Whether the segment `a`-`b` keeps [`Self::clearance`] from every disc.
     pub fn segment_clear(&self, a: Vec2, b: Vec2) -> bool {
-        self.obstacles
-            .iter()
-            .all(|o| segment_point_distance(a, b, o.center) >= o.radius_m + self.clear)
+        segment_clear(&self.obstacles, self.clear, a, b)
     }
 
     fn centre(&self, k: usize) -> Vec2 {
@@ -239,11 +237,6 @@ impl Roadmap {
         }
         out.push(goal);
     }
-
-    /// The obstacle discs, for [`Self::new`] again when they change.
-    pub fn obstacles(&self) -> &[Obstacle] {
-        &self.obstacles
-    }
 }
 
 /// An `f32` distance ordered for the heap (never NaN: sums of cell steps).
@@ -262,6 +255,14 @@ impl Ord for Key {
     fn cmp(&self, o: &Self) -> std::cmp::Ordering {
         self.0.total_cmp(&o.0)
     }
+}
+
+/// Whether the segment `a`-`b` keeps `clear` from the edge of every disc
+/// (no grid needed: a path is only searched when this fails).
+pub fn segment_clear(obstacles: &[Obstacle], clear: f64, a: Vec2, b: Vec2) -> bool {
+    obstacles
+        .iter()
+        .all(|o| segment_point_distance(a, b, o.center) >= o.radius_m + clear)
 }
 
 /// Length of a polyline.

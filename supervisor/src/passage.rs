@@ -97,10 +97,6 @@ impl Passages {
         }
     }
 
-    pub fn is_empty(&self) -> bool {
-        self.zones.is_empty()
-    }
-
     /// Gives every passage its way at `tau_s` and has the agents bound the
     /// other way wait (their directives get `yielding = Passage` and the
     /// waiting place). Returns, per agent, whether it waits.
@@ -129,10 +125,7 @@ impl Passages {
                     need(&zone, states[i].position, goal).map(|(d, inside)| (i, d, inside))
                 })
                 .collect();
-            let dir = self.choose_way(z, tau_s, &needs, &rank_of);
-            let turn_over = self.way[z].dir != 0
-                && tau_s - self.way[z].since_s >= TURN_S
-                && needs.iter().any(|&(_, d, inside)| !inside && d != dir);
+            let (dir, turn_over) = self.choose_way(z, tau_s, &needs, &rank_of);
             for &(i, d, inside) in &needs {
                 let wait = !inside && (d != dir || turn_over);
                 if wait && !held[i] {
@@ -157,13 +150,14 @@ impl Passages {
     /// The passage's way now: the way of those inside (the highest-priority
     /// one's), else kept while agents still come that way and its turn is not
     /// over, else the highest-priority needing agent's; 0 when none needs it.
+    /// Also whether the way's turn is over (no one else enters that way).
     fn choose_way(
         &mut self,
         z: usize,
         tau_s: f64,
         needs: &[(usize, i8, bool)],
         rank_of: &impl Fn(usize) -> u16,
-    ) -> i8 {
+    ) -> (i8, bool) {
         let first = |inside_only: bool| {
             needs
                 .iter()
@@ -187,7 +181,11 @@ impl Passages {
                 since_s: tau_s,
             };
         }
-        dir
+        let way = self.way[z];
+        let turn_over = way.dir != 0
+            && tau_s - way.since_s >= TURN_S
+            && needs.iter().any(|&(_, e, inside)| !inside && e != dir);
+        (dir, turn_over)
     }
 
     /// Agent `i`'s waiting place on `side` of passage `z`: the one it has,
