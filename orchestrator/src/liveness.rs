@@ -98,12 +98,17 @@ pub struct Incomplete {
     /// giving way), `blocked_by_dead_agent` (agents stalled before dead
     /// agents), `livelock` (an agent changing resources more than
     /// [`LIVELOCK_CHANGES`] times), `time_limit` (agents still on their way),
-    /// `not_released` (agents never released: their start never cleared).
+    /// `not_released` (agents never released: their start never cleared),
+    /// `impossible` (every agent not done is proven to have no way to any of
+    /// its resources past the obstacles and the dead agents).
     pub reason: &'static str,
     /// The agents not done (1-based).
     pub agents: Vec<u16>,
     /// Those of them stalled or giving way at the end (1-based).
     pub stalled: Vec<u16>,
+    /// Those of them proven to have no way to any of their resources
+    /// (`agent::roadmap::proven_apart`; 1-based).
+    pub impossible: Vec<u16>,
     /// One line for people.
     pub text: String,
 }
@@ -113,13 +118,15 @@ pub const LIVELOCK_CHANGES: usize = 20;
 
 /// The summary of `t`; `not_done` the agents that did not complete (0-based),
 /// `released` whether each was released, `changes` each one's resource
-/// changes, `dead_near` whether a dead agent stands within reach of it.
+/// changes, `dead_near` whether a dead agent stands within reach of it,
+/// `no_way` whether it is proven that no way leads it to any of its resources.
 pub fn summarize(
     t: &Tracker,
     not_done: &[usize],
     released: &[bool],
     changes: &[usize],
     dead_near: &dyn Fn(usize) -> bool,
+    no_way: &dyn Fn(usize) -> bool,
 ) -> LivenessSummary {
     let mut yields = std::collections::BTreeMap::new();
     for y in Yield::ALL {
@@ -152,6 +159,7 @@ pub fn summarize(
             .filter(|&i| changes.get(i).copied().unwrap_or(0) > LIVELOCK_CHANGES)
             .collect();
         let by_dead: Vec<usize> = stalled.iter().copied().filter(|&i| dead_near(i)).collect();
+        let impossible: Vec<usize> = not_done.iter().copied().filter(|&i| no_way(i)).collect();
         let list = |v: &[usize]| {
             one(v)
                 .iter()
@@ -159,7 +167,15 @@ pub fn summarize(
                 .collect::<Vec<_>>()
                 .join(", ")
         };
-        let (reason, text) = if !by_dead.is_empty() {
+        let (reason, text) = if impossible.len() == not_done.len() {
+            (
+                "impossible",
+                format!(
+                    "impossible: no way past the obstacles and the dead agents for {}",
+                    list(&impossible)
+                ),
+            )
+        } else if !by_dead.is_empty() {
             (
                 "blocked_by_dead_agent",
                 format!("blocked by a dead agent: {}", list(&by_dead)),
@@ -197,6 +213,7 @@ pub fn summarize(
             reason,
             agents: one(not_done),
             stalled: one(&stalled),
+            impossible: one(&impossible),
             text,
         }
     });
@@ -233,7 +250,7 @@ mod tests {
         assert_eq!(t.yields[0], [1, 0, 0, 0, 0]);
         assert_eq!(t.stalled_s[0], 2.5);
         assert_eq!(t.stood_still_s[0], 2.0);
-        let s = summarize(&t, &[], &[true, true], &[0, 0], &|_| false);
+        let s = summarize(&t, &[], &[true, true], &[0, 0], &|_| false, &|_| false);
         assert_eq!(
             (s.deadlocks_resolved, s.agents_stalled, s.incomplete),
             (1, 1, None)
@@ -248,23 +265,33 @@ mod tests {
         for a in 0..2 {
             t.decided(AgentId(a), true, None, 0.5);
         }
-        let s = summarize(&t, &[0, 1], &[true; 3], &[0; 3], &|_| false);
+        let s = summarize(&t, &[0, 1], &[true; 3], &[0; 3], &|_| false, &|_| false);
         let i = s.incomplete.unwrap_or_else(|| panic!("incomplete"));
         assert_eq!(
             (i.reason, i.agents.clone(), i.stalled.clone()),
             ("deadlock", vec![1, 2], vec![1, 2])
         );
         assert!(i.text.contains("A1, A2"), "{}", i.text);
-        let s = summarize(&t, &[0], &[true; 3], &[0; 3], &|i| i == 0);
+        let s = summarize(&t, &[0], &[true; 3], &[0; 3], &|i| i == 0, &|_| false);
         assert_eq!(
             s.incomplete.map(|i| i.reason),
             Some("blocked_by_dead_agent")
         );
-        let s = summarize(&t, &[2], &[true; 3], &[0, 0, 30], &|_| false);
+        let s = summarize(&t, &[2], &[true; 3], &[0, 0, 30], &|_| false, &|_| false);
         assert_eq!(s.incomplete.map(|i| i.reason), Some("livelock"));
-        let s = summarize(&t, &[2], &[true; 3], &[0; 3], &|_| false);
+        let s = summarize(&t, &[2], &[true; 3], &[0; 3], &|_| false, &|_| false);
         assert_eq!(s.incomplete.map(|i| i.reason), Some("time_limit"));
-        let s = summarize(&t, &[2], &[true, true, false], &[0; 3], &|_| false);
+        let s = summarize(&t, &[2], &[true, true, false], &[0; 3], &|_| false, &|_| {
+            false
+        });
         assert_eq!(s.incomplete.map(|i| i.reason), Some("not_released"));
+        // Proven impossible for every agent not done: said so, whatever else.
+        let s = summarize(&t, &[0, 1], &[true; 3], &[0; 3], &|_| true, &|_| true);
+        let i = s.incomplete.unwrap_or_else(|| panic!("incomplete"));
+        assert_eq!((i.reason, i.impossible), ("impossible", vec![1, 2]));
+        // For one of two only: the other's reason stands.
+        let s = summarize(&t, &[0, 1], &[true; 3], &[0; 3], &|_| false, &|i| i == 0);
+        let i = s.incomplete.unwrap_or_else(|| panic!("incomplete"));
+        assert_eq!((i.reason, i.impossible), ("deadlock", vec![1]));
     }
 }

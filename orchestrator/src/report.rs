@@ -235,8 +235,42 @@ fn liveness_of(sc: &Scenario, rec: &RunRecord) -> crate::liveness::LivenessSumma
         })
         .unwrap_or_default();
     let dead_near = |i: usize| last_at(i).is_some_and(|p| dead.iter().any(|q| q.dist(p) < reach));
-    let mut s =
-        crate::liveness::summarize(&rec.liveness, &not_done, &released, &changes, &dead_near);
+    // No way to any candidate past the obstacles and the dead (an agent never
+    // released is judged from its start).
+    let body = sc.params.d_safe_m / 2.0;
+    let mut discs: Vec<(shared_types::Vec2, f64)> = sc
+        .obstacles
+        .iter()
+        .map(|o| (o.center, o.radius_m))
+        .collect();
+    discs.extend(dead.iter().map(|&q| (q, body)));
+    let no_way = |i: usize| {
+        let Some(spec) = rec.fleet.specs.get(i) else {
+            return false;
+        };
+        let from = last_at(i).unwrap_or(spec.start);
+        !dead.is_empty()
+            && spec.candidates.iter().all(|c| {
+                sc.resources.get(c.index()).is_some_and(|r| {
+                    agent::roadmap::proven_apart(
+                        sc.params.floor_min,
+                        sc.params.floor_max,
+                        body,
+                        &discs,
+                        from,
+                        r.input,
+                    )
+                })
+            })
+    };
+    let mut s = crate::liveness::summarize(
+        &rec.liveness,
+        &not_done,
+        &released,
+        &changes,
+        &dead_near,
+        &no_way,
+    );
     if let (Some(p), true) = (&rec.production, judged) {
         let (delivered, total) = p.delivered();
         if delivered < total && rec.ending == Ending::TimeLimit {
@@ -244,6 +278,7 @@ fn liveness_of(sc: &Scenario, rec: &RunRecord) -> crate::liveness::LivenessSumma
                 reason: "time_limit",
                 agents: Vec::new(),
                 stalled: Vec::new(),
+                impossible: Vec::new(),
                 text: format!("{} of {total} products not delivered", total - delivered),
             });
         }

@@ -48,16 +48,29 @@ pub enum Kind {
     /// Two halls joined by a corridor 2-3 d_safe wide (one agent at a time),
     /// declared a one-way passage; head-on traffic through it.
     Narrow,
+    /// Dead-end alcoves off a hall, a machine at the back of each (in and
+    /// out the same way), machines on the opposite wall.
+    Alcove,
+    /// Machines whose inputs and outputs lie on the floor's edge (1 mm inside
+    /// the body's margin, the closest `check` allows), two in corners.
+    Edge,
+    /// A `corridor` or `narrow` layout with an agent killed inside its
+    /// corridor (processes, lockstep): the others go round the body, or the
+    /// run proves they cannot.
+    Deadpass,
 }
 
 impl Kind {
-    pub const ALL: [Kind; 6] = [
+    pub const ALL: [Kind; 9] = [
         Kind::Rows,
         Kind::Cells,
         Kind::Pillars,
         Kind::Circle,
         Kind::Corridor,
         Kind::Narrow,
+        Kind::Alcove,
+        Kind::Edge,
+        Kind::Deadpass,
     ];
 
     pub fn name(self) -> &'static str {
@@ -68,6 +81,9 @@ impl Kind {
             Kind::Circle => "circle",
             Kind::Corridor => "corridor",
             Kind::Narrow => "narrow",
+            Kind::Alcove => "alcove",
+            Kind::Edge => "edge",
+            Kind::Deadpass => "deadpass",
         }
     }
 }
@@ -79,6 +95,10 @@ pub enum FaultKind {
     None,
     Kill,
     Stall,
+    /// A kill of the first agent found inside the layout's corridor: a
+    /// lockstep run without the fault finds who and when (the engines agree
+    /// step for step), then the case is played with that kill.
+    KillInPassage,
 }
 
 /// Everything drawn for one case.
@@ -99,6 +119,8 @@ pub struct Case {
     pub config: PathBuf,
     /// The command that reruns it.
     pub command: String,
+    /// The corridor a `KillInPassage` kills in (min x, min y, max x, max y).
+    pub zone: Option<[f64; 4]>,
 }
 
 /// The outcome of one case.
@@ -138,9 +160,19 @@ impl Outcome {
     }
 
     /// A liveness failure: agents that did not complete. An agent lost to an
-    /// injected fault is not counted (it failed, it did not deadlock).
+    /// injected fault is not counted (it failed, it did not deadlock), nor a
+    /// run that proves its agents have no way left (`impossible`).
     pub fn incomplete(&self) -> bool {
-        self.incomplete.is_some()
+        self.incomplete
+            .as_ref()
+            .is_some_and(|i| i.reason != "impossible")
+    }
+
+    /// A run that did not complete and proves it could not.
+    pub fn impossible(&self) -> bool {
+        self.incomplete
+            .as_ref()
+            .is_some_and(|i| i.reason == "impossible")
     }
 
     /// What failed, in one line.
@@ -158,6 +190,7 @@ impl Outcome {
             )
         } else {
             match &self.incomplete {
+                Some(i) if i.reason == "impossible" => format!("IMPOSSIBLE, {}", i.text),
                 Some(i) => format!("INCOMPLETE, {}", i.text),
                 None => "ok".into(),
             }
@@ -187,7 +220,7 @@ pub struct Plan {
         long,
         value_enum,
         value_delimiter = ',',
-        default_value = "rows,cells,pillars,circle,corridor,narrow"
+        default_value = "rows,cells,pillars,circle,corridor,narrow,alcove,edge,deadpass"
     )]
     pub kinds: Vec<Kind>,
     /// Fleet sizes drawn from (uniformly, repeats weigh), comma separated.
@@ -279,6 +312,11 @@ struct Layout {
     antipodal: bool,
     /// One-way passages (min, max).
     passages: Vec<((f64, f64), (f64, f64))>,
+    /// The corridor (min, max), where there is one.
+    zone: Option<((f64, f64), (f64, f64))>,
+    /// Every agent goes to the other hall (resources alternate between the
+    /// halls: even indices on one side, odd on the other).
+    cross: bool,
 }
 
 fn layout(kind: Kind, rng: &mut ChaCha8Rng, d_safe: f64) -> Layout {
@@ -288,9 +326,22 @@ fn layout(kind: Kind, rng: &mut ChaCha8Rng, d_safe: f64) -> Layout {
         obstacles: Vec::new(),
         antipodal: false,
         passages: Vec::new(),
+        zone: None,
+        cross: false,
     };
     match kind {
         Kind::Narrow => narrow(&mut l, rng, d_safe),
+        Kind::Alcove => alcove(&mut l, rng, d_safe),
+        Kind::Edge => edge(&mut l, rng, d_safe),
+        Kind::Corridor => corridor(&mut l, rng),
+        Kind::Deadpass => {
+            l.cross = true;
+            if rng.random_bool(0.5) {
+                narrow(&mut l, rng, d_safe);
+            } else {
+                corridor(&mut l, rng);
+            }
+        }
         Kind::Rows => {
             // Aisle of 6 m at y = 10 between two rows of 5 machines (discs of
             // 1.2 m); inputs and outputs on the aisle side; pillars behind.
@@ -370,27 +421,89 @@ fn layout(kind: Kind, rng: &mut ChaCha8Rng, d_safe: f64) -> Layout {
                 ));
             }
         }
-        Kind::Corridor => {
-            // Two halls 14 m wide joined by a corridor 4-6 m wide and 10 m long,
-            // walled by discs; machines on the far walls of the halls.
-            let w = rng.random_range(4.0..6.0);
-            l.floor = (38.0, 20.0);
-            let yc = 10.0;
-            for k in 0..4 {
-                let x = 15.0 + 2.7 * k as f64;
-                l.obstacles.push(((x, yc + w / 2.0 + 1.4), 1.4));
-                l.obstacles.push(((x, yc - w / 2.0 - 1.4), 1.4));
-            }
-            for k in 0..4 {
-                let y = 3.0 + 4.6 * k as f64;
-                let (x, y) = jit(rng, 1.5, y, 0.2);
-                l.resources.push(((x, y), (x + 2.5, y + 1.0)));
-                let (x2, y2) = jit(rng, 36.5, 3.0 + 4.6 * k as f64, 0.2);
-                l.resources.push(((x2, y2), (x2 - 2.5, y2 + 1.0)));
-            }
-        }
     }
     l
+}
+
+/// Two halls 14 m wide joined by a corridor 4-6 m wide and 10 m long, walled
+/// by discs; machines on the far walls of the halls.
+fn corridor(l: &mut Layout, rng: &mut ChaCha8Rng) {
+    let w = rng.random_range(4.0..6.0);
+    l.floor = (38.0, 20.0);
+    let yc = 10.0;
+    for k in 0..4 {
+        let x = 15.0 + 2.7 * k as f64;
+        l.obstacles.push(((x, yc + w / 2.0 + 1.4), 1.4));
+        l.obstacles.push(((x, yc - w / 2.0 - 1.4), 1.4));
+    }
+    l.zone = Some(((15.0, yc - w / 2.0), (15.0 + 2.7 * 3.0, yc + w / 2.0)));
+    for k in 0..4 {
+        let y = 3.0 + 4.6 * k as f64;
+        let (x, y) = jit(rng, 1.5, y, 0.2);
+        l.resources.push(((x, y), (x + 2.5, y + 1.0)));
+        let (x2, y2) = jit(rng, 36.5, 3.0 + 4.6 * k as f64, 0.2);
+        l.resources.push(((x2, y2), (x2 - 2.5, y2 + 1.0)));
+    }
+}
+
+/// Five dead-end alcoves along the top of a hall, 4-6 m deep and wide enough
+/// for two agents to pass (`max(3-4 d_safe, 2 d_safe + 2 xi + 1 m)`), walled
+/// by small discs; a machine at the back of each (its input and output both
+/// inside), four machines on the bottom wall. Agents released at an alcove's
+/// output come out the way the next ones go in.
+fn alcove(l: &mut Layout, rng: &mut ChaCha8Rng, d_safe: f64) {
+    let xi = 0.25 * d_safe;
+    let w = (d_safe * rng.random_range(3.0..4.0)).max(2.0 * d_safe + 2.0 * xi + 1.0);
+    let depth = rng.random_range(4.0..6.0);
+    let n = 5;
+    let pitch = w + 3.0;
+    l.floor = (pitch * n as f64 + 4.0, depth + 16.0);
+    let top = l.floor.1;
+    let mouth = top - depth;
+    let small = 0.4;
+    let steps = (depth / 0.6).ceil() as usize;
+    for k in 0..n {
+        let xc = 2.0 + pitch * (k as f64 + 0.5);
+        for st in 0..=steps {
+            let y = mouth + depth * st as f64 / steps as f64;
+            for side in [-1.0, 1.0] {
+                l.obstacles
+                    .push(((xc + side * (0.5 * w + small), y), small));
+            }
+        }
+        let y = top - d_safe / 2.0 - 0.3;
+        l.resources.push(((xc - 0.25 * w, y), (xc + 0.25 * w, y)));
+    }
+    for k in 0..4 {
+        let x = l.floor.0 * (k as f64 + 0.5) / 4.0;
+        let (x, y) = jit(rng, x, 1.5, 0.3);
+        l.resources.push(((x - 1.0, y), (x + 1.0, y)));
+    }
+}
+
+/// An open floor with a few pillars and machines on all four edges, their
+/// inputs and outputs 1 mm more than the body (`d_safe / 2`) from the edge,
+/// the closest `check` allows; two of them in corners.
+fn edge(l: &mut Layout, rng: &mut ChaCha8Rng, d_safe: f64) {
+    let m = d_safe / 2.0 + 0.001;
+    let (fx, fy) = (rng.random_range(24.0..32.0), rng.random_range(18.0..26.0));
+    l.floor = (fx, fy);
+    for k in 1..=3 {
+        let x = fx * k as f64 / 4.0;
+        l.resources.push(((x - 1.0, m), (x + 1.0, m)));
+        l.resources.push(((x + 1.0, fy - m), (x - 1.0, fy - m)));
+    }
+    l.resources.push(((m, 0.5 * fy - 1.0), (m, 0.5 * fy + 1.0)));
+    l.resources
+        .push(((fx - m, 0.5 * fy + 1.0), (fx - m, 0.5 * fy - 1.0)));
+    l.resources.push(((m, m), (m + 1.5, m)));
+    l.resources.push(((fx - m, fy - m), (fx - m, fy - m - 1.5)));
+    for i in 1..=2 {
+        for j in 1..=2 {
+            let c = jit(rng, fx * i as f64 / 3.0, fy * j as f64 / 3.0, 1.0);
+            l.obstacles.push((c, rng.random_range(0.3..0.8)));
+        }
+    }
 }
 
 /// Two halls joined by a corridor 2-3 `d_safe` wide and 8-12 m long: walls
@@ -428,6 +541,7 @@ fn narrow(l: &mut Layout, rng: &mut ChaCha8Rng, d_safe: f64) {
     }
     l.passages
         .push(((x0 - small, yc - 0.5 * w), (x1 + small, yc + 0.5 * w)));
+    l.zone = Some(((x0, yc - 0.5 * w), (x1, yc + 0.5 * w)));
     let rows = 4;
     for k in 0..rows {
         let y = 1.5 + (l.floor.1 - 3.0) * (k as f64 + 0.5) / rows as f64;
@@ -445,8 +559,9 @@ fn config_text(
     agents: usize,
     d_safe: f64,
     time_limit_s: f64,
-) -> String {
+) -> (String, Option<[f64; 4]>) {
     let l = layout(kind, rng, d_safe);
+    let zone = l.zone.map(|(lo, hi)| [lo.0, lo.1, hi.0, hi.1]);
     let xi = 0.25 * d_safe;
     let mut t = String::new();
     let _ = writeln!(
@@ -491,17 +606,23 @@ fn config_text(
             lo.0, lo.1, hi.0, hi.1
         );
     }
-    if l.antipodal {
+    if l.antipodal || l.cross {
         // Explicit specs: start at an output, go to the opposite machine (or a
-        // neighbour of it); agents sharing an output leave 3 s apart.
+        // neighbour of it), or to two machines of the other hall; agents
+        // sharing an output leave 3 s apart.
         let m = l.resources.len();
         let mut count = vec![0usize; m];
         for _ in 0..agents {
             let s = rng.random_range(0..m);
             let t_init = 3.0 * count[s] as f64;
             count[s] += 1;
-            let opp = (s + m / 2) % m;
-            let alt = (opp + 1) % m;
+            let (opp, alt) = if l.cross {
+                // Two of the other hall's machines (the other parity).
+                let a = (s + 1 + 2 * rng.random_range(0..m / 2)) % m;
+                (a, (a + 2) % m)
+            } else {
+                ((s + m / 2) % m, (s + m / 2 + 1) % m)
+            };
             let (o, i) = (l.resources[s].1, l.resources[opp].0);
             let due = t_init + ((o.0 - i.0).hypot(o.1 - i.1)) / 1.5 + 20.0 + 3.0 * count[s] as f64;
             let _ = writeln!(
@@ -519,15 +640,16 @@ fn config_text(
             "[random]\nagents = {agents}\nrelease_gap_s = 3.0\ncandidates_min = 2\ncandidates_max = 3\nopt_s = [2.0, 5.0]\ninitial_wait_s = [0.0, 5.0]\ndue_slack_s = [10.0, 30.0]"
         );
     }
-    t
+    (t, zone)
 }
 
 /// Draws case `index` of the plan and writes its config file.
 pub fn case(plan: &Plan, index: u64) -> anyhow::Result<(Case, Scenario)> {
     let mut rng = ChaCha8Rng::seed_from_u64(agent::mix_seed(&[plan.seed, index, 0x5757]));
     let kind = pick(&mut rng, &plan.kinds);
-    let processes = rng.random_bool(plan.processes_share.clamp(0.0, 1.0));
-    let realtime = processes && rng.random_bool(plan.realtime_share.clamp(0.0, 1.0));
+    let deadpass = kind == Kind::Deadpass;
+    let processes = rng.random_bool(plan.processes_share.clamp(0.0, 1.0)) || deadpass;
+    let realtime = processes && rng.random_bool(plan.realtime_share.clamp(0.0, 1.0)) && !deadpass;
     let sizes: Vec<usize> = if realtime {
         let small: Vec<usize> = plan
             .sizes
@@ -546,7 +668,9 @@ pub fn case(plan: &Plan, index: u64) -> anyhow::Result<(Case, Scenario)> {
     let agents = pick(&mut rng, &sizes);
     let d_safe = pick(&mut rng, &[0.6, 0.8, 1.0, 1.0]);
     let solver = if rng.random_bool(0.5) { "pso" } else { "panoc" };
-    let fault = if processes && rng.random_bool(plan.fault_share.clamp(0.0, 1.0)) {
+    let fault = if deadpass {
+        FaultKind::KillInPassage
+    } else if processes && rng.random_bool(plan.fault_share.clamp(0.0, 1.0)) {
         if rng.random_bool(0.5) {
             FaultKind::Kill
         } else {
@@ -556,11 +680,11 @@ pub fn case(plan: &Plan, index: u64) -> anyhow::Result<(Case, Scenario)> {
         FaultKind::None
     };
     let seed = rng.random_range(1..1_000_000u64);
-    let text = config_text(kind, &mut rng, agents, d_safe, plan.time_limit_s);
+    let (text, zone) = config_text(kind, &mut rng, agents, d_safe, plan.time_limit_s);
     let victim = rng.random_range(1..=agents);
     let at = rng.random_range(2..25u64);
     let inject = match fault {
-        FaultKind::None => Vec::new(),
+        FaultKind::None | FaultKind::KillInPassage => Vec::new(),
         FaultKind::Kill => vec![format!("kill:agent={victim},cycle={at}")],
         FaultKind::Stall => vec![format!(
             "stall:agent={victim},cycle={at},ms={}",
@@ -603,15 +727,78 @@ pub fn case(plan: &Plan, index: u64) -> anyhow::Result<(Case, Scenario)> {
             seed,
             config: path,
             command,
+            zone,
         },
         sc,
     ))
 }
 
+/// Watches a lockstep run for the first agent inside `zone`'s middle half
+/// (along its longer side), then stops it.
+struct Watch {
+    zone: [f64; 4],
+    found: Option<(u16, u64)>,
+    stop: Arc<AtomicBool>,
+}
+
+impl run::Progress for Watch {
+    fn recorded(&mut self, rec: &run::RunRecord) {
+        let Some(c) = rec.cycles.last().filter(|_| self.found.is_none()) else {
+            return;
+        };
+        let [x0, y0, x1, y1] = self.zone;
+        let (qx, qy) = (0.25 * (x1 - x0), 0.25 * (y1 - y0));
+        let (qx, qy) = if qx >= qy { (qx, 0.0) } else { (0.0, qy) };
+        let inside = |q: shared_types::Vec2| {
+            q.x >= x0 + qx && q.x <= x1 - qx && q.y >= y0 + qy && q.y <= y1 - qy
+        };
+        if let Some(a) = c.agents.iter().find(|a| inside(a.state_after.position)) {
+            self.found = Some((a.agent.0 + 1, c.cycle + 1));
+            self.stop.store(true, Ordering::Relaxed);
+        }
+    }
+}
+
+/// A `KillInPassage` case made concrete: the kill of the first agent found
+/// inside the corridor, at the update it stands there, by a lockstep run
+/// in-process without the fault (the process engine then plays the same
+/// steps up to the kill). No agent ever inside: no fault.
+fn kill_in_passage(case: &mut Case, sc: &Scenario) -> anyhow::Result<()> {
+    let Some(zone) = case.zone else {
+        return Ok(());
+    };
+    let fleet = specs::fleet(sc, case.seed);
+    let mut watch = Watch {
+        zone,
+        found: None,
+        stop: Arc::new(AtomicBool::new(false)),
+    };
+    let stop = watch.stop.clone();
+    let mut eng = launch::make_engine(
+        EngineKind::Inprocess,
+        ClockKind::Lockstep,
+        sc,
+        &fleet,
+        case.seed,
+        &stop,
+        &[],
+    )?;
+    run::play(sc, &fleet, eng.as_mut(), &stop, &mut watch)?;
+    if let Some((agent, cycle)) = watch.found {
+        let f = format!("kill:agent={agent},cycle={cycle}");
+        let _ = write!(case.command, " --inject {f}");
+        case.inject.push(f);
+    }
+    Ok(())
+}
+
 /// Plays one case.
-pub fn play(case: Case, sc: &Scenario, stop: &Arc<AtomicBool>) -> Outcome {
+pub fn play(mut case: Case, sc: &Scenario, stop: &Arc<AtomicBool>) -> Outcome {
     let started = std::time::Instant::now();
     let result = (|| -> anyhow::Result<Summary> {
+        if case.fault == FaultKind::KillInPassage {
+            kill_in_passage(&mut case, sc)?;
+        }
         let n = sc.agent_count();
         let faults = case
             .inject
@@ -739,11 +926,11 @@ pub fn table(outcomes: &[Outcome]) -> String {
     let mut t = String::new();
     let _ = writeln!(
         t,
-        "| layout | agents | runs | processes | realtime | faults | PANOC | collisions | obstacle violations | floor exits | errors | min separation / d_safe | min obstacle margin, m | near misses | incomplete |"
+        "| layout | agents | runs | processes | realtime | faults | PANOC | collisions | obstacle violations | floor exits | errors | min separation / d_safe | min obstacle margin, m | near misses | incomplete | proven impossible |"
     );
     let _ = writeln!(
         t,
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"
     );
     let bands: [(usize, usize); 4] = [(1, 10), (11, 30), (31, 64), (65, usize::MAX)];
     let mut kinds: Vec<Kind> = outcomes.iter().map(|o| o.case.kind).collect();
@@ -770,9 +957,16 @@ pub fn table(outcomes: &[Outcome]) -> String {
     }
     row(&mut t, "all", "", &all);
     let bad: Vec<&Outcome> = outcomes.iter().filter(|o| o.fails()).collect();
-    if !bad.is_empty() {
-        let _ = writeln!(t, "\nFailing cases:\n");
-        for o in bad {
+    let proven: Vec<&Outcome> = outcomes.iter().filter(|o| o.impossible()).collect();
+    for (head, list) in [
+        ("Failing cases", bad),
+        ("Proven impossible (not failing)", proven),
+    ] {
+        if list.is_empty() {
+            continue;
+        }
+        let _ = writeln!(t, "\n{head}:\n");
+        for o in list {
             let _ = writeln!(
                 t,
                 "- case {}: {}: `{}`",
@@ -805,7 +999,7 @@ fn row(t: &mut String, kind: &str, band: &str, rows: &[&Outcome]) {
     };
     let _ = writeln!(
         t,
-        "| {kind} | {band} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+        "| {kind} | {band} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
         rows.len(),
         count(&|o| o.case.engine == "processes"),
         count(&|o| o.case.clock == "realtime"),
@@ -819,6 +1013,7 @@ fn row(t: &mut String, kind: &str, band: &str, rows: &[&Outcome]) {
         fmt(min_obs),
         sum(&|o| o.near_misses),
         count(&|o| o.incomplete()),
+        count(&|o| o.impossible()),
     );
 }
 
@@ -832,4 +1027,78 @@ pub fn write(dir: &Path, outcomes: &[Outcome]) -> anyhow::Result<()> {
     std::fs::write(dir.join("stress.md"), table(outcomes))
         .with_context(|| format!("writing {}", dir.join("stress.md").display()))?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn plan(kinds: &[Kind], out: &Path) -> Plan {
+        Plan {
+            runs: 1,
+            seed: 11,
+            first: 0,
+            kinds: kinds.to_vec(),
+            sizes: vec![6, 12, 40],
+            processes_share: 0.25,
+            realtime_share: 0.25,
+            fault_share: 0.6,
+            realtime_max_agents: 25,
+            time_limit_s: 240.0,
+            out: Some(out.to_path_buf()),
+        }
+    }
+
+    /// Every kind draws valid configs (`case` parses what it writes); the
+    /// new layouts have what they are for: resources 1 mm inside the body's
+    /// margin from the edge, alcoves with their machine inside, a corridor
+    /// to kill in on the process engine, lockstep.
+    #[test]
+    fn every_kind_draws_valid_cases_with_what_it_is_for() {
+        let out = std::env::temp_dir().join(format!("agv-stress-unit-{}", std::process::id()));
+        for kind in Kind::ALL {
+            let p = plan(&[kind], &out);
+            for i in 0..12 {
+                let (c, sc) = case(&p, i).unwrap_or_else(|e| panic!("{kind:?} {i}: {e:#}"));
+                let d = sc.params.d_safe_m;
+                let edge = |q: shared_types::Vec2| {
+                    let (lo, hi) = (sc.params.floor_min, sc.params.floor_max);
+                    (q.x - lo.x).min(hi.x - q.x).min(q.y - lo.y).min(hi.y - q.y)
+                };
+                match kind {
+                    Kind::Edge => {
+                        let near = sc
+                            .resources
+                            .iter()
+                            .filter(|r| edge(r.input) < d / 2.0 + 0.0011);
+                        assert!(near.count() >= 8, "{i}");
+                    }
+                    Kind::Alcove => assert!(sc.resources.len() == 9 && !sc.obstacles.is_empty()),
+                    Kind::Deadpass => {
+                        assert_eq!(
+                            (c.fault, c.engine.as_str(), c.clock.as_str()),
+                            (FaultKind::KillInPassage, "processes", "lockstep")
+                        );
+                        assert!(c.zone.is_some() && c.inject.is_empty());
+                    }
+                    _ => {}
+                }
+            }
+        }
+        let _ = std::fs::remove_dir_all(&out);
+    }
+
+    /// The watch finds the first agent standing in the corridor's middle
+    /// half, and the kill is at the next update.
+    #[test]
+    fn a_kill_in_passage_is_found_by_a_lockstep_run() {
+        let out = std::env::temp_dir().join(format!("agv-stress-kip-{}", std::process::id()));
+        let mut p = plan(&[Kind::Deadpass], &out);
+        p.sizes = vec![6];
+        let (mut c, sc) = case(&p, 0).unwrap_or_else(|e| panic!("{e:#}"));
+        kill_in_passage(&mut c, &sc).unwrap_or_else(|e| panic!("{e:#}"));
+        assert_eq!(c.inject.len(), 1, "{}", c.command);
+        assert!(c.inject[0].starts_with("kill:agent=") && c.command.ends_with(&c.inject[0]));
+        let _ = std::fs::remove_dir_all(&out);
+    }
 }
