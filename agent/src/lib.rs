@@ -685,6 +685,7 @@ impl AgentCore {
             bodies: d.bodies.as_slice(),
             obstacles: &self.obstacles,
             exits: &self.exits,
+            goal: self.input_of(self.resource),
             unchecked: d.hp_dropped_nearest_m < p.interaction_reach_m()
                 || d.bodies_dropped_nearest_m < p.stop_reach_m(),
         };

@@ -267,96 +267,122 @@ pub fn segment_clear(obstacles: &[Obstacle], clear: f64, a: Vec2, b: Vec2) -> bo
 
 /// Cells of the proof's grid at most (its cell grows past that).
 const PROOF_MAX_CELLS: usize = 1 << 22;
+/// The proof's cell on a floor small enough, m: its over-approximation
+/// opens gaps up to `h / sqrt 2` too narrow on each side.
+const PROOF_CELL_M: f64 = 0.02;
 
-/// Whether it is **proven** that a disc body of radius `r` cannot move
-/// inside the floor `lo`-`hi` (its centre `r` inside) from `from` to `to`
-/// without its centre coming closer than `rho + r` to some disc
-/// `(centre, rho)` of `discs` (docs/liveness.md, "What a run proves
-/// impossible"). The grid over-approximates the free space: a square is
-/// blocked only when every point of it is, that is when its centre is
-/// closer than `rho + r - h / sqrt 2` to a disc; any continuous way passes
-/// through a chain of 8-adjacent unblocked squares, so no such chain from
-/// `from`'s square to `to`'s proves no way. `false` when it cannot prove it
-/// (including when `from` itself stands in a blocked square).
-pub fn proven_apart(
+/// Where a point moving in a region can get, proven (docs/liveness.md, "What
+/// a run proves impossible"): the region `lo`-`hi` that the point may
+/// occupy, minus the keep-out discs `(centre, radius)` it may not enter.
+/// The grid over-approximates the free space: a square is blocked only
+/// when every point of it is, that is when its centre is closer than
+/// `radius - h / sqrt 2` to a disc; a continuous way passes through a chain
+/// of 8-adjacent unblocked squares, so two points whose squares lie in
+/// different components of the unblocked squares have no way between them.
+#[derive(Debug, Clone)]
+pub struct Reach {
     lo: Vec2,
-    hi: Vec2,
-    r: f64,
-    discs: &[(Vec2, f64)],
-    from: Vec2,
-    to: Vec2,
-) -> bool {
-    let (x0, y0) = (lo.x + r, lo.y + r);
-    let (w, ht) = (hi.x - r - x0, hi.y - r - y0);
-    if !(w > 0.0 && ht > 0.0) {
-        return false;
-    }
-    let mut h = (r / 4.0).clamp(0.02, 0.1);
-    while (w / h).ceil() * (ht / h).ceil() > PROOF_MAX_CELLS as f64 {
-        h *= 1.5;
-    }
-    let (nx, ny) = ((w / h).ceil() as usize, (ht / h).ceil() as usize);
-    let half_diag = h * std::f64::consts::FRAC_1_SQRT_2;
-    let mut blocked = vec![false; nx * ny];
-    for &(c, rho) in discs {
-        let reach = rho + r - half_diag;
-        if reach <= 0.0 {
-            continue;
+    h: f64,
+    nx: usize,
+    ny: usize,
+    /// Component of each square (`u32::MAX`: blocked).
+    label: Vec<u32>,
+}
+
+impl Reach {
+    pub fn new(lo: Vec2, hi: Vec2, discs: &[(Vec2, f64)]) -> Option<Self> {
+        let (w, ht) = (hi.x - lo.x, hi.y - lo.y);
+        if !(w > 0.0 && ht > 0.0) {
+            return None;
         }
-        let span = |v: f64, o: f64, n: usize| {
-            let a = (((v - reach - o) / h).floor().max(0.0) as usize).min(n - 1);
-            let b = (((v + reach - o) / h).ceil().max(0.0) as usize).min(n - 1);
-            (a, b)
-        };
-        let ((i0, i1), (j0, j1)) = (span(c.x, x0, nx), span(c.y, y0, ny));
-        for j in j0..=j1 {
-            for i in i0..=i1 {
-                let q = Vec2::new(x0 + (i as f64 + 0.5) * h, y0 + (j as f64 + 0.5) * h);
-                if q.dist(c) < reach {
-                    blocked[j * nx + i] = true;
+        let mut h = PROOF_CELL_M;
+        while (w / h).ceil() * (ht / h).ceil() > PROOF_MAX_CELLS as f64 {
+            h *= 1.25;
+        }
+        let (nx, ny) = ((w / h).ceil() as usize, (ht / h).ceil() as usize);
+        let slack = h * std::f64::consts::FRAC_1_SQRT_2;
+        const BLOCKED: u32 = u32::MAX;
+        const OPEN: u32 = u32::MAX - 1;
+        let mut label = vec![OPEN; nx * ny];
+        for &(c, radius) in discs {
+            let reach = radius - slack;
+            if reach <= 0.0 {
+                continue;
+            }
+            let span = |v: f64, o: f64, n: usize| {
+                let a = (((v - reach - o) / h).floor().max(0.0) as usize).min(n - 1);
+                let b = (((v + reach - o) / h).ceil().max(0.0) as usize).min(n - 1);
+                a..=b
+            };
+            for j in span(c.y, lo.y, ny) {
+                for i in span(c.x, lo.x, nx) {
+                    let q = Vec2::new(lo.x + (i as f64 + 0.5) * h, lo.y + (j as f64 + 0.5) * h);
+                    if q.dist(c) < reach {
+                        label[j * nx + i] = BLOCKED;
+                    }
                 }
             }
         }
-    }
-    let square = |q: Vec2| {
-        let i = (((q.x - x0) / h).floor().max(0.0) as usize).min(nx - 1);
-        let j = (((q.y - y0) / h).floor().max(0.0) as usize).min(ny - 1);
-        j * nx + i
-    };
-    let (start, goal) = (square(from), square(to));
-    if blocked[start] {
-        return false;
-    }
-    let mut seen = vec![false; nx * ny];
-    let mut todo = vec![start];
-    seen[start] = true;
-    while let Some(k) = todo.pop() {
-        if k == goal {
-            return false;
-        }
-        let (i, j) = ((k % nx) as i64, (k / nx) as i64);
-        for (di, dj) in [
-            (-1, -1),
-            (0, -1),
-            (1, -1),
-            (-1, 0),
-            (1, 0),
-            (-1, 1),
-            (0, 1),
-            (1, 1),
-        ] {
-            let (a, b) = (i + di, j + dj);
-            if a < 0 || b < 0 || a >= nx as i64 || b >= ny as i64 {
+        let mut next = 0u32;
+        let mut todo = Vec::new();
+        for k0 in 0..label.len() {
+            if label[k0] != OPEN {
                 continue;
             }
-            let n = b as usize * nx + a as usize;
-            if !seen[n] && !blocked[n] {
-                seen[n] = true;
-                todo.push(n);
+            label[k0] = next;
+            todo.push(k0);
+            while let Some(k) = todo.pop() {
+                let (i, j) = ((k % nx) as i64, (k / nx) as i64);
+                for (di, dj) in [
+                    (-1, -1),
+                    (0, -1),
+                    (1, -1),
+                    (-1, 0),
+                    (1, 0),
+                    (-1, 1),
+                    (0, 1),
+                    (1, 1),
+                ] {
+                    let (a, b) = (i + di, j + dj);
+                    if a < 0 || b < 0 || a >= nx as i64 || b >= ny as i64 {
+                        continue;
+                    }
+                    let n = b as usize * nx + a as usize;
+                    if label[n] == OPEN {
+                        label[n] = next;
+                        todo.push(n);
+                    }
+                }
             }
+            next += 1;
+        }
+        Some(Self {
+            lo,
+            h,
+            nx,
+            ny,
+            label,
+        })
+    }
+
+    /// Whether it is proven that no way leads from `from` to `to`: their
+    /// squares lie in different components, or `to`'s is blocked. `false`
+    /// (nothing proven) when `from`'s own square is blocked or either point
+    /// lies outside the region.
+    pub fn apart(&self, from: Vec2, to: Vec2) -> bool {
+        let square = |q: Vec2| {
+            let (x, y) = ((q.x - self.lo.x) / self.h, (q.y - self.lo.y) / self.h);
+            let inside = x >= 0.0 && y >= 0.0 && x <= self.nx as f64 && y <= self.ny as f64;
+            inside.then(|| {
+                let (i, j) = ((x as usize).min(self.nx - 1), (y as usize).min(self.ny - 1));
+                self.label[j * self.nx + i]
+            })
+        };
+        match (square(from), square(to)) {
+            (Some(a), Some(b)) => a != u32::MAX && a != b,
+            _ => false,
         }
     }
-    true
 }
 
 /// Length of a polyline.
@@ -447,31 +473,32 @@ mod tests {
     }
 
     /// A wall across the floor with one gap: open, nothing is proven; a
-    /// dead body in the gap (a disc `d_safe / 2` wide, kept `d_safe` from a
-    /// centre) closes it; a gap a hair wider than the body passes.
+    /// dead body in the gap closes it; a gap a hair wider than the body
+    /// passes, one a little narrower does not.
     #[test]
     fn a_way_is_proven_closed_only_when_it_is() {
-        let (lo, hi, r) = (Vec2::new(0.0, 0.0), Vec2::new(20.0, 10.0), 0.5);
-        // Discs of 0.5 m every metre along x = 10, but none at y = 5.
-        let mut wall: Vec<(Vec2, f64)> = (0..11)
-            .filter(|&k| k != 5)
-            .map(|k| (Vec2::new(10.0, k as f64), 0.5))
-            .collect();
+        // A body of radius r: the centre keeps r inside the floor, r + 0.5
+        // from discs of 0.5 m every metre along x = 10, none at y = 5.
+        let apart = |r: f64, dead: Option<Vec2>, a: Vec2, b: Vec2| {
+            let mut discs: Vec<(Vec2, f64)> = (0..11)
+                .filter(|&k| k != 5)
+                .map(|k| (Vec2::new(10.0, k as f64), 0.5 + r))
+                .collect();
+            discs.extend(dead.map(|q| (q, 2.0 * r)));
+            let reach = Reach::new(Vec2::new(r, r), Vec2::new(20.0 - r, 10.0 - r), &discs);
+            reach.is_some_and(|m| m.apart(a, b))
+        };
         let (a, b) = (Vec2::new(3.0, 5.0), Vec2::new(17.0, 5.0));
-        assert!(!proven_apart(lo, hi, r, &wall, a, b));
-        wall.push((Vec2::new(10.0, 5.0), r));
-        assert!(proven_apart(lo, hi, r, &wall, a, b));
-        // The gap between discs at y = 4 and y = 6 (radius 0.5) is 1 m: a
-        // body of radius 0.49 fits, one of 0.5 exactly touches (not proven
-        // apart: the square over-approximation keeps a touching way).
-        wall.pop();
-        assert!(!proven_apart(lo, hi, 0.49, &wall, a, b));
-        assert!(proven_apart(lo, hi, 0.6, &wall, a, b));
-        // A goal closer than the body to a disc cannot be reached.
+        assert!(!apart(0.5, None, a, b));
+        assert!(apart(0.5, Some(Vec2::new(10.0, 5.0)), a, b));
+        // The gap between the discs at y = 4 and 6 is 1 m.
+        assert!(!apart(0.49, None, a, b));
+        assert!(apart(0.53, None, a, b));
+        // A goal inside a disc's keep-out cannot be reached; a start inside
+        // one proves nothing.
         let near = Vec2::new(10.0, 4.2);
-        assert!(proven_apart(lo, hi, r, &wall, a, near));
-        // A start in a blocked square proves nothing.
-        assert!(!proven_apart(lo, hi, r, &wall, near, a));
+        assert!(apart(0.5, None, a, near));
+        assert!(!apart(0.5, None, near, a));
     }
 
     #[test]

@@ -69,6 +69,11 @@ pub struct Gate<'a> {
     /// leaves the floor there (it is processed); ending anywhere else, it
     /// stays where it ends.
     pub exits: &'a [Vec2],
+    /// The agent's own resource's input: a final trajectory that ends there
+    /// within the period leaves the floor at its end (the agent is
+    /// processed); one that ends anywhere else (a yield, a retreat) leaves
+    /// the agent standing at its end for the rest of the period, checked so.
+    pub goal: Vec2,
     /// Something within reach was left out of the directive.
     pub unchecked: bool,
 }
@@ -100,9 +105,15 @@ fn holds_on(a: f64, b: f64, l: f64, g: impl Fn(f64) -> f64) -> bool {
 }
 
 impl Gate<'_> {
-    /// The end of the period checked for `tr`: the period, or its arrival.
+    /// The end of the period checked for `tr`: the period, or its arrival
+    /// at the goal (an end anywhere else is no arrival: the agent stays).
     fn end(&self, tr: &Trajectory) -> f64 {
-        (self.t0 + self.params.t_c_s).min(tr.t_end())
+        let period = self.t0 + self.params.t_c_s;
+        if tr.end().dist(self.goal) < 1e-9 {
+            period.min(tr.t_end())
+        } else {
+            period
+        }
     }
 
     /// Proves `tr` over the coming period; the first breach found otherwise.
@@ -188,6 +199,7 @@ mod tests {
             bodies: &[Vec2::new(5.0, 7.0)],
             obstacles: &[],
             exits: &[],
+            goal: Vec2::ZERO,
             unchecked: false,
         };
         assert_eq!(g.check(&tr), Ok(()));
@@ -208,6 +220,7 @@ mod tests {
             bodies: &[body],
             obstacles: &[],
             exits: &[],
+            goal: Vec2::ZERO,
             unchecked: false,
         };
         assert_eq!(g.check(&tr), Err(Breach::Body));
@@ -232,6 +245,7 @@ mod tests {
             bodies: &[],
             obstacles: &[],
             exits: &[],
+            goal: Vec2::ZERO,
             unchecked: false,
         };
         assert_eq!(
@@ -294,6 +308,7 @@ mod tests {
             bodies: &[],
             obstacles: &[],
             exits: &[],
+            goal: Vec2::ZERO,
             unchecked: false,
         };
         assert_eq!(g.check(&slow), Err(Breach::Tube));
@@ -313,6 +328,7 @@ mod tests {
             bodies: &[Vec2::new(6.0, 5.0)],
             obstacles: &[],
             exits: &[],
+            goal: Vec2::ZERO,
             unchecked: false,
         };
         assert_eq!(g.check(&stop), Ok(()));
@@ -338,10 +354,38 @@ mod tests {
             bodies: &[],
             obstacles: &[],
             exits: &[],
+            goal: Vec2::ZERO,
             unchecked: false,
         };
         assert_eq!(g.check(&tr), Err(Breach::Neighbour));
         let exits = [end];
         assert_eq!(Gate { exits: &exits, ..g }.check(&tr), Ok(()));
+    }
+
+    /// The agent's own final trajectory that ends within the period: at its
+    /// goal it leaves the floor there; anywhere else (a yield's short
+    /// retreat) it stands at its end for the rest of the period, and must be
+    /// proven clear there too (stress case 258 of the alcoves: a 0.09 s
+    /// retreat into the path of a higher-priority neighbour, 0.94 m apart).
+    #[test]
+    fn an_own_plan_that_ends_short_of_the_goal_is_checked_for_the_whole_period() {
+        let p = params();
+        let end = Vec2::new(6.0, 5.0);
+        let tr = line(Vec2::new(6.0, 5.1), end, 0.0, 0.09);
+        // The neighbour arrives 0.6 m beside that end after 0.4 s.
+        let nb = line(Vec2::new(6.0, 8.0), Vec2::new(6.0, 5.6), 0.0, 0.4);
+        let g = Gate {
+            params: &p,
+            t0: 0.0,
+            presumed: &tr,
+            neighbours: &[nb],
+            bodies: &[],
+            obstacles: &[],
+            exits: &[],
+            goal: Vec2::new(20.0, 5.0),
+            unchecked: false,
+        };
+        assert_eq!(g.check(&tr), Err(Breach::Neighbour));
+        assert_eq!(Gate { goal: end, ..g }.check(&tr), Ok(()));
     }
 }

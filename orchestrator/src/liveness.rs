@@ -171,7 +171,7 @@ pub fn summarize(
             (
                 "impossible",
                 format!(
-                    "impossible: no way past the obstacles and the dead agents for {}",
+                    "impossible: no way past the dead agents keeps the plans' clearances, for {}",
                     list(&impossible)
                 ),
             )

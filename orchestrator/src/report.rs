@@ -235,33 +235,31 @@ fn liveness_of(sc: &Scenario, rec: &RunRecord) -> crate::liveness::LivenessSumma
         })
         .unwrap_or_default();
     let dead_near = |i: usize| last_at(i).is_some_and(|p| dead.iter().any(|q| q.dist(p) < reach));
-    // No way to any candidate past the obstacles and the dead (an agent never
-    // released is judged from its start).
-    let body = sc.params.d_safe_m / 2.0;
+    // No way to any candidate past the obstacles and the dead, keeping the
+    // clearances every plan keeps (docs/liveness.md, "What a run proves
+    // impossible"); an agent never released is judged from its start.
+    let p = &sc.params;
+    let half = p.d_safe_m / 2.0;
     let mut discs: Vec<(shared_types::Vec2, f64)> = sc
         .obstacles
         .iter()
-        .map(|o| (o.center, o.radius_m))
+        .map(|o| (o.center, o.radius_m + half + p.xi_m))
         .collect();
-    discs.extend(dead.iter().map(|&q| (q, body)));
+    discs.extend(dead.iter().map(|&q| (q, p.d_safe_m)));
+    let inset = shared_types::Vec2::new(half, half);
+    let reach = (!dead.is_empty() && !not_done.is_empty())
+        .then(|| agent::roadmap::Reach::new(p.floor_min + inset, p.floor_max - inset, &discs))
+        .flatten();
     let no_way = |i: usize| {
-        let Some(spec) = rec.fleet.specs.get(i) else {
+        let (Some(spec), Some(reach)) = (rec.fleet.specs.get(i), &reach) else {
             return false;
         };
         let from = last_at(i).unwrap_or(spec.start);
-        !dead.is_empty()
-            && spec.candidates.iter().all(|c| {
-                sc.resources.get(c.index()).is_some_and(|r| {
-                    agent::roadmap::proven_apart(
-                        sc.params.floor_min,
-                        sc.params.floor_max,
-                        body,
-                        &discs,
-                        from,
-                        r.input,
-                    )
-                })
-            })
+        spec.candidates.iter().all(|c| {
+            sc.resources
+                .get(c.index())
+                .is_some_and(|r| reach.apart(from, r.input))
+        })
     };
     let mut s = crate::liveness::summarize(
         &rec.liveness,
