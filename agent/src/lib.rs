@@ -359,6 +359,7 @@ impl AgentCore {
             let k = candidates.iter().position(|&c| c == b).unwrap_or(0);
             let (plan, _, solved) = self.plan_to(d, k, b, waits_s, &intentions, budget);
             self.intentions = intentions;
+            let plan = self.publishable(d, plan);
             self.presumed = Some(plan.trajectory);
             return Step1Result {
                 resource: b,
@@ -441,6 +442,7 @@ impl AgentCore {
             )
         });
         self.resource = resource;
+        let plan = self.publishable(d, plan);
         self.presumed = Some(plan.trajectory);
         Step1Result {
             resource,
@@ -448,6 +450,34 @@ impl AgentCore {
             completion_s: completion,
             conflicts: d.conflicts.len(),
             solves,
+        }
+    }
+
+    /// The presumed trajectory to publish \[extension\] (docs/safety.md,
+    /// "Standing still is a promise"): a plan that the safety gate would
+    /// refuse against what is known at `tau_k` already (the bodies, the
+    /// obstacles, the floor) is replaced by standing still here, which the
+    /// agent then does exactly (step 2), so that its lower-priority
+    /// neighbours avoid where it stands, not a way it will not take.
+    fn publishable(&self, d: &Directive, plan: Plan) -> Plan {
+        let gate = Gate {
+            params: &self.params,
+            t0: d.tau_s,
+            presumed: &plan.trajectory,
+            neighbours: &[],
+            bodies: d.bodies.as_slice(),
+            obstacles: &self.obstacles,
+            exits: &self.exits,
+            goal: self.input_of(self.resource),
+            unchecked: false,
+        };
+        if gate.check(&plan.trajectory).is_ok() {
+            return plan;
+        }
+        Plan {
+            trajectory: Trajectory::hold(self.position, d.tau_s),
+            optimized: false,
+            ..plan
         }
     }
 
@@ -662,7 +692,9 @@ impl AgentCore {
         };
         // No higher-priority neighbour: q = q~, unless the stop-safe rule or an
         // obstacle needs a search.
-        let searched = !(neighbours.is_empty() && direct.score.violation <= FEASIBLE_TOL);
+        // Standing still was promised (`publishable`): kept exactly.
+        let searched = !(neighbours.is_empty() && direct.score.violation <= FEASIBLE_TOL)
+            && presumed.speed_bound() > 0.0;
         let plan = if !searched {
             direct
         } else {

@@ -138,10 +138,17 @@ impl Gate<'_> {
         // Until each neighbour's presumed trajectory ends at an input: by its
         // own G1 it has arrived by then, or it stopped where it stood (a body,
         // below). One that ends elsewhere (a retreat) stays at its end.
+        // A neighbour whose presumed trajectory stands still stands exactly
+        // there for the period (its promise): `d_safe` from it, as a body.
         for nb in self.neighbours {
             let l = v + nb.speed_bound();
-            let need = p.d_safe_m + p.xi_m;
-            let leaves = self.exits.iter().any(|e| e.dist(nb.end()) < 1e-6);
+            let still = nb.speed_bound() == 0.0;
+            let need = if still {
+                p.d_safe_m
+            } else {
+                p.d_safe_m + p.xi_m
+            };
+            let leaves = !still && self.exits.iter().any(|e| e.dist(nb.end()) < 1e-6);
             let until = if leaves { b.min(nb.t_end()) } else { b };
             if !holds_on(a, until, l, |t| tr.position(t).dist(nb.position(t)) - need) {
                 return Err(Breach::Neighbour);
@@ -360,6 +367,39 @@ mod tests {
         assert_eq!(g.check(&tr), Err(Breach::Neighbour));
         let exits = [end];
         assert_eq!(Gate { exits: &exits, ..g }.check(&tr), Ok(()));
+    }
+
+    /// A neighbour whose presumed trajectory stands still keeps that promise
+    /// exactly (its step 2 does not search): `d_safe` from where it stands
+    /// is enough, not `d_safe + xi`.
+    #[test]
+    fn a_neighbour_standing_still_is_kept_d_safe_away() {
+        let p = params();
+        let still = Trajectory::hold(Vec2::new(6.0, 5.0), 0.0);
+        // The plan passes 1.1 m from it within the period (d_safe 1 m, xi
+        // 0.25 m: the rule for a moving neighbour would refuse it).
+        let tr = line(Vec2::new(5.5, 6.1), Vec2::new(9.5, 6.1), 0.0, 4.0);
+        let g = Gate {
+            params: &p,
+            t0: 0.0,
+            presumed: &tr,
+            neighbours: &[still],
+            bodies: &[],
+            obstacles: &[],
+            exits: &[],
+            goal: Vec2::ZERO,
+            unchecked: false,
+        };
+        assert_eq!(g.check(&tr), Ok(()));
+        let near = line(Vec2::new(5.5, 5.95), Vec2::new(9.5, 5.95), 0.0, 4.0);
+        assert_eq!(
+            Gate {
+                presumed: &near,
+                ..g
+            }
+            .check(&near),
+            Err(Breach::Neighbour)
+        );
     }
 
     /// The agent's own final trajectory that ends within the period: at its

@@ -368,3 +368,32 @@ mod pruning {
         }
     }
 }
+
+/// Hemmed in by bodies 1 mm more than `d_safe` away on every side, no plan
+/// of the period can pass the gate: the agent publishes standing still
+/// (not a way it cannot take) and keeps that promise exactly in step 2,
+/// without a search, even with a higher-priority neighbour about.
+#[test]
+fn a_plan_the_gate_would_refuse_is_published_as_standing_still() {
+    let mut a = core(&[0], 1);
+    let here = Vec2::new(2.0, 10.0);
+    let mut d = directive(&[], false);
+    for k in 0..8 {
+        let t = k as f64 * std::f64::consts::TAU / 8.0;
+        d.bodies.push(here + Vec2::new(t.cos(), t.sin()) * 1.001);
+    }
+    let r = a.step1(&d, &[0.0, 0.0], &mut Unlimited);
+    let tr = r.plan.trajectory;
+    assert_eq!(tr.speed_bound(), 0.0, "{tr:?}");
+    assert_eq!(tr.position(0.0), here);
+    let nb = StraightLine::fastest(Vec2::new(30.0, 30.0), Vec2::new(30.0, 20.0), 0.0, 1.5);
+    let nb = Trajectory::from_points(
+        0.0,
+        nb.duration_s,
+        &[nb.from, nb.from.lerp(nb.to, 0.5), nb.to, nb.to],
+    )
+    .unwrap_or_else(|| panic!("valid points"));
+    let s = a.step2(&d, &[0.0, 0.0], &[(AgentId(0), nb)], &mut Unlimited);
+    assert!(!s.searched);
+    assert_eq!(s.plan.trajectory.position(0.25), here);
+}

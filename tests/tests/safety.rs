@@ -183,6 +183,52 @@ fn a_stress_slice_is_safe() {
     }
 }
 
+/// An agent killed inside a corridor (`--kinds deadpass`): where the body
+/// closes the way the run proves it (`impossible`, every agent not done
+/// listed, not a failing case); where it leaves room, every other agent
+/// goes round it. Both exit 0, safe. Seeds 1 and 4 draw one of each.
+#[test]
+fn a_dead_agent_in_a_corridor_is_passed_or_proven_in_the_way() {
+    let dir = Scratch::new("deadpass");
+    let mut reasons = Vec::new();
+    for seed in ["1", "4"] {
+        let out = dir.path(&format!("s{seed}"));
+        let o = run_with_watchdog(
+            orchestrator(&[
+                "stress",
+                "--runs",
+                "1",
+                "--seed",
+                seed,
+                "--kinds",
+                "deadpass",
+                "--sizes",
+                "6",
+                "--out",
+                out.to_str().unwrap_or_default(),
+            ]),
+            LIMIT,
+        );
+        assert_eq!(o.status.code(), Some(0), "seed {seed}: {}", stdout(&o));
+        let text = std::fs::read_to_string(out.join("stress.json")).unwrap_or_default();
+        let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+        let r = &v[0];
+        assert_eq!(r["collisions"], 0, "{}", r["case"]["command"]);
+        assert_eq!(r["case"]["fault"], "killinpassage");
+        assert_eq!(r["failed_agents"], 1, "{}", r["case"]["command"]);
+        let inc = &r["incomplete"];
+        if inc.is_null() {
+            assert_eq!(r["completed"], 5, "{}", r["case"]["command"]);
+            reasons.push("passed".to_string());
+        } else {
+            assert_eq!(inc["reason"], "impossible", "{inc}");
+            assert_eq!(inc["agents"], inc["impossible"], "{inc}");
+            reasons.push("impossible".to_string());
+        }
+    }
+    assert_eq!(reasons, ["impossible", "passed"]);
+}
+
 /// A generated layout (two machine rows and an aisle) gives the same
 /// trajectories in-process and as processes (lockstep).
 #[test]
