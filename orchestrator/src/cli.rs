@@ -466,10 +466,16 @@ fn stress_cmd(plan: &crate::stress::Plan) -> anyhow::Result<ExitCode> {
     if let Err(e) = plan.validate() {
         return bad_input(format!("{e}\n"));
     }
-    let out = plan.out_dir();
-    if let Err(e) = prepare_out(&out) {
-        return bad_input(e);
-    }
+    // A new directory unless --out names one (two sweeps of one seed never
+    // mix their cases).
+    let out = match output_dir(plan.out.clone(), || format!("stress-s{}", plan.seed)) {
+        Ok(out) => out,
+        Err(e) => return bad_input(e),
+    };
+    let plan = &crate::stress::Plan {
+        out: Some(out.clone()),
+        ..plan.clone()
+    };
     let runs = plan.runs;
     let stop = stop_flag()?;
     let bar = progress_bar(

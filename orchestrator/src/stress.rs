@@ -203,6 +203,10 @@ impl Outcome {
     }
 }
 
+/// Cases of one sweep at most: every case is drawn and its config written
+/// before the first is played.
+pub const MAX_RUNS: u64 = 100_000;
+
 /// What to sweep (the `stress` command line).
 #[derive(Debug, Clone, clap::Args)]
 pub struct Plan {
@@ -246,7 +250,8 @@ pub struct Plan {
     /// wall time when its fleet does not finish).
     #[arg(long = "time-limit", default_value_t = 240.0)]
     pub time_limit_s: f64,
-    /// Output directory; default results/stress-s<seed>.
+    /// Output directory; default results/stress-s<seed>, never an existing
+    /// one (-2, -3, ... appended).
     #[arg(long)]
     pub out: Option<PathBuf>,
 }
@@ -256,6 +261,18 @@ impl Plan {
     pub fn validate(&self) -> Result<(), String> {
         if self.runs == 0 || self.kinds.is_empty() || self.sizes.is_empty() {
             return Err("--runs, --kinds and --sizes must not be empty".into());
+        }
+        if self.runs > MAX_RUNS {
+            return Err(format!(
+                "--runs: {} is more than {MAX_RUNS} (every case is drawn and written first)",
+                self.runs
+            ));
+        }
+        if self.first.checked_add(self.runs).is_none() {
+            return Err(format!(
+                "--first: {} plus --runs {} is past the last case index",
+                self.first, self.runs
+            ));
         }
         if let Some(n) = self
             .sizes

@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use tests::{config, orchestrator, run_with_watchdog, stderr, stdout, Scratch};
+use tests::{config, orchestrator, run_with_watchdog, stderr, stdout, Scratch, LIMIT};
 
 fn nav4() -> String {
     std::fs::read_to_string(config("navigation-4.toml")).unwrap_or_default()
@@ -359,6 +359,48 @@ fn results_are_never_overwritten() {
         latest,
         std::path::PathBuf::from("navigation-4-inprocess-lockstep-pso-n4-s1-2")
     );
+}
+
+/// `stress` refuses a sweep it would draw for ever or whose indices wrap,
+/// and two sweeps of one seed write to two directories.
+#[test]
+fn stress_bounds_its_cases_and_never_reuses_a_directory() {
+    for (args, key) in [
+        (vec!["--runs", "100000000"], "--runs"),
+        (
+            vec!["--first", "18446744073709551615", "--runs", "2"],
+            "--first",
+        ),
+    ] {
+        let mut all = vec!["stress"];
+        all.extend(args);
+        let o = run_with_watchdog(orchestrator(&all), Duration::from_secs(30));
+        assert_eq!(o.status.code(), Some(2), "{all:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(key), "{}", stderr(&o));
+    }
+    let dir = Scratch::new("stressdir");
+    let work = dir.path("work");
+    std::fs::create_dir_all(&work).unwrap_or_else(|e| panic!("mkdir: {e}"));
+    let one = [
+        "stress",
+        "--runs",
+        "1",
+        "--kinds",
+        "pillars",
+        "--sizes",
+        "5",
+        "--processes-share",
+        "0",
+    ];
+    for _ in 0..2 {
+        let mut c = orchestrator(&one);
+        c.current_dir(&work);
+        let o = run_with_watchdog(c, LIMIT);
+        assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
+    }
+    for d in ["results/stress-s1", "results/stress-s1-2"] {
+        assert!(work.join(d).join("stress.json").is_file(), "{d}");
+    }
 }
 
 /// `run` of scenario A in-process with `--report-only --quiet` and `extra`,
