@@ -390,3 +390,43 @@ fn an_agent_whose_start_a_dead_agent_blocks_is_released_beside_it() {
     );
     assert_clean(prefix);
 }
+
+/// An agent killed before its release (or after it arrived) was never on
+/// the floor there: it rests nowhere. The next agent released at the same
+/// start (a stress case: the start of a dead agent that never left was an
+/// obstacle and a body to everyone, the agent released there next never
+/// moved) completes.
+#[test]
+fn an_agent_killed_before_its_release_leaves_no_body_at_its_start() {
+    let prefix = "agvfr_";
+    let dir = Scratch::new(prefix);
+    let text = std::fs::read_to_string(tests::config("faults.toml")).unwrap_or_default();
+    let cfg = dir.path("unreleased.toml");
+    let later = |t: f64| {
+        format!(
+            "[[agents]]\nstart = [8.0, 5.0]\nt_init_s = {t}\ndue_s = 60.0\ncandidates = [\"R1\"]\n"
+        )
+    };
+    std::fs::write(
+        &cfg,
+        format!(
+            "{text}\n{}\n{}\n[global]\nprefix = \"{prefix}\"\n",
+            later(3.0),
+            later(6.0)
+        ),
+    )
+    .unwrap_or_else(|e| panic!("write {}: {e}", cfg.display()));
+    let out = dir.path("run");
+    let args = run_args(
+        &cfg,
+        &out,
+        "processes",
+        &["--inject", "kill:agent=3,cycle=2"],
+    );
+    let o = run_with_watchdog(orchestrator(&args), LIMIT);
+    assert_eq!(code(&o), Some(4), "stderr: {}", stderr(&o));
+    let s = summary(&out);
+    assert_eq!(s["completed"], 3, "{s}");
+    assert!(s["liveness"]["incomplete"].is_null(), "{s}");
+    assert_clean(prefix);
+}

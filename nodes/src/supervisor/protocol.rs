@@ -50,6 +50,9 @@ pub struct Mailbox {
     tick: Option<FleetCommand>,
     stop: bool,
     lost: Vec<bool>,
+    /// Agents some tick showed on the floor: a lost agent never released
+    /// rests nowhere (its start is no body and no obstacle).
+    on_floor: Vec<bool>,
     setup: Option<Box<Setup>>,
 }
 
@@ -60,6 +63,7 @@ impl Mailbox {
             tick: None,
             stop: false,
             lost: vec![false; n],
+            on_floor: vec![false; n],
             setup: None,
         }
     }
@@ -76,7 +80,12 @@ impl Deliver for Mailbox {
             self.lost[i] = true;
         }
         match c.command() {
-            Ok(CommandKind::Tick) => self.tick = Some(*c),
+            Ok(CommandKind::Tick) => {
+                for (f, s) in self.on_floor.iter_mut().zip(c.states(n)) {
+                    *f |= s.active != 0;
+                }
+                self.tick = Some(*c);
+            }
             Ok(CommandKind::Stop) => self.stop = true,
             Ok(CommandKind::Lost) | Err(_) => {}
         }
@@ -99,15 +108,19 @@ pub struct Placement {
 
 /// Where every agent is at update `tick`: as the orchestrator recorded it; a
 /// lost agent (`lost`, also one the tick does not list yet) rests there,
-/// stopped and out of the plans.
-pub fn place(tick: &FleetCommand, lost: &[bool]) -> Placement {
+/// stopped and out of the plans, if it was ever on the floor (`on_floor`)
+/// and did not arrive: one killed before its release, or after it arrived,
+/// rests nowhere (a stress case had everyone avoid the start of an agent
+/// killed before it left, among them the agent released there next, which
+/// never moved).
+pub fn place(tick: &FleetCommand, lost: &[bool], on_floor: &[bool]) -> Placement {
     let mut p = Placement::default();
     for (i, s) in tick.states(lost.len()).iter().enumerate() {
         let mut s = *s;
         if lost[i] {
             s.active = 0;
             s.velocity = Vec2::ZERO;
-            if s.arrived == 0 {
+            if s.arrived == 0 && on_floor.get(i).copied().unwrap_or(false) {
                 p.lost.push(LostAgent {
                     agent: AgentId(i as u16),
                     reserved: [0; 6],
@@ -183,7 +196,7 @@ impl<R: Receive, P: PublishBatch> SupervisorNode<R, P> {
     /// `Supervisor::update` on where everybody is, and the batch out.
     fn update(&mut self, tick: &FleetCommand) -> Result<(), IpcError> {
         let cycle = tick.cycle;
-        let p = place(tick, &self.mail.lost);
+        let p = place(tick, &self.mail.lost, &self.mail.on_floor);
         // Bodies at rest: the dead, and the parked (a shift).
         let parked = tick
             .resting

@@ -151,19 +151,23 @@ fn place_takes_the_record_and_rests_the_lost() {
     t.states[1].velocity = Vec2::new(1.0, 0.0);
     t.states[2].arrived = 1;
     t.states[2].active = 0;
-    let p = place(&t, &[false, false, false]);
+    let floor = [true, true, true];
+    let p = place(&t, &[false, false, false], &floor);
     assert_eq!(p.states.len(), 3);
     assert_eq!(p.states[1], t.states[1], "where it was recorded, as it was");
     assert!(p.lost.is_empty());
     // Lost: at rest where recorded, out of the plans; an arrived one is off
     // the floor and not listed.
-    let p = place(&t, &[false, true, true]);
+    let p = place(&t, &[false, true, true], &floor);
     assert_eq!((p.states[1].active, p.states[1].velocity), (0, Vec2::ZERO));
     assert_eq!(p.lost.len(), 1);
     assert_eq!(
         (p.lost[0].agent, p.lost[0].position),
         (AgentId(1), t.states[1].position)
     );
+    // Lost before it was ever on the floor: it rests nowhere.
+    let p = place(&t, &[false, true, true], &[true, false, true]);
+    assert!(p.lost.is_empty(), "{:?}", p.lost);
 }
 
 #[test]
