@@ -347,6 +347,21 @@ fn bad_messages_are_dropped_counted_and_change_nothing() {
     assert_clean(prefix);
 }
 
+/// configs/faults.toml with `prefix` and more agents bound for R1, each
+/// `(x, t_init_s)`: starting at `[x, 5]`, released then.
+fn faults_with(dir: &Scratch, prefix: &str, more: &[(f64, f64)]) -> std::path::PathBuf {
+    let mut text = std::fs::read_to_string(tests::config("faults.toml")).unwrap_or_default();
+    for (x, t) in more {
+        text.push_str(&format!(
+            "\n[[agents]]\nstart = [{x:?}, 5.0]\nt_init_s = {t:?}\ndue_s = 60.0\ncandidates = [\"R1\"]\n"
+        ));
+    }
+    text.push_str(&format!("\n[global]\nprefix = \"{prefix}\"\n"));
+    let cfg = dir.path("more.toml");
+    std::fs::write(&cfg, text).unwrap_or_else(|e| panic!("write {}: {e}", cfg.display()));
+    cfg
+}
+
 /// A start that a dead agent stands on would never clear: agent 3 is to
 /// start where agent 2 stood, 3 s later, and agent 2 dies at update 1 within
 /// `d_safe + xi` of that start. Agent 3 is released beside the body instead
@@ -355,15 +370,7 @@ fn bad_messages_are_dropped_counted_and_change_nothing() {
 fn an_agent_whose_start_a_dead_agent_blocks_is_released_beside_it() {
     let prefix = "agvfd_";
     let dir = Scratch::new(prefix);
-    let text = std::fs::read_to_string(tests::config("faults.toml")).unwrap_or_default();
-    let cfg = dir.path("beside.toml");
-    let third =
-        "[[agents]]\nstart = [5.0, 5.0]\nt_init_s = 3.0\ndue_s = 60.0\ncandidates = [\"R1\"]\n";
-    std::fs::write(
-        &cfg,
-        format!("{text}\n{third}\n[global]\nprefix = \"{prefix}\"\n"),
-    )
-    .unwrap_or_else(|e| panic!("write {}: {e}", cfg.display()));
+    let cfg = faults_with(&dir, prefix, &[(5.0, 3.0)]);
     let out = dir.path("run");
     let args = run_args(
         &cfg,
@@ -400,22 +407,7 @@ fn an_agent_whose_start_a_dead_agent_blocks_is_released_beside_it() {
 fn an_agent_killed_before_its_release_leaves_no_body_at_its_start() {
     let prefix = "agvfr_";
     let dir = Scratch::new(prefix);
-    let text = std::fs::read_to_string(tests::config("faults.toml")).unwrap_or_default();
-    let cfg = dir.path("unreleased.toml");
-    let later = |t: f64| {
-        format!(
-            "[[agents]]\nstart = [8.0, 5.0]\nt_init_s = {t}\ndue_s = 60.0\ncandidates = [\"R1\"]\n"
-        )
-    };
-    std::fs::write(
-        &cfg,
-        format!(
-            "{text}\n{}\n{}\n[global]\nprefix = \"{prefix}\"\n",
-            later(3.0),
-            later(6.0)
-        ),
-    )
-    .unwrap_or_else(|e| panic!("write {}: {e}", cfg.display()));
+    let cfg = faults_with(&dir, prefix, &[(8.0, 3.0), (8.0, 6.0)]);
     let out = dir.path("run");
     let args = run_args(
         &cfg,
