@@ -270,11 +270,6 @@ impl AgentCore {
         self.last_intentions.clear();
     }
 
-    /// Removes the agent from the floor (failed or stopped).
-    pub fn deactivate(&mut self) {
-        self.active = false;
-    }
-
     pub fn state(&self, cycle: u64) -> AgentState {
         AgentState {
             agent: self.id,

@@ -57,10 +57,6 @@ impl<T: Copy + Default, const N: usize> FixedVec<T, N> {
         self.len() == 0
     }
 
-    pub fn is_full(&self) -> bool {
-        self.len() >= N
-    }
-
     pub fn clear(&mut self) {
         self.len = 0;
     }

@@ -1,4 +1,4 @@
-//! Timed trajectories as clamped uniform cubic B-splines over normalized time.
+//! Timed trajectories as clamped cubic B-splines with graded knots over normalized time.
 //!
 //! A trajectory starts at `t0_s`, lasts `duration_s` (`T`) and has `n` control points
 //! `P_0..P_{n-1}` (4 <= n <= `MAX_CONTROL_POINTS`). With `s = (t - t0) / T` in [0, 1]

@@ -201,13 +201,11 @@ fn on_host(h: &str, args: &[&str]) -> Command {
 /// (netem 5 ms +- 2 ms, 1 % loss; where the kernel has no netem, the relay of
 /// scripts/wifi-relay.py) a realtime run completes and reports the remote
 /// latencies and the verdict; cutting host b's link mid-run
-/// loses exactly its agents. Needs root: runs when AGV_NETNS_TESTS=1 (.ci/run).
+/// loses exactly its agents. Needs root: `.ci/run` runs it in its own step
+/// (`--ignored`).
 #[test]
+#[ignore = "needs root (network namespaces): cargo test -p tests --test hosts -- --ignored"]
 fn emulated_hosts_over_a_real_link() {
-    if std::env::var("AGV_NETNS_TESTS").ok().as_deref() != Some("1") {
-        eprintln!("skipped: set AGV_NETNS_TESTS=1, as root, to run the network-namespace test");
-        return;
-    }
     let prefix = "agvtn_";
     let dir = Scratch::new(prefix);
     let _ = netns(&["down"]);
@@ -406,13 +404,11 @@ fn bad_hosts_input_is_refused_before_anything_runs() {
 /// namespace): the bridge moves every instant onto the receiver's clock, so
 /// host b's agents get deadlines on their own clock and their steps line up
 /// with the run in trace.json. Without the move they would sit 1e11 us away.
-/// Needs root (time namespaces): runs when AGV_NETNS_TESTS=1 (.ci/run).
+/// Needs root (time namespaces): `.ci/run` runs it in its own step
+/// (`--ignored`).
 #[test]
+#[ignore = "needs root (time namespaces): cargo test -p tests --test hosts -- --ignored"]
 fn a_host_whose_clock_differs_plans_on_the_run_s_time() {
-    if std::env::var("AGV_NETNS_TESTS").ok().as_deref() != Some("1") {
-        eprintln!("skipped: set AGV_NETNS_TESTS=1, as root, to run the time-namespace test");
-        return;
-    }
     let prefix = "agvtc_";
     let dir = Scratch::new(prefix);
     let port = free_port();

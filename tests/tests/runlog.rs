@@ -185,32 +185,19 @@ fn replay_refuses_what_is_not_a_log() {
     assert!(err.contains("not a run log"), "{err}");
 }
 
-/// A headless Chromium: the distribution's, installed when missing (as root,
-/// with apt-get), so that this test never skips.
+/// A headless Chromium (scripts/test-deps.sh installs the distribution's):
+/// a missing one fails the test, which never skips.
 fn chromium() -> String {
-    let found = || {
-        ["chromium", "chromium-browser", "google-chrome"]
-            .into_iter()
-            .find(|b| {
-                std::process::Command::new("sh")
-                    .args(["-c", &format!("command -v {b}")])
-                    .output()
-                    .is_ok_and(|o| o.status.success())
-            })
-            .map(str::to_string)
-    };
-    if let Some(b) = found() {
-        return b;
-    }
-    let _ = std::process::Command::new("sh")
-        .args([
-            "-c",
-            "apt-get update -qq && apt-get install -y -qq chromium",
-        ])
-        .status();
-    found().unwrap_or_else(|| {
-        panic!("no headless Chromium: install the distribution's (apt-get install chromium)")
-    })
+    ["chromium", "chromium-browser", "google-chrome"]
+        .into_iter()
+        .find(|b| {
+            std::process::Command::new("sh")
+                .args(["-c", &format!("command -v {b}")])
+                .output()
+                .is_ok_and(|o| o.status.success())
+        })
+        .map(str::to_string)
+        .unwrap_or_else(|| panic!("no headless Chromium: run scripts/test-deps.sh (as root)"))
 }
 
 /// replay.html in a real headless Chromium: at a few times, the agents it draws

@@ -10,7 +10,7 @@
 //! | `cmd` | pub-sub [`FleetCommand`] | orchestrator | supervisor, agents |
 //! | `setup` | pub-sub [`Setup`] | orchestrator | supervisor, agents |
 //! | `directives` | pub-sub [`DirectiveBatch`] | supervisor | agents, orchestrator |
-//! | `plan/i` | pub-sub [`AgentMsg`] | agent i | other agents, supervisor, orchestrator |
+//! | `plan/i` | pub-sub [`AgentMsg`] | agent i | other agents, orchestrator |
 //! | `wake/orchestrator` | event | supervisor, agents | orchestrator |
 //! | `wake/supervisor` | event | orchestrator, agents | supervisor |
 //! | `wake/agent/i` | event | orchestrator, supervisor, other agents | agent i |
@@ -18,8 +18,8 @@
 //! Every process of a run uses the run's prefix (it ends in `_` and names every
 //! `/dev/shm` file) and its own root directory (sockets, node and service tags), so
 //! two runs never see each other and [`purge`] can remove everything a run leaves.
-//! [`node_liveness`] is iceoryx2's dead-node detection for one run (a supervisor
-//! that waits for a state asks it which agents died); [`clean_stale_runs`] removes
+//! [`node_liveness`] is iceoryx2's dead-node detection for one run (which of
+//! its processes died); [`clean_stale_runs`] removes
 //! what runs whose orchestrator was killed left behind, never touching a live run.
 
 use std::fmt::Debug;
@@ -220,12 +220,12 @@ pub fn service_spec(ep: Endpoint, n_agents: usize) -> ServiceSpec {
             history: 1,
             ..spec("agv/setup".into(), 1, n + 1, 1, 1)
         },
-        // One batch per update (~370 KiB): only the newest matters, and every
+        // One batch per update (882 KiB): only the newest matters, and every
         // subscriber gets at most one queued plus one held.
         Endpoint::Directives => spec("agv/directives".into(), 1, n + 1, 1, 1),
         // Up to two messages per update (presumed, final); the readers look for
         // the current update's among the newest. An agent subscribes to a peer
-        // only when it comes near (`nodes::peers`); one that subscribes after
+        // only when it comes near (`nodes::receive`'s `listen`); one that subscribes after
         // the peer's presumed trajectory of the update gets it as history (the
         // last two samples: presumed and final).
         Endpoint::Plan(a) => ServiceSpec {

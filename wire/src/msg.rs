@@ -5,7 +5,7 @@
 //! | [`FleetCommand`] | orchestrator -> supervisor, agents | `cmd` (tick, lost agents, stop) |
 //! | [`Setup`] | orchestrator -> supervisor, agents | `setup` (world, params, job specs) |
 //! | [`DirectiveBatch`] | supervisor -> agents, orchestrator | `directives` (ready, configured, one batch per update) |
-//! | [`AgentMsg`] | agent i -> other agents, supervisor, orchestrator | `plan/i` (ready, configured, state, presumed, final) |
+//! | [`AgentMsg`] | agent i -> other agents, orchestrator | `plan/i` (ready, configured, state, presumed, final) |
 //!
 //! Every payload is `#[repr(C)]`, holds fixed arrays plus counts (the core's own
 //! `Directive`, `Trajectory`, `JobSpec`, `AgentState`, ... travel unchanged, so floats
@@ -716,8 +716,8 @@ pub struct FinalReport {
 }
 const _: () = assert!(core::mem::size_of::<FinalReport>() == 104);
 
-/// Agent i -> the other agents, the supervisor and the orchestrator, on the
-/// agent's own `plan/i` service.
+/// Agent i -> the other agents and the orchestrator, on the agent's own
+/// `plan/i` service.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
 #[repr(C)]
 #[type_name("agv::AgentMsg.v4")]
@@ -928,7 +928,7 @@ unsafe impl ZeroValid for DirectiveBatch {}
 unsafe impl ZeroValid for AgentMsg {}
 
 /// A zeroed `T` on the heap, without a stack copy (a `DirectiveBatch` is
-/// 440 KiB): for scripted links and tests that build messages outside shared
+/// 882 KiB): for scripted links and tests that build messages outside shared
 /// memory.
 pub fn boxed_zeroed<T: ZeroValid>() -> Box<T> {
     let layout = std::alloc::Layout::new::<T>();

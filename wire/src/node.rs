@@ -53,19 +53,6 @@ impl Role {
         }
     }
 
-    /// The inverse of [`Role::node_name`].
-    pub fn of_node_name(name: &str) -> Option<Role> {
-        match name {
-            "orchestrator" => Some(Role::Orchestrator),
-            "supervisor" => Some(Role::Supervisor),
-            _ => name
-                .strip_prefix('A')
-                .and_then(|i| i.parse::<u16>().ok())
-                .and_then(|i| i.checked_sub(1))
-                .map(|i| Role::Agent(AgentId(i))),
-        }
-    }
-
     /// The event service that wakes this process.
     pub fn wake_endpoint(self) -> Endpoint {
         match self {
@@ -518,19 +505,15 @@ mod tests {
     use crate::msg::{AgentMsg, AgentMsgKind, CommandKind, FleetCommand};
 
     #[test]
-    fn roles_and_wake_ids_go_both_ways() {
+    fn wake_ids_go_both_ways() {
         for r in [
             Role::Orchestrator,
             Role::Supervisor,
             Role::Agent(AgentId(0)),
             Role::Agent(AgentId(127)),
         ] {
-            assert_eq!(Role::of_node_name(&r.node_name()), Some(r));
             assert_eq!(WakeId::of(usize::from(WakeId(r))), Some(WakeId(r)));
         }
-        assert_eq!(Role::of_node_name("Ax"), None);
-        assert_eq!(Role::of_node_name("A0"), None);
-        assert_eq!(Role::of_node_name("A2"), Some(Role::Agent(AgentId(1))));
         assert_eq!(WakeId::of(ipc::wake::MAX), None);
     }
 
