@@ -364,7 +364,7 @@ impl AgentCore {
                 solves: solved as usize,
             };
         }
-        // The current resource keeps a margin (`switch_margin_s`, 0 by
+        // The current resource keeps a margin (`switch_margin_s`, 0.5 s by
         // default) against dithering.
         let current = self.resource;
         let keep = move |b: ResourceId| {

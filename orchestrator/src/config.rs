@@ -138,8 +138,9 @@ pub struct RawPlanning {
     /// IP margin to overtake in the priority order (0: the paper's plain order).
     #[serde(default = "default_hysteresis")]
     pub priority_hysteresis: f64,
-    /// Completion-time margin to change resource, s (0: the paper's argmin).
-    #[serde(default)]
+    /// Completion-time margin to change resource, s (0: the paper's argmin;
+    /// default 0.5, docs/liveness.md "Hysteresis").
+    #[serde(default = "default_switch_margin")]
     pub switch_margin_s: f64,
 }
 
@@ -161,6 +162,10 @@ fn pair_opt<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<[f64; 2]>, 
 
 fn default_hysteresis() -> f64 {
     PlanningParams::default().priority_hysteresis
+}
+
+fn default_switch_margin() -> f64 {
+    PlanningParams::default().switch_margin_s
 }
 
 #[derive(Debug, Deserialize)]

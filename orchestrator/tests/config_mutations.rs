@@ -200,3 +200,23 @@ fn an_integer_beyond_64_bits_is_refused_with_its_key() {
         assert!(e.to_string().contains(&format!("{table}.{key}")), "{e}");
     }
 }
+
+/// A config that leaves `planning.switch_margin_s` out gets the default
+/// hysteresis, 0.5 s (docs/liveness.md, "Hysteresis on resource changes");
+/// one that writes it keeps its value (scenario D: 1 s).
+#[test]
+fn the_switch_margin_is_on_by_default() {
+    let parse = |name: &str| {
+        let path = format!("{}/../configs/{name}.toml", env!("CARGO_MANIFEST_DIR"));
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path}: {e}"));
+        config::parse(&text, &path).unwrap_or_else(|e| panic!("{path}: {e}"))
+    };
+    let text = std::fs::read_to_string(format!(
+        "{}/../configs/performance.toml",
+        env!("CARGO_MANIFEST_DIR")
+    ))
+    .unwrap_or_default();
+    assert!(!text.contains("switch_margin_s"));
+    assert_eq!(parse("performance").params.switch_margin_s, 0.5);
+    assert_eq!(parse("proof-of-concept").params.switch_margin_s, 1.0);
+}

@@ -127,7 +127,7 @@ impl Default for PlanningParams {
             anticipation: 1,
             reserved: 0,
             priority_hysteresis: 0.15,
-            switch_margin_s: 0.0,
+            switch_margin_s: 0.5,
         }
     }
 }

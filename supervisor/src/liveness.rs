@@ -21,8 +21,9 @@
 //!   arriving, and holds it for the time to get there plus [`YIELD_HOLD_S`]
 //!   (an agent with no trail left steps aside, [`ASIDE_M`] beyond `d_safe`
 //!   square to its way, right then left). Every agent it
-//!   backs towards yields in turn, each asked once (a cascade: a column backs
-//!   up as a whole).
+//!   backs towards when it begins yields in turn, each asked once (a
+//!   cascade: a column backs up as a whole); a retreat under way asks nobody
+//!   new.
 //!
 //! The safety gate is untouched: a yielding agent plans and is checked as any
 //! other (docs/safety.md); only its goal changes. The state is the agents'
@@ -64,6 +65,8 @@ struct Watch {
     trail: std::collections::VecDeque<Vec2>,
     /// Giving way: why, to where, until when.
     yielding: Option<(Yield, Vec2, f64)>,
+    /// When it last began to give way, s.
+    began_s: f64,
     /// How often it gave way since it was released.
     yields: u32,
 }
@@ -257,9 +260,14 @@ impl Liveness {
         loop {
             let mut more = Vec::new();
             for j in 0..n {
+                // Only a retreat that begins now asks others (a retreat
+                // already under way asked when it began).
                 let Some((_, goal, _)) = self.watch[j].yielding else {
                     continue;
                 };
+                if self.watch[j].began_s < tau_s - 1e-9 {
+                    continue;
+                }
                 let pj = states[j].position;
                 let back = goal - pj;
                 for k in 0..n {
@@ -305,6 +313,7 @@ impl Liveness {
         };
         let until = tau_s + here.dist(goal) / p.v_max_mps + YIELD_HOLD_S;
         w.yielding = Some((why, goal, until));
+        w.began_s = tau_s;
         w.yields += 1;
         1
     }
@@ -346,6 +355,7 @@ impl Watch {
                 since_s,
                 trail,
                 yielding: None,
+                began_s: 0.0,
                 yields,
             };
         }
@@ -620,5 +630,36 @@ mod tests {
         assert_eq!(out[1].yields(), Some(Yield::Deadlock));
         assert_eq!(out[2].yields(), Some(Yield::Cascade));
         assert_eq!(out[0].yielding, 0);
+    }
+
+    /// A retreat asks whom it backs towards when it begins, not later: an
+    /// agent released behind it while it backs up is not asked (asked at
+    /// every update, the cascade recruited nearly a whole crowd: 1,131
+    /// cascade yields in one 80-agent run of the stress suite).
+    #[test]
+    fn a_retreat_under_way_asks_nobody_new() {
+        let mut live = Liveness::new(3);
+        let mut out = Vec::new();
+        let mut began = None;
+        for k in 0..60 {
+            let tau = 0.5 * k as f64;
+            let a = (5.0 + 0.75 * k as f64).min(14.25);
+            let b = (25.0 - 0.75 * k as f64).max(15.75);
+            let mut c = state(2, 17.5, 5.0, 0);
+            c.active = began.is_some() as u8;
+            out = directives(
+                &mut live,
+                &[state(0, a, 5.0, 1), state(1, b, 5.0, 0), c],
+                tau,
+            );
+            match began {
+                None if out[1].yielding != 0 => began = Some(k),
+                Some(k0) if k > k0 + 2 => break,
+                _ => {}
+            }
+        }
+        assert!(began.is_some());
+        assert_eq!(out[1].yields(), Some(Yield::Deadlock), "{:?}", out[1]);
+        assert_eq!(out[2].yielding, 0, "{:?}", out[2]);
     }
 }
