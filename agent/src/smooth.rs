@@ -722,6 +722,7 @@ mod tests {
 
     fn conflict(from_s: f64, to_s: f64) -> Conflict {
         Conflict {
+            reserved: 0,
             other: AgentId(1),
             resource: ResourceId(0),
             degree: 2,

@@ -8,11 +8,13 @@ use solver::SolverKind;
 fn resources() -> Vec<ResourceSite> {
     vec![
         ResourceSite {
+            reserved: [0; 7],
             id: ResourceId(0),
             input: Vec2::new(20.0, 10.0),
             output: Vec2::new(20.0, 12.0),
         },
         ResourceSite {
+            reserved: [0; 7],
             id: ResourceId(1),
             input: Vec2::new(10.0, 25.0),
             output: Vec2::new(12.0, 25.0),
@@ -22,6 +24,8 @@ fn resources() -> Vec<ResourceSite> {
 
 fn spec(cands: &[u8]) -> JobSpec {
     let mut s = JobSpec {
+        reserved: [0; 6],
+        reserved_2: [0; 4],
         agent: AgentId(3),
         start: Vec2::new(2.0, 10.0),
         t_init_s: 0.0,
@@ -66,6 +70,7 @@ fn directive(conflicts: &[Conflict], sch: bool) -> Directive {
 fn head_on() -> Conflict {
     let guess = StraightLine::fastest(Vec2::new(20.0, 10.0), Vec2::new(2.0, 10.0), 0.0, 1.5);
     Conflict {
+        reserved: 0,
         other: AgentId(0),
         resource: ResourceId(0),
         degree: 1,
@@ -311,6 +316,7 @@ mod pruning {
             .iter()
             .enumerate()
             .map(|(i, &(x, y))| ResourceSite {
+                reserved: [0; 7],
                 id: ResourceId(i as u8),
                 input: Vec2::new(x, y),
                 output: Vec2::new(x + 1.5, y),
@@ -345,6 +351,7 @@ mod pruning {
                 let to = floor()[k].input;
                 let guess = StraightLine::fastest(to, s.start, 0.0, 1.5);
                 conflicts.push(Conflict {
+                    reserved: 0,
                     other: AgentId(0),
                     resource: ResourceId(k as u8),
                     degree: 1,

@@ -42,8 +42,9 @@ use shared_types::AgentId;
 
 use wire::ipc::{self, Access, Endpoint, IpcError, Notifier, Publisher, Subscriber};
 use wire::monotonic_ns;
-use wire::msg::{AgentMsg, DirectiveBatch, FleetCommand, Setup, ZeroValid};
+use wire::msg::{AgentMsg, DirectiveBatch, FleetCommand, Setup};
 use wire::node::Role;
+use zerocopy::{FromBytes, Immutable, IntoBytes};
 
 /// Which host runs which process: the orchestrator and the supervisor on host
 /// 0, agent `i` on `agents[i]`.
@@ -435,18 +436,6 @@ impl Services {
     }
 }
 
-/// A sample's bytes, read in place in shared memory.
-///
-/// # Safety
-/// `T` must be one of the runtime's messages: `#[repr(C)]` integers, floats
-/// and arrays of them (`ZeroValid`), living in a shared-memory sample another
-/// process wrote; its bytes are read as the bytes of that mapping.
-unsafe fn bytes_of<T: ZeroValid>(t: &T) -> &[u8] {
-    // SAFETY: `t` points to `size_of::<T>()` bytes of a mapped segment
-    // (caller's contract).
-    unsafe { std::slice::from_raw_parts(t as *const T as *const u8, std::mem::size_of::<T>()) }
-}
-
 /// A message's instants on the monotonic clock of the host that sent it,
 /// moved by `by` ns onto this host's (0 stays 0: "none").
 pub trait Clocked {
@@ -530,19 +519,16 @@ impl Offset {
 
 /// Publishes `bytes` (a sample without its trailing zeros) as a `T`: the sample
 /// is zeroed in shared memory and the bytes copied over it, then its instants
-/// moved onto this host's clock (`by`). `T`'s fields are integers and floats
-/// (`ZeroValid`), for which every bit pattern is a value.
-fn publish_bytes<T: Debug + ZeroCopySend + ZeroValid + Clocked>(
+/// moved onto this host's clock (`by`). Every bit pattern is a `T`
+/// (`FromBytes`, proven by zerocopy's derive).
+fn publish_bytes<T: Debug + ZeroCopySend + FromBytes + IntoBytes + Clocked>(
     p: &Publisher<T>,
     bytes: &[u8],
     by: i64,
 ) -> Result<(), IpcError> {
     let n = bytes.len().min(std::mem::size_of::<T>());
     ipc::send_in_place(p, |t| {
-        // SAFETY: `t` is a valid, exclusive `T` of `size_of::<T>()` bytes; `n`
-        // does not exceed that; every bit pattern of its integer and float
-        // fields is a value of `T`.
-        unsafe { std::ptr::copy_nonoverlapping(bytes.as_ptr(), t as *mut T as *mut u8, n) };
+        t.as_mut_bytes()[..n].copy_from_slice(&bytes[..n]);
         t.shift(by);
     })
     .map(|_| ())
@@ -556,10 +542,13 @@ enum Tap {
     Plan(AgentId, Subscriber<AgentMsg>),
 }
 
-fn drain<T: Debug + ZeroCopySend + ZeroValid>(s: &Subscriber<T>, src: Source, out: &mut Encoder) {
+fn drain<T: Debug + ZeroCopySend + IntoBytes + Immutable>(
+    s: &Subscriber<T>,
+    src: Source,
+    out: &mut Encoder,
+) {
     while let Ok(Some(sample)) = s.receive() {
-        // SAFETY: a runtime message in a shared-memory sample.
-        out.sample(src, unsafe { bytes_of(sample.payload()) });
+        out.sample(src, sample.payload().as_bytes());
     }
 }
 

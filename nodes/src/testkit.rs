@@ -121,6 +121,7 @@ pub fn setup(n: usize) -> Box<Setup> {
     s.solver = crate::settings::solver_settings(&agent::SolverConfig::default());
     for (i, (x, y)) in [(20.0, 10.0), (10.0, 25.0)].into_iter().enumerate() {
         s.resources.push(ResourceSite {
+            reserved: [0; 7],
             id: ResourceId(i as u8),
             input: Vec2::new(x, y),
             output: Vec2::new(x + 2.0, y),
@@ -128,6 +129,8 @@ pub fn setup(n: usize) -> Box<Setup> {
     }
     for i in 0..n {
         let mut spec = JobSpec {
+            reserved: [0; 6],
+            reserved_2: [0; 4],
             agent: AgentId(i as u16),
             start: Vec2::new(2.0 + 3.0 * i as f64, 10.0),
             t_init_s: 0.0,

@@ -1072,6 +1072,7 @@ fn planning_params(
     c: &mut Check,
 ) -> PlanningParams {
     let params = PlanningParams {
+        reserved_2: 0,
         t_c_s: pl.t_c_s,
         t_p_s: pl.t_p_s,
         v_max_mps: pl.v_max_mps,
@@ -1165,6 +1166,7 @@ fn resources(raw: &[RawResource], params: &PlanningParams, c: &mut Check) -> Res
             c.at_most(&format!("{path}.opt_s"), o, MAX_TIME_S, "s");
         }
         res.sites.push(ResourceSite {
+            reserved: [0; 7],
             id: ResourceId(k as u8),
             input,
             output,

@@ -18,7 +18,7 @@
 use std::fmt;
 use std::time::{Duration, Instant};
 
-use shared_types::{AgentId, Directive, FixedVec, Trajectory, Vec2, MAX_AGENTS};
+use shared_types::{AgentId, Directive, Trajectory, Vec2, MAX_AGENTS};
 use wire::msg::{AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand};
 
 /// The fleet's processes, as the injector signals them.
@@ -326,14 +326,6 @@ pub fn parse(value: &str, n_agents: usize) -> Result<Fault, InjectError> {
     }
 }
 
-/// Sets the count of a `FixedVec` past its capacity: a count no honest sender
-/// writes, for the `garbage` fault.
-fn overfill<T: Copy + Default, const N: usize>(v: &mut FixedVec<T, N>, count: u32) {
-    // SAFETY: `FixedVec` is `#[repr(C)]` with `len: u32` as its first field, so
-    // it sits at offset 0; only that integer is written.
-    unsafe { (v as *mut FixedVec<T, N>).cast::<u32>().write(count) };
-}
-
 /// The bad command of garbage update `k` (0-based) at update `cycle`.
 pub fn bad_command(k: u64, cycle: u64, n_agents: usize) -> FleetCommand {
     let mut c = FleetCommand {
@@ -343,7 +335,7 @@ pub fn bad_command(k: u64, cycle: u64, n_agents: usize) -> FleetCommand {
     };
     match k {
         0 => c.kind = 99,
-        1 => overfill(&mut c.lost, MAX_AGENTS as u32 + 7),
+        1 => c.lost.set_raw_len(MAX_AGENTS as u32 + 7),
         2 => c.states[0].position = Vec2::new(f64::NAN, 1.0),
         3 => {
             c.lost.push(AgentId(n_agents as u16 + 40));
@@ -368,7 +360,7 @@ pub fn bad_batch(k: u64, cycle: u64, n_agents: usize, b: &mut DirectiveBatch) {
     }
     match k {
         0 => b.kind = 42,
-        1 => overfill(&mut b.directives, n_agents as u32 + 3),
+        1 => b.directives.set_raw_len(n_agents as u32 + 3),
         2 => b.directives.as_mut_slice()[0].tau_s = f64::NAN,
         3 => b.directives.as_mut_slice()[0].current_resource = shared_types::ResourceId(250),
         // Well-formed, of an older update (a replay).

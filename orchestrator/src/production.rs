@@ -289,6 +289,8 @@ impl Production {
         };
         self.job[i] = job;
         let mut spec = JobSpec {
+            reserved: [0; 6],
+            reserved_2: [0; 4],
             agent: AgentId(i as u16),
             start,
             t_init_s: t,

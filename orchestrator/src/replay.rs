@@ -311,6 +311,8 @@ fn spec_of(s: &crate::runlog::SpecRec) -> shared_types::JobSpec {
         }
     }
     JobSpec {
+        reserved: [0; 6],
+        reserved_2: [0; 4],
         agent: AgentId(s.agent.saturating_sub(1)),
         start: Vec2::new(s.start[0], s.start[1]),
         t_init_s: s.t_init_s,

@@ -257,6 +257,7 @@ pub(crate) fn shift(
         spots.push(q);
         let id = places.sites.len();
         places.sites.push(ResourceSite {
+            reserved: [0; 7],
             id: ResourceId(id.min(255) as u8),
             input: q,
             output: q,

@@ -28,6 +28,8 @@ pub fn fleet(sc: &Scenario, seed: u64) -> Fleet {
                 .enumerate()
                 .map(|(i, a)| {
                     let mut s = JobSpec {
+                        reserved: [0; 6],
+                        reserved_2: [0; 4],
                         agent: AgentId(i as u16),
                         start: a.start,
                         t_init_s: a.t_init_s,
@@ -52,6 +54,8 @@ pub fn fleet(sc: &Scenario, seed: u64) -> Fleet {
                 .map(|i| {
                     let place = sc.shift.as_ref().and_then(|s| s.parking.get(i)).copied();
                     let mut s = JobSpec {
+                        reserved: [0; 6],
+                        reserved_2: [0; 4],
                         agent: AgentId(i as u16),
                         start: place
                             .and_then(|b| sc.resources.get(b.index()))
@@ -102,6 +106,8 @@ pub fn fleet(sc: &Scenario, seed: u64) -> Fleet {
                         .fold(f64::INFINITY, f64::min);
                     let due = ct_bar + uniform(&mut rng, r.due_slack_s);
                     let mut s = JobSpec {
+                        reserved: [0; 6],
+                        reserved_2: [0; 4],
                         agent: AgentId(i as u16),
                         start,
                         t_init_s: t_init,

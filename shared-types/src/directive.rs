@@ -3,12 +3,18 @@
 
 #[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
+use zerocopy::{FromBytes, Immutable, IntoBytes, KnownLayout};
 
 use crate::fixed::FixedVec;
 use crate::geometry::Vec2;
 use crate::ids::{AgentId, ResourceId};
 use crate::line::StraightLine;
-use crate::{MAX_BODIES, MAX_CANDIDATES, MAX_CONFLICTS, MAX_NEIGHBOURS};
+use crate::{MAX_AGENTS, MAX_BODIES, MAX_CANDIDATES, MAX_CONFLICTS, MAX_NEIGHBOURS};
+
+crate::fixed_slots!(#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))] ConflictSlots: [Conflict; MAX_CONFLICTS]);
+crate::fixed_slots!(#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))] HpSlots: [HpEntry; MAX_NEIGHBOURS]);
+crate::fixed_slots!(#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))] BodySlots: [Vec2; MAX_BODIES]);
+crate::fixed_slots!(#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))] DirectiveSlots: [Directive; MAX_AGENTS]);
 
 /// A collision conflict `C_ijb = (j, b, I_ij, cd_ij)`: when going to `resource`, the
 /// agent's initial guess comes within `d_safe` of `other`'s guess during
@@ -16,10 +22,12 @@ use crate::{MAX_BODIES, MAX_CANDIDATES, MAX_CONFLICTS, MAX_NEIGHBOURS};
 /// part over the interval is what constraint (20) keeps clear of.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[derive(FromBytes, IntoBytes, KnownLayout, Immutable)]
 #[repr(C)]
 pub struct Conflict {
     pub other: AgentId,
     pub resource: ResourceId,
+    pub reserved: u8,
     /// Conflict degree `cd_ij` (>= 1).
     pub degree: u32,
     pub from_s: f64,
@@ -31,15 +39,18 @@ pub struct Conflict {
 /// (`cr_jk`) and its processing time there, for the fictive wait (12).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[derive(FromBytes, IntoBytes, KnownLayout, Immutable)]
 #[repr(C)]
 pub struct HpEntry {
     pub agent: AgentId,
     pub resource: ResourceId,
+    pub reserved: [u8; 5],
     pub opt_s: f64,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[derive(FromBytes, IntoBytes, KnownLayout, Immutable)]
 #[repr(C)]
 pub struct Directive {
     pub agent: AgentId,
@@ -61,7 +72,7 @@ pub struct Directive {
     /// A [`Yield`] as an integer: why the agent gives way this update (0: it
     /// does not, it plans to its resource).
     pub yielding: u8,
-    pub reserved: [u8; 4],
+    pub reserved: [u8; 10],
     pub cycle: u64,
     /// Update time `tau_k`, s.
     pub tau_s: f64,
@@ -71,6 +82,7 @@ pub struct Directive {
     pub current_resource: ResourceId,
     /// The supervisor's presumed resource `cr~_i`.
     pub presumed_resource: ResourceId,
+    pub reserved_2: [u8; 6],
     /// Duration of the initial guess to each candidate (same order as the spec's
     /// candidates), after the resource-deadlock rule (10); 0 when not considered.
     pub guess_duration_s: [f64; MAX_CANDIDATES],
@@ -104,12 +116,13 @@ impl Default for Directive {
             bodies_dropped: 0,
             stalled: 0,
             yielding: 0,
-            reserved: [0; 4],
+            reserved: [0; 10],
             cycle: 0,
             tau_s: 0.0,
             ip: 0.0,
             current_resource: ResourceId::default(),
             presumed_resource: ResourceId::default(),
+            reserved_2: [0; 6],
             guess_duration_s: [0.0; MAX_CANDIDATES],
             hp_dropped_nearest_m: f64::INFINITY,
             bodies_dropped_nearest_m: f64::INFINITY,

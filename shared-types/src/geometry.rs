@@ -1,6 +1,7 @@
 //! A 2-D vector with a fixed layout: positions in metres, velocities in m/s.
 
 use std::ops::{Add, AddAssign, Div, Mul, Neg, Sub, SubAssign};
+use zerocopy::{FromBytes, Immutable, IntoBytes, KnownLayout};
 
 #[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
@@ -8,6 +9,7 @@ use iceoryx2::prelude::ZeroCopySend;
 /// A point or a vector on the floor.
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize, serde::Deserialize)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[derive(FromBytes, IntoBytes, KnownLayout, Immutable)]
 #[repr(C)]
 pub struct Vec2 {
     pub x: f64,

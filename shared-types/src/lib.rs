@@ -27,6 +27,8 @@ pub use line::StraightLine;
 pub use spline::Trajectory;
 pub use state::AgentState;
 pub use world::{JobSpec, Obstacle, Passage, PlanningParams, ResourceSite};
+/// For `fixed_slots!`'s derives in the crates that declare a storage.
+pub use zerocopy;
 
 /// Largest fleet a run may have (message capacity).
 pub const MAX_AGENTS: usize = 256;

@@ -7,11 +7,13 @@
 
 #[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
+use zerocopy::{FromBytes, Immutable, IntoBytes, KnownLayout};
 
 use crate::geometry::Vec2;
 
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[derive(FromBytes, IntoBytes, KnownLayout, Immutable)]
 #[repr(C)]
 pub struct StraightLine {
     pub from: Vec2,

@@ -18,6 +18,7 @@
 
 #[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
+use zerocopy::{FromBytes, Immutable, IntoBytes, KnownLayout};
 
 use crate::geometry::Vec2;
 use crate::MAX_CONTROL_POINTS;
@@ -28,6 +29,7 @@ pub const DEGREE: usize = 3;
 /// A timed clamped cubic B-spline with at most `MAX_CONTROL_POINTS` control points.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[derive(FromBytes, IntoBytes, KnownLayout, Immutable)]
 #[repr(C)]
 pub struct Trajectory {
     /// Start time, s (the update time `tau_k` it was planned at).

@@ -2,6 +2,7 @@
 
 #[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
+use zerocopy::{FromBytes, Immutable, IntoBytes, KnownLayout};
 
 use crate::geometry::Vec2;
 use crate::ids::{AgentId, ResourceId};
@@ -9,6 +10,7 @@ use crate::world::JobSpec;
 
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[derive(FromBytes, IntoBytes, KnownLayout, Immutable)]
 #[repr(C)]
 pub struct AgentState {
     pub agent: AgentId,

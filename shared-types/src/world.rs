@@ -3,19 +3,28 @@
 
 #[cfg(feature = "zero-copy")]
 use iceoryx2::prelude::ZeroCopySend;
+use zerocopy::{FromBytes, Immutable, IntoBytes, KnownLayout};
 
 use crate::fixed::FixedVec;
 use crate::geometry::Vec2;
 use crate::ids::{AgentId, ResourceId};
-use crate::MAX_CANDIDATES;
+use crate::{MAX_AGENTS, MAX_CANDIDATES, MAX_OBSTACLES, MAX_PASSAGES, MAX_RESOURCES};
+
+crate::fixed_slots!(#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))] CandidateSlots: [ResourceId; MAX_CANDIDATES]);
+crate::fixed_slots!(#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))] ResourceSlots: [ResourceSite; MAX_RESOURCES]);
+crate::fixed_slots!(#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))] ObstacleSlots: [Obstacle; MAX_OBSTACLES]);
+crate::fixed_slots!(#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))] PassageSlots: [Passage; MAX_PASSAGES]);
+crate::fixed_slots!(#[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))] JobSpecSlots: [JobSpec; MAX_AGENTS]);
 
 /// A resource (machine): arriving agents end at its input (queue), leaving agents
 /// start at its output.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[derive(FromBytes, IntoBytes, KnownLayout, Immutable)]
 #[repr(C)]
 pub struct ResourceSite {
     pub id: ResourceId,
+    pub reserved: [u8; 7],
     pub input: Vec2,
     pub output: Vec2,
 }
@@ -23,6 +32,7 @@ pub struct ResourceSite {
 /// A disc obstacle; `radius_m` already includes the robot's size.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[derive(FromBytes, IntoBytes, KnownLayout, Immutable)]
 #[repr(C)]
 pub struct Obstacle {
     pub center: Vec2,
@@ -33,6 +43,7 @@ pub struct Obstacle {
 /// along its longer side, one direction at a time (docs/liveness.md).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[derive(FromBytes, IntoBytes, KnownLayout, Immutable)]
 #[repr(C)]
 pub struct Passage {
     pub min: Vec2,
@@ -53,9 +64,11 @@ impl Passage {
 /// One agent's production spec for its single operation (given by M.O.R.M.).
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[derive(FromBytes, IntoBytes, KnownLayout, Immutable)]
 #[repr(C)]
 pub struct JobSpec {
     pub agent: AgentId,
+    pub reserved: [u8; 6],
     /// Start position `p_{i,init}`.
     pub start: Vec2,
     /// Release time `T_{i,init}`, s.
@@ -64,6 +77,7 @@ pub struct JobSpec {
     pub due_s: f64,
     /// Candidate resources `R_nl`.
     pub candidates: FixedVec<ResourceId, MAX_CANDIDATES>,
+    pub reserved_2: [u8; 4],
     /// Processing time `opt` at each candidate, s (same order as `candidates`).
     pub opt_s: [f64; MAX_CANDIDATES],
 }
@@ -81,6 +95,7 @@ impl JobSpec {
 /// Parameters of the method shared by supervisor and agents.
 #[derive(Debug, Clone, Copy, PartialEq)]
 #[cfg_attr(feature = "zero-copy", derive(ZeroCopySend))]
+#[derive(FromBytes, IntoBytes, KnownLayout, Immutable)]
 #[repr(C)]
 pub struct PlanningParams {
     /// Update period `T_c`, s.
@@ -104,6 +119,7 @@ pub struct PlanningParams {
     /// anticipation); 0: no global detection (the comparison of §V.C).
     pub anticipation: u32,
     pub reserved: u32,
+    pub reserved_2: u32,
     /// An agent overtakes another in the priority order only when its `IP`
     /// exceeds the other's by this much (0: the paper's plain order).
     pub priority_hysteresis: f64,
@@ -126,6 +142,7 @@ impl Default for PlanningParams {
             n_control_points: 10,
             anticipation: 1,
             reserved: 0,
+            reserved_2: 0,
             priority_hysteresis: 0.15,
             switch_margin_s: 0.5,
         }

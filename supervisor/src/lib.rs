@@ -417,6 +417,7 @@ impl Supervisor {
             );
             for iv in &self.intervals {
                 self.found.push(Conflict {
+                    reserved: 0,
                     other: AgentId(r.agent as u16),
                     resource: b,
                     degree: 1,
@@ -527,6 +528,7 @@ fn fill_hp(
     d.ip = ranking.ips[i];
     for &(_, j) in near.iter() {
         d.hp.push(HpEntry {
+            reserved: [0; 5],
             agent: AgentId(j as u16),
             resource: states[j].resource,
             opt_s: specs[j].opt_at(states[j].resource).unwrap_or(0.0),

@@ -493,6 +493,7 @@ mod tests {
             .iter()
             .enumerate()
             .map(|(k, &(x, y))| ResourceSite {
+                reserved: [0; 7],
                 id: ResourceId(k as u8),
                 input: Vec2::new(x, y),
                 output: Vec2::new(x, y),

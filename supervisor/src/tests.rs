@@ -15,6 +15,7 @@ fn resources() -> Vec<ResourceSite> {
     .iter()
     .enumerate()
     .map(|(k, &(x, y))| ResourceSite {
+        reserved: [0; 7],
         id: ResourceId(k as u8),
         input: Vec2::new(x, y),
         output: Vec2::new(x, y + 3.0),
@@ -24,6 +25,8 @@ fn resources() -> Vec<ResourceSite> {
 
 fn spec(i: usize, start: Vec2, due: f64, cands: &[u8]) -> JobSpec {
     let mut s = JobSpec {
+        reserved: [0; 6],
+        reserved_2: [0; 4],
         agent: AgentId(i as u16),
         start,
         t_init_s: 0.0,

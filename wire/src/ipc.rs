@@ -30,9 +30,10 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::port_factory::event::PortFactory as EventFactory;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 
-use crate::msg::{AgentMsg, DirectiveBatch, FleetCommand, Setup, ZeroValid};
+use crate::msg::{AgentMsg, DirectiveBatch, FleetCommand, Setup};
 use shared_types::AgentId;
 use shared_types::MAX_AGENTS;
+use zerocopy::FromZeros;
 
 /// The socket of an event listener is `<root>/<prefix><id>.event` and must fit in
 /// `sun_path` (108 bytes with its terminating nul, an id of up to 39 digits): root
@@ -433,12 +434,13 @@ pub fn send<T: Debug + ZeroCopySend + Copy>(p: &Publisher<T>, value: T) -> Resul
 
 /// Publishes a large message written in place: the sample is zeroed in shared
 /// memory, `fill` writes it, then it is sent (no stack copy of the payload).
-pub fn send_in_place<T: Debug + ZeroCopySend + ZeroValid>(
+pub fn send_in_place<T: Debug + ZeroCopySend + FromZeros>(
     p: &Publisher<T>,
     fill: impl FnOnce(&mut T),
 ) -> Result<usize, IpcError> {
     let mut s = p.loan_uninit().map_err(port_err("loaning"))?;
-    // SAFETY: `T: ZeroValid` guarantees the all-zero pattern is a valid `T`, so
+    // SAFETY: `T: FromZeros` (zerocopy's derive, checked by the compiler)
+    // guarantees the all-zero pattern is a valid `T`, so
     // after `write_bytes(0, 1)` the payload is initialized.
     let mut s = unsafe {
         s.payload_mut().as_mut_ptr().write_bytes(0, 1);

@@ -7,7 +7,9 @@
 //! | [`DirectiveBatch`] | supervisor -> agents, orchestrator | `directives` (ready, configured, one batch per update) |
 //! | [`AgentMsg`] | agent i -> other agents, orchestrator | `plan/i` (ready, configured, state, presumed, final) |
 //!
-//! Every payload is `#[repr(C)]`, holds fixed arrays plus counts (the core's own
+//! Every payload is `#[repr(C)]` and derives zerocopy's byte traits (the
+//! compiler proves it has no padding: padding is an explicit `reserved` field,
+//! so no uninitialised byte travels), holds fixed arrays plus counts (the core's own
 //! `Directive`, `Trajectory`, `JobSpec`, `AgentState`, ... travel unchanged, so floats
 //! cross bit-exactly), carries a versioned `type_name` and has its size pinned by a
 //! const assert. The assert catches a change of size, not every change of layout
@@ -21,6 +23,7 @@
 //! its updates in order).
 
 use iceoryx2::prelude::ZeroCopySend;
+use zerocopy::{FromBytes, FromZeros, Immutable, IntoBytes, KnownLayout};
 
 use shared_types::FixedVec;
 use shared_types::{AgentId, ResourceId};
@@ -108,7 +111,7 @@ fn agent_ok(a: AgentId, n: usize) -> Result<(), MsgError> {
     }
 }
 
-fn count_ok<T: Copy + Default, const N: usize>(
+fn count_ok<T: shared_types::fixed::Slots<N>, const N: usize>(
     v: &FixedVec<T, N>,
     field: &'static str,
     limit: usize,
@@ -210,7 +213,9 @@ impl CommandKind {
 
 /// Orchestrator -> supervisor and agents: the update tick (with M.O.R.M.'s
 /// published waiting times and where every agent is), lost agents, stop.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, ZeroCopySend, FromBytes, IntoBytes, KnownLayout, Immutable,
+)]
 #[repr(C)]
 #[type_name("agv::FleetCommand.v5")]
 pub struct FleetCommand {
@@ -230,6 +235,7 @@ pub struct FleetCommand {
     pub waits_s: [f64; MAX_RESOURCES],
     /// Every agent the orchestrator knows to be dead.
     pub lost: FixedVec<AgentId, MAX_AGENTS>,
+    pub reserved: u32,
     /// Every agent at `tau_k` as the orchestrator, which plays the vehicles,
     /// recorded it (indexed by agent id): where it is, its resource, whether
     /// it navigates (an agent released now does, heading to its first
@@ -244,6 +250,7 @@ pub struct FleetCommand {
     pub resting: FixedVec<AgentId, MAX_AGENTS>,
     /// 1 for each resource that is down (a breakdown) at `tau_k`.
     pub down: [u8; MAX_RESOURCES],
+    pub reserved_2: [u8; 4],
 }
 const _: () = assert!(core::mem::size_of::<FleetCommand>() == 44672);
 
@@ -259,6 +266,7 @@ impl Default for FleetCommand {
             step2_deadline_ns: 0,
             waits_s: [0.0; MAX_RESOURCES],
             lost: FixedVec::default(),
+            reserved: 0,
             states: core::array::from_fn(|i| AgentState {
                 agent: AgentId(i as u16),
                 ..Default::default()
@@ -269,6 +277,7 @@ impl Default for FleetCommand {
             }),
             resting: FixedVec::default(),
             down: [0; MAX_RESOURCES],
+            reserved_2: [0; 4],
         }
     }
 }
@@ -354,7 +363,18 @@ impl FleetCommand {
 }
 
 /// The agent's solver settings (`agent::SolverConfig` as plain integers and floats).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    FromBytes,
+    IntoBytes,
+    KnownLayout,
+    Immutable,
+)]
 #[repr(C)]
 pub struct SolverSettings {
     pub particles: u32,
@@ -389,7 +409,18 @@ const _: () = assert!(core::mem::size_of::<SolverSettings>() == 136);
 
 /// Orchestrator -> supervisor and agents, once after every process is ready: the
 /// world, the method's parameters and every job spec.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    FromBytes,
+    IntoBytes,
+    KnownLayout,
+    Immutable,
+)]
 #[repr(C)]
 #[type_name("agv::Setup.v8")]
 pub struct Setup {
@@ -507,7 +538,18 @@ impl BatchKind {
 
 /// An agent the supervisor knows to be dead, and where it stopped (its last known
 /// position): the surviving agents avoid it as a fixed obstacle.
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    FromBytes,
+    IntoBytes,
+    KnownLayout,
+    Immutable,
+)]
 #[repr(C)]
 pub struct LostAgent {
     pub agent: AgentId,
@@ -515,10 +557,13 @@ pub struct LostAgent {
     pub position: Vec2,
 }
 const _: () = assert!(core::mem::size_of::<LostAgent>() == 24);
+shared_types::fixed_slots!(#[derive(ZeroCopySend)] LostAgentSlots: [LostAgent; MAX_AGENTS]);
 
 /// Supervisor -> agents and orchestrator: every directive of an update in one
 /// zero-copy sample (one publication per update).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, ZeroCopySend, FromBytes, IntoBytes, KnownLayout, Immutable,
+)]
 #[repr(C)]
 #[type_name("agv::DirectiveBatch.v7")]
 pub struct DirectiveBatch {
@@ -674,7 +719,18 @@ impl AgentMsgKind {
 }
 
 /// What an agent did in one update (the orchestrator's `AgentReport` as plain data).
-#[derive(Debug, Clone, Copy, Default, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    Default,
+    PartialEq,
+    ZeroCopySend,
+    FromBytes,
+    IntoBytes,
+    KnownLayout,
+    Immutable,
+)]
 #[repr(C)]
 pub struct FinalReport {
     /// 1 when the agent was navigating and planned (the rest is meaningful).
@@ -718,7 +774,9 @@ const _: () = assert!(core::mem::size_of::<FinalReport>() == 104);
 
 /// Agent i -> the other agents and the orchestrator, on the agent's own
 /// `plan/i` service.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(
+    Debug, Clone, Copy, PartialEq, ZeroCopySend, FromBytes, IntoBytes, KnownLayout, Immutable,
+)]
 #[repr(C)]
 #[type_name("agv::AgentMsg.v4")]
 pub struct AgentMsg {
@@ -908,49 +966,35 @@ impl CycleGate {
     }
 }
 
-/// Types whose all-zero bit pattern is a valid value (integers, floats, arrays and
-/// `FixedVec`s of them: no references, no enums, no `bool`), so a large payload can
-/// be initialized in shared memory without a stack copy.
-///
-/// # Safety
-/// Implement only for types for which `core::mem::zeroed()` is sound.
-pub unsafe trait ZeroValid: Sized {}
-
-// SAFETY: all four are #[repr(C)] structs of integers, floats and arrays or
-// FixedVecs of such structs (AgentId, ResourceId, Vec2, Directive, JobSpec, ...),
-// none of which holds a reference, enum or bool.
-unsafe impl ZeroValid for FleetCommand {}
-// SAFETY: as above.
-unsafe impl ZeroValid for Setup {}
-// SAFETY: as above.
-unsafe impl ZeroValid for DirectiveBatch {}
-// SAFETY: as above.
-unsafe impl ZeroValid for AgentMsg {}
-
 /// A zeroed `T` on the heap, without a stack copy (a `DirectiveBatch` is
 /// 882 KiB): for scripted links and tests that build messages outside shared
-/// memory.
-pub fn boxed_zeroed<T: ZeroValid>() -> Box<T> {
-    let layout = std::alloc::Layout::new::<T>();
-    if layout.size() == 0 {
-        // SAFETY: a zero-sized `T` whose zero pattern is valid needs no memory.
-        return unsafe { Box::from_raw(std::ptr::NonNull::<T>::dangling().as_ptr()) };
-    }
-    // SAFETY: the layout is `T`'s and non-zero; `alloc_zeroed` returns memory
-    // of that layout, all zeros, which `T: ZeroValid` says is a valid `T`; a
-    // null pointer (out of memory) goes to the allocation error handler.
-    unsafe {
-        let p = std::alloc::alloc_zeroed(layout) as *mut T;
-        if p.is_null() {
-            std::alloc::handle_alloc_error(layout);
-        }
-        Box::from_raw(p)
-    }
+/// memory. Every message is `FromZeros` (zerocopy's derive proves the zero
+/// pattern valid).
+pub fn boxed_zeroed<T: FromZeros>() -> Box<T> {
+    T::new_box_zeroed()
+        .unwrap_or_else(|_| std::alloc::handle_alloc_error(std::alloc::Layout::new::<T>()))
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Every message is a byte view the compiler proved (no padding, every
+    /// bit pattern a value): what the bridge sends to other hosts.
+    #[test]
+    fn every_message_derives_the_byte_traits() {
+        fn bytes<T: IntoBytes + FromBytes + KnownLayout + Immutable>() -> usize {
+            core::mem::size_of::<T>()
+        }
+        assert_eq!(bytes::<FleetCommand>(), 44672);
+        assert_eq!(bytes::<Setup>(), 36920);
+        assert_eq!(bytes::<DirectiveBatch>(), 903232);
+        assert_eq!(bytes::<AgentMsg>(), 456);
+        let mut m = AgentMsg::new(AgentMsgKind::Final, AgentId(3), 7);
+        m.trajectory.duration_s = 2.5;
+        let back = AgentMsg::read_from_bytes(m.as_bytes()).expect("as long as a message");
+        assert_eq!(back, m);
+    }
 
     #[test]
     fn the_gate_drops_updates_that_go_backwards() {

@@ -28,6 +28,7 @@ pub fn resources() -> Vec<ResourceSite> {
     .iter()
     .enumerate()
     .map(|(k, &(i, o))| ResourceSite {
+        reserved: [0; 7],
         id: ResourceId(k as u8),
         input: Vec2::new(i.0, i.1),
         output: Vec2::new(o.0, o.1),
@@ -84,6 +85,8 @@ pub fn situation(
         .enumerate()
         .map(|(i, &p)| {
             let mut s = JobSpec {
+                reserved: [0; 6],
+                reserved_2: [0; 4],
                 agent: AgentId(i as u16),
                 start: p,
                 t_init_s: 0.0,
