@@ -13,7 +13,9 @@ pub mod panoc;
 pub mod problem;
 pub mod pso;
 pub mod record;
-pub mod roadmap;
+/// The free-space grid and shortest paths (in `shared-types`: the supervisor's
+/// liveness rule measures progress on it too).
+pub use shared_types::roadmap;
 pub mod safety;
 pub mod score;
 pub mod smooth;

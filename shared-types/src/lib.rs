@@ -15,6 +15,7 @@ pub mod fixed;
 pub mod geometry;
 pub mod ids;
 pub mod line;
+pub mod roadmap;
 pub mod spline;
 pub mod state;
 pub mod world;

@@ -82,13 +82,16 @@ impl Supervisor {
     }
 
     /// The floor's one-way passages (docs/liveness.md), on a floor with
-    /// `obstacles` (where their waiting places may not be).
+    /// `obstacles` (where their waiting places may not be, and around which
+    /// the liveness rule measures progress).
     pub fn set_passages(
         &mut self,
         zones: &[shared_types::Passage],
         obstacles: &[shared_types::Obstacle],
     ) {
         self.passages = passage::Passages::new(zones, obstacles, &self.params);
+        self.liveness
+            .set_obstacles(obstacles, self.resources.len(), &self.params);
     }
 
     pub fn params(&self) -> &PlanningParams {

@@ -4,7 +4,10 @@
 //! it came, so that the others can pass.
 //!
 //! - **Stalled**: an agent that has not come [`PROGRESS_M`] closer to its
-//!   goal than ever before (since the goal was set) for [`STALL_S`].
+//!   goal than ever before (since the goal was set) for [`STALL_S`]. Closer
+//!   along the way around the obstacles (`shared_types::roadmap`), not as
+//!   the crow flies: an agent that drives out of a dead-end alcove to reach
+//!   the next one first moves away from its goal, and is not stalled.
 //! - **Waits for**: a stalled agent waits for every agent on the floor
 //!   (navigating, or at rest: dead or parked) within `d_safe +`
 //!   [`BLOCK_GAP_M`] of it and ahead of it (towards its goal).
@@ -30,7 +33,8 @@
 //! past positions, kept here; everything is a function of the updates' inputs,
 //! so the same run gives the same yields in both engines.
 
-use shared_types::{AgentState, Directive, PlanningParams, ResourceSite, Vec2, Yield};
+use shared_types::roadmap::Roadmap;
+use shared_types::{AgentState, Directive, Obstacle, PlanningParams, ResourceSite, Vec2, Yield};
 
 use crate::priority::input_of;
 
@@ -75,6 +79,9 @@ struct Watch {
 #[derive(Debug, Clone, Default)]
 pub struct Liveness {
     watch: Vec<Watch>,
+    /// The ways around the floor's obstacles (`None`: a floor without any,
+    /// where the way is the straight line).
+    roadmap: Option<Roadmap>,
 }
 
 /// What the rule decided in one update, for reports.
@@ -94,7 +101,24 @@ impl Liveness {
     pub fn new(n_agents: usize) -> Self {
         Self {
             watch: vec![Watch::default(); n_agents],
+            roadmap: None,
         }
+    }
+
+    /// Measures progress along the ways around `obstacles` (one distance
+    /// field per resource input, computed when first needed).
+    pub fn set_obstacles(&mut self, obstacles: &[Obstacle], resources: usize, p: &PlanningParams) {
+        self.roadmap =
+            (!obstacles.is_empty()).then(|| Roadmap::new(obstacles, p).keeping(resources + 1));
+    }
+
+    /// The length of the way from `q` to `goal`, m (straight where there is
+    /// no obstacle in between, or no way at all).
+    fn way_m(&mut self, q: Vec2, goal: Vec2) -> f64 {
+        self.roadmap
+            .as_mut()
+            .and_then(|r| r.distance(q, goal))
+            .unwrap_or_else(|| q.dist(goal))
     }
 
     /// Watches the update at `tau_s`: marks each active agent's directive
@@ -119,7 +143,13 @@ impl Liveness {
         let mut stats = LivenessStats::default();
         let held = |i: usize| held.get(i).copied().unwrap_or(false);
         for (i, st) in states.iter().enumerate().take(n) {
-            self.watch[i].observe(tau_s, st, input_of(resources, st.resource));
+            let goal = input_of(resources, st.resource);
+            let way_m = if st.is_active() {
+                self.way_m(st.position, goal)
+            } else {
+                0.0
+            };
+            self.watch[i].observe(tau_s, st, goal, way_m);
             if held(i) {
                 self.watch[i].wait(tau_s, st.position);
             }
@@ -330,8 +360,9 @@ impl Watch {
         self.since_s = tau_s;
     }
 
-    /// Records the agent's state at `tau_s`, heading to `goal`.
-    fn observe(&mut self, tau_s: f64, st: &AgentState, goal: Vec2) {
+    /// Records the agent's state at `tau_s`, heading to `goal`, `way_m` from
+    /// it.
+    fn observe(&mut self, tau_s: f64, st: &AgentState, goal: Vec2, way_m: f64) {
         if !st.is_active() {
             *self = Watch::default();
             return;
@@ -351,7 +382,7 @@ impl Watch {
             let trail = std::mem::take(&mut self.trail);
             *self = Watch {
                 goal: Some(goal),
-                best_m: q.dist(goal),
+                best_m: way_m,
                 since_s,
                 trail,
                 yielding: None,
@@ -367,7 +398,7 @@ impl Watch {
             }
             self.trail.push_back(q);
         }
-        let d = q.dist(goal);
+        let d = way_m;
         if d < self.best_m - PROGRESS_M {
             self.best_m = d;
             self.since_s = tau_s;
@@ -662,5 +693,37 @@ mod tests {
         assert!(began.is_some());
         assert_eq!(out[1].yields(), Some(Yield::Deadlock), "{:?}", out[1]);
         assert_eq!(out[2].yielding, 0, "{:?}", out[2]);
+    }
+
+    /// An agent that must first move away from its goal to get round a wall
+    /// (out of a dead-end alcove) comes closer along the way round it and is
+    /// not stalled; measured as the crow flies (no obstacles known), it is
+    /// (stress case 74: an agent left its alcove, was stalled at the mouth,
+    /// backed into it again, 21 times in 240 s).
+    #[test]
+    fn progress_counts_along_the_way_round_the_obstacles() {
+        let wall: Vec<Obstacle> = (0..=16)
+            .map(|k| Obstacle {
+                center: Vec2::new(0.5 * k as f64, 2.0),
+                radius_m: 0.4,
+            })
+            .collect();
+        let route = [
+            Vec2::new(3.0, 4.0),
+            Vec2::new(10.0, 4.0),
+            Vec2::new(10.0, 0.6),
+            Vec2::new(1.0, 0.6),
+        ];
+        let stalled = |live: &mut Liveness| {
+            (0..24).any(|k| {
+                let q = shared_types::roadmap::at_length(&route, 0.6 * k as f64);
+                directives(live, &[state(0, q.x, q.y, 0)], 0.5 * k as f64)[0].stalled != 0
+            })
+        };
+        let mut crow = Liveness::new(1);
+        assert!(stalled(&mut crow));
+        let mut around = Liveness::new(1);
+        around.set_obstacles(&wall, 2, &PlanningParams::default());
+        assert!(!stalled(&mut around));
     }
 }

@@ -14,7 +14,8 @@
 use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
-use shared_types::{line::segment_point_distance, Obstacle, PlanningParams, Vec2};
+use crate::line::segment_point_distance;
+use crate::{Obstacle, PlanningParams, Vec2};
 
 /// Cells of a grid at most (the cell grows on a large floor).
 const MAX_CELLS: usize = 1 << 20;
@@ -39,6 +40,8 @@ pub struct Roadmap {
     free: Vec<bool>,
     /// (goal, distance to it per cell; `f32::INFINITY` where unreachable).
     fields: Vec<(Vec2, Vec<f32>)>,
+    /// How many fields are kept.
+    keep: usize,
 }
 
 impl Roadmap {
@@ -86,7 +89,30 @@ impl Roadmap {
             ny,
             free,
             fields: Vec::new(),
+            keep: KEEP_FIELDS,
         }
+    }
+
+    /// Keeps `n` distance fields instead of 16 (the oldest goes
+    /// first): the supervisor keeps one per resource.
+    pub fn keeping(mut self, n: usize) -> Self {
+        self.keep = n.max(1);
+        self
+    }
+
+    /// The length of the way from `from` to `goal` around the obstacles, m:
+    /// the straight distance where that segment is clear, else the distance
+    /// field's value at `from`'s cell plus the step to it (the grid's path,
+    /// a few per cent longer than the shortest); `None` when `goal` cannot be
+    /// reached from there.
+    pub fn distance(&mut self, from: Vec2, goal: Vec2) -> Option<f64> {
+        if self.segment_clear(from, goal) {
+            return Some(from.dist(goal));
+        }
+        let f = self.field(goal)?;
+        let dist = &self.fields[f].1;
+        let k = self.cell_of(from, |k| dist[k].is_finite())?;
+        Some(f64::from(dist[k]) + self.centre(k).dist(from))
     }
 
     /// How far a path keeps its points from a disc's edge: the planners'
@@ -182,7 +208,7 @@ impl Roadmap {
                 }
             }
         }
-        if self.fields.len() >= KEEP_FIELDS {
+        if self.fields.len() >= self.keep.max(1) {
             self.fields.remove(0);
         }
         self.fields.push((goal, dist));
