@@ -248,7 +248,9 @@ fn liveness_of(sc: &Scenario, rec: &RunRecord) -> crate::liveness::LivenessSumma
     discs.extend(dead.iter().map(|&q| (q, p.d_safe_m)));
     let inset = shared_types::Vec2::new(half, half);
     let reach = (!dead.is_empty() && !not_done.is_empty())
-        .then(|| agent::roadmap::Reach::new(p.floor_min + inset, p.floor_max - inset, &discs))
+        .then(|| {
+            shared_types::roadmap::Reach::new(p.floor_min + inset, p.floor_max - inset, &discs)
+        })
         .flatten();
     let no_way = |i: usize| {
         let (Some(spec), Some(reach)) = (rec.fleet.specs.get(i), &reach) else {
