@@ -107,7 +107,7 @@ pub struct Incomplete {
     /// Those of them stalled or giving way at the end (1-based).
     pub stalled: Vec<u16>,
     /// Those of them proven to have no way to any of their resources
-    /// (`shared_types::roadmap::proven_apart`; 1-based).
+    /// (`shared_types::roadmap::Reach::apart`; 1-based).
     pub impossible: Vec<u16>,
     /// One line for people.
     pub text: String,
