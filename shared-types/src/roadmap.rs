@@ -45,16 +45,28 @@ pub struct Roadmap {
 }
 
 impl Roadmap {
-    /// The grid over `p`'s floor around `obstacles`.
+    /// The grid over `p`'s floor around `obstacles`, its paths keeping the
+    /// planners' clearance ([`Self::clearance`]).
     pub fn new(obstacles: &[Obstacle], p: &PlanningParams) -> Self {
         let clear = Self::clearance(p);
+        Self::keeping_clear(obstacles, p, clear, CELL_M.min(clear / 4.0))
+    }
+
+    /// The grid with cells of `cell_m` (or coarser, on a floor too large),
+    /// its paths keeping `clear` from every disc.
+    pub fn keeping_clear(
+        obstacles: &[Obstacle],
+        p: &PlanningParams,
+        clear: f64,
+        cell_m: f64,
+    ) -> Self {
         let edge = p.d_safe_m / 2.0;
         let min = Vec2::new(p.floor_min.x + edge, p.floor_min.y + edge);
         let size = Vec2::new(
             (p.floor_max.x - p.floor_min.x - 2.0 * edge).max(0.0),
             (p.floor_max.y - p.floor_min.y - 2.0 * edge).max(0.0),
         );
-        let mut cell = CELL_M.min(clear / 4.0);
+        let mut cell = cell_m;
         while ((size.x / cell) as usize + 1) * ((size.y / cell) as usize + 1) > MAX_CELLS {
             cell *= 1.5;
         }

@@ -40,6 +40,8 @@ use crate::priority::input_of;
 
 /// Progress: this much closer to the goal than ever since it was set, m.
 pub const PROGRESS_M: f64 = 0.25;
+/// Cells of the grid progress is measured on, m.
+const PROGRESS_CELL_M: f64 = 0.2;
 /// An agent without progress for this long is stalled, s.
 pub const STALL_S: f64 = 5.0;
 /// A stalled agent waits for the agents within `d_safe` plus this of it, m.
@@ -106,10 +108,16 @@ impl Liveness {
     }
 
     /// Measures progress along the ways around `obstacles` (one distance
-    /// field per resource input, computed when first needed).
+    /// field per resource input, computed when first needed). The ways keep
+    /// less than the planners' clearance from the discs, so that every place
+    /// the safety gate lets an agent stand (`d_safe / 2` from a disc) lies in
+    /// a free cell of the grid: a way is never longer than the planners'
+    /// shortest, and never shorter than the straight line.
     pub fn set_obstacles(&mut self, obstacles: &[Obstacle], resources: usize, p: &PlanningParams) {
-        self.roadmap =
-            (!obstacles.is_empty()).then(|| Roadmap::new(obstacles, p).keeping(resources + 1));
+        let clear = (p.d_safe_m / 2.0 - PROGRESS_CELL_M).max(0.0);
+        self.roadmap = (!obstacles.is_empty()).then(|| {
+            Roadmap::keeping_clear(obstacles, p, clear, PROGRESS_CELL_M).keeping(resources + 1)
+        });
     }
 
     /// The length of the way from `q` to `goal`, m (straight where there is
