@@ -172,3 +172,28 @@ impl<'a, T: Slots<N>, const N: usize> IntoIterator for &'a FixedVec<T, N> {
         self.iter()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{ResourceId, MAX_CANDIDATES};
+
+    /// Full is full, a count beyond the capacity (a corrupted message) is
+    /// never trusted, and the bytes are the storage's, no more.
+    #[test]
+    fn capacity_and_count_hold_against_lies() {
+        let mut v: FixedVec<ResourceId, MAX_CANDIDATES> = FixedVec::new();
+        for k in 0..MAX_CANDIDATES {
+            assert!(v.push(ResourceId(k as u8)));
+        }
+        assert!(!v.push(ResourceId(99)));
+        assert_eq!(v.len(), MAX_CANDIDATES);
+        v.set_raw_len(1000);
+        assert_eq!((v.raw_len(), v.len()), (1000, MAX_CANDIDATES));
+        assert_eq!(v.as_slice().last(), Some(&ResourceId(7)));
+        assert_eq!(v.as_bytes().len(), 4 + MAX_CANDIDATES);
+        let back = FixedVec::<ResourceId, MAX_CANDIDATES>::read_from_bytes(v.as_bytes())
+            .expect("as long as the vector");
+        assert_eq!(back.raw_len(), 1000);
+    }
+}
