@@ -41,7 +41,7 @@ impl InProcess {
         Self {
             supervisor: {
                 let mut s = Supervisor::new(sc.params, &sc.resources, fleet.specs.len());
-                s.set_passages(&sc.passages, &sc.obstacles);
+                s.set_floor(&sc.passages, &sc.obstacles);
                 s
             },
             agents,

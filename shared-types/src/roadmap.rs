@@ -2,7 +2,9 @@
 //! "Paths around obstacles"): a local solver started on the straight line to a
 //! goal behind a wall searches only near that line, and PANOC, a local method,
 //! then finds no way through a corridor. OPT1 gets one more start along the
-//! shortest path to its goal, and the obstacles near that path.
+//! shortest path to its goal, and the obstacles near that path. The
+//! supervisor's liveness rule measures an agent's progress along the same
+//! kind of grid (with less clearance: `supervisor::liveness`).
 //!
 //! The free space is a grid over the floor: a cell is free when its centre is
 //! [`Roadmap::clearance`] clear of every obstacle disc and `d_safe / 2` inside

@@ -81,10 +81,10 @@ impl Supervisor {
         }
     }
 
-    /// The floor's one-way passages (docs/liveness.md), on a floor with
-    /// `obstacles` (where their waiting places may not be, and around which
-    /// the liveness rule measures progress).
-    pub fn set_passages(
+    /// The floor's static layout: its one-way passages (docs/liveness.md)
+    /// and its `obstacles` (where the passages' waiting places may not be,
+    /// and around which the liveness rule measures progress).
+    pub fn set_floor(
         &mut self,
         zones: &[shared_types::Passage],
         obstacles: &[shared_types::Obstacle],

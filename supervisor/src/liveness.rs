@@ -111,8 +111,9 @@ impl Liveness {
     /// field per resource input, computed when first needed). The ways keep
     /// less than the planners' clearance from the discs, so that every place
     /// the safety gate lets an agent stand (`d_safe / 2` from a disc) lies in
-    /// a free cell of the grid: a way is never longer than the planners'
-    /// shortest, and never shorter than the straight line.
+    /// a free cell of the grid: a way is never shorter than the straight
+    /// line, and no longer than the planners' shortest but for the
+    /// 8-neighbour grid's few per cent.
     pub fn set_obstacles(&mut self, obstacles: &[Obstacle], resources: usize, p: &PlanningParams) {
         let clear = (p.d_safe_m / 2.0 - PROGRESS_CELL_M).max(0.0);
         self.roadmap = (!obstacles.is_empty()).then(|| {

@@ -144,7 +144,7 @@ pub fn run<R: Receive, P: PublishBatch>(mut rx: R, mut tx: P, n: usize) -> anyho
     mail.intake.size.resources = setup.resources.len().max(1);
     let specs: Vec<JobSpec> = setup.specs.as_slice().to_vec();
     let mut supervisor = Supervisor::new(setup.params, setup.resources.as_slice(), n);
-    supervisor.set_passages(setup.passages.as_slice(), setup.obstacles.as_slice());
+    supervisor.set_floor(setup.passages.as_slice(), setup.obstacles.as_slice());
     let mut node = SupervisorNode {
         supervisor,
         specs,
