@@ -39,6 +39,10 @@ use safety::{Breach, Gate};
 use score::{Score, SolveStats, FEASIBLE_TOL};
 use solver::{SolverKind, Workspace};
 
+/// Times OPT1 is solved again with the obstacles its plan went near that it
+/// had not seen (`widen_near`).
+const WIDEN_ROUNDS: usize = 2;
+
 /// Solver settings of an agent: which solver plans, the settings of each, and
 /// how the problems are sampled.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -521,52 +525,62 @@ impl AgentCore {
             false => self.tail_s(d, waits_s, k, b),
         };
         let conflicts = std::mem::take(&mut self.conflicts);
-        let obstacles = std::mem::take(&mut self.near_obstacles);
+        let mut obstacles = std::mem::take(&mut self.near_obstacles);
         let sampling = self.solver.sampling;
-        let problem = Opt1 {
-            layout,
-            params: &p,
-            sampling: &sampling,
-            guess,
-            conflicts: &conflicts,
-            obstacles: &obstacles,
-            intentions,
-            bodies: d.bodies.as_slice(),
-            tail_s: tail,
-            due_s: if yielding {
-                f64::INFINITY
-            } else {
-                self.spec.due_s
-            },
-            arrive_after_s: problem::arrival_bound(goal, intentions, p.deadlock_gap_s()),
-            seen: problem::IntentionSamples::new(layout.t0, intentions),
-            path: &self.path,
-        };
-        let mut rng = self.rng(d.cycle, 1, b.0 as u64);
-        let straight = (conflicts.is_empty() && obstacles.is_empty() && intentions.is_empty())
-            .then(|| {
-                self.x.resize(layout.dim(), 0.0);
-                let tr = layout.straight(p.v_max_mps, &mut self.x);
-                (tr, problem.score(&tr))
-            })
-            // Bodies near the straight line need a search too.
-            .filter(|(_, score)| score.violation <= FEASIBLE_TOL);
         let mut solved = false;
-        let plan = if let Some((tr, score)) = straight {
-            Plan {
-                trajectory: tr,
-                score,
-                stats: SolveStats::default(),
-                optimized: false,
+        let mut round = 0;
+        let plan = loop {
+            let problem = Opt1 {
+                layout,
+                params: &p,
+                sampling: &sampling,
+                guess,
+                conflicts: &conflicts,
+                obstacles: &obstacles,
+                intentions,
+                bodies: d.bodies.as_slice(),
+                tail_s: tail,
+                due_s: if yielding {
+                    f64::INFINITY
+                } else {
+                    self.spec.due_s
+                },
+                arrive_after_s: problem::arrival_bound(goal, intentions, p.deadlock_gap_s()),
+                seen: problem::IntentionSamples::new(layout.t0, intentions),
+                path: &self.path,
+            };
+            let mut rng = self.rng(d.cycle, 1, b.0 as u64);
+            let straight = (conflicts.is_empty() && obstacles.is_empty() && intentions.is_empty())
+                .then(|| {
+                    self.x.resize(layout.dim(), 0.0);
+                    let tr = layout.straight(p.v_max_mps, &mut self.x);
+                    (tr, problem.score(&tr))
+                })
+                // Bodies near the straight line need a search too.
+                .filter(|(_, score)| score.violation <= FEASIBLE_TOL);
+            let plan = if let Some((tr, score)) = straight {
+                Plan {
+                    trajectory: tr,
+                    score,
+                    stats: SolveStats::default(),
+                    optimized: false,
+                }
+            } else {
+                solved = true;
+                let warm = self.presumed;
+                if let Some(rec) = self.recorded.as_mut() {
+                    rec.push(Recorded::opt1(&problem, warm, &rng));
+                }
+                self.work
+                    .opt1(&self.solver, &problem, warm.as_ref(), &mut rng, budget)
+            };
+            // OPT1 saw the obstacles near its guess and its path only; a plan
+            // that went near another is solved again with it (docs/liveness.md,
+            // "Obstacles the plan went near").
+            round += 1;
+            if round > WIDEN_ROUNDS || !self.widen_near(&plan.trajectory, &mut obstacles) {
+                break plan;
             }
-        } else {
-            solved = true;
-            let warm = self.presumed;
-            if let Some(rec) = self.recorded.as_mut() {
-                rec.push(Recorded::opt1(&problem, warm, &rng));
-            }
-            self.work
-                .opt1(&self.solver, &problem, warm.as_ref(), &mut rng, budget)
         };
         self.conflicts = conflicts;
         self.near_obstacles = obstacles;
@@ -609,6 +623,28 @@ impl AgentCore {
                 self.near_obstacles.push(*o);
             }
         }
+    }
+
+    /// Appends to `near` the obstacles that `tr` passes within the reach
+    /// [`Self::gather_near`] keeps and that `near` lacks; whether any was.
+    fn widen_near(&self, tr: &Trajectory, near: &mut Vec<Obstacle>) -> bool {
+        let p = self.params;
+        let reach = p.d_safe_m / 2.0 + p.xi_m + p.d_safe_m;
+        let m = self.solver.sampling.path_samples.max(1);
+        let before = near.len();
+        for o in &self.obstacles {
+            if near.contains(o) {
+                continue;
+            }
+            let close = (0..=m).any(|k| {
+                let t = tr.t0_s + tr.duration_s * k as f64 / m as f64;
+                tr.position(t).dist(o.center) < o.radius_m + reach
+            });
+            if close {
+                near.push(*o);
+            }
+        }
+        near.len() > before
     }
 
     /// Step 2: final trajectory, given the presumed trajectories of the

@@ -404,3 +404,51 @@ fn a_plan_the_gate_would_refuse_is_published_as_standing_still() {
     assert!(!s.searched);
     assert_eq!(s.plan.trajectory.position(0.25), here);
 }
+
+/// A machine cell (a centre disc and three around it, every gap 1.2 m, too
+/// narrow for the planners' 1.5 m) between an agent and its resource (stress
+/// case 220): OPT1 sees only the discs near its guess and its path, and its
+/// plan, once through the gap beside a disc it had not seen, is solved again
+/// with that disc. Every seed's plan keeps the promised margin from every
+/// disc of the floor, not only from those it was first given.
+#[test]
+fn a_plan_keeps_clear_of_obstacles_it_was_not_first_shown() {
+    let disc = |x, y, r| Obstacle {
+        center: Vec2::new(x, y),
+        radius_m: r,
+    };
+    let cell = [
+        disc(9.153, 9.261, 1.5),
+        disc(11.734, 11.771, 0.9),
+        disc(5.689, 10.241, 0.9),
+        disc(10.036, 5.771, 0.9),
+    ];
+    let site = ResourceSite {
+        reserved: [0; 7],
+        id: ResourceId(0),
+        input: Vec2::new(14.147, 12.445),
+        output: Vec2::new(12.474, 14.165),
+    };
+    let mut s = spec(&[0]);
+    s.start = Vec2::new(3.245, 9.686);
+    let p = PlanningParams {
+        floor_max: Vec2::new(34.0, 34.0),
+        ..Default::default()
+    };
+    for seed in 1..=6 {
+        let mut a = AgentCore::new(s, p, &[site], &cell, SolverConfig::default(), seed);
+        a.activate(&[0.0]);
+        let r = a.step1(&directive(&[], false), &[0.0], &mut Unlimited);
+        let tr = r.plan.trajectory;
+        for k in 0..=400 {
+            let q = tr.position(tr.duration_s * k as f64 / 400.0);
+            for o in &cell {
+                let margin = q.dist(o.center) - o.radius_m;
+                assert!(
+                    margin >= p.d_safe_m / 2.0,
+                    "seed {seed}: {margin} m from {o:?} at {q:?}"
+                );
+            }
+        }
+    }
+}
