@@ -12,7 +12,7 @@ use wire::node::Role;
 use wire::process::Leave;
 
 use crate::inject::{self, Target};
-use crate::placement::Placement;
+use scenario::placement::Placement;
 
 /// How to start a child: its program and the arguments before its own.
 #[derive(Debug, Clone)]

@@ -179,8 +179,8 @@ pub struct InjectError {
 /// fault: it works on both engines). `Ok(None)`: another kind of fault.
 pub fn parse_breakdown(
     value: &str,
-    sc: &crate::config::Scenario,
-) -> Result<Option<crate::shift::Breakdown>, InjectError> {
+    sc: &scenario::config::Scenario,
+) -> Result<Option<scenario::shift::Breakdown>, InjectError> {
     let err = |reason: String| InjectError {
         value: value.to_string(),
         reason,
@@ -219,7 +219,7 @@ pub fn parse_breakdown(
     if for_s <= 0.0 {
         return Err(err(format!("for: must be positive, got {for_s}")));
     }
-    if sc.queue != crate::config::QueueMode::Fifo {
+    if sc.queue != scenario::config::QueueMode::Fifo {
         return Err(err("a breakdown needs queue.mode = \"fifo\"".into()));
     }
     let Some(b) = sc.resource_names.iter().position(|n| *n == resource) else {
@@ -228,10 +228,10 @@ pub fn parse_breakdown(
             sc.resource_names.join(", ")
         )));
     };
-    if sc.kinds.get(b) == Some(&crate::shift::ResourceKind::Parking) {
+    if sc.kinds.get(b) == Some(&scenario::shift::ResourceKind::Parking) {
         return Err(err(format!("resource: {resource:?} is a parking place")));
     }
-    Ok(Some(crate::shift::Breakdown {
+    Ok(Some(scenario::shift::Breakdown {
         resource: shared_types::ResourceId(b as u8),
         at_s,
         for_s,

@@ -10,9 +10,9 @@ use shared_types::{AgentState, Directive, Trajectory};
 use supervisor::Supervisor;
 use wire::monotonic_ns;
 
-use crate::config::Scenario;
 use crate::engine::{AgentReport, CycleInput, CycleOutput, Engine};
-use crate::specs::Fleet;
+use factory::specs::Fleet;
+use scenario::config::Scenario;
 
 pub struct InProcess {
     supervisor: Supervisor,

@@ -8,12 +8,12 @@ use std::sync::Arc;
 use anyhow::Context;
 use clap::ValueEnum;
 
-use crate::config::Scenario;
 use crate::engine::Engine;
 use crate::inject;
 use crate::inprocess::InProcess;
 use crate::processes::{self, ProcessEngine};
-use crate::specs;
+use factory::specs;
+use scenario::config::Scenario;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum EngineKind {
@@ -82,7 +82,7 @@ pub fn make_engine(
 /// before anything of the run exists: a placement of its agents on the hosts
 /// (`[[hosts]]`) that this build can run, room in `/dev/shm` ([`check_room`])
 /// and the cores and scheduler of `runtime`
-/// ([`crate::placement::Placement::probe`]).
+/// ([`scenario::placement::Placement::probe`]).
 pub fn preflight(sc: &Scenario, n_agents: usize) -> Result<(), String> {
     if !sc.hosts.is_empty() {
         if !cfg!(feature = "net") {
@@ -93,7 +93,7 @@ pub fn preflight(sc: &Scenario, n_agents: usize) -> Result<(), String> {
                     .into(),
             );
         }
-        crate::hosts::place(&sc.hosts, n_agents).map_err(|e| format!("error: {e}\n"))?;
+        scenario::hosts::place(&sc.hosts, n_agents).map_err(|e| format!("error: {e}\n"))?;
     }
     check_room(n_agents)?;
     let bins = processes::launcher().map_err(|e| format!("error: {e:#}\n"))?;

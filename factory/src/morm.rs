@@ -6,7 +6,7 @@
 //! is `max(0, F_b - t)`. Fixed mode: every arrival waits the resource's fixed
 //! `w_b` (the 4-agent scenario), `ct = t_a + w_b + opt`.
 
-use crate::config::QueueMode;
+use scenario::config::QueueMode;
 
 #[derive(Debug, Clone)]
 pub struct Morm {

@@ -8,8 +8,8 @@ use rand_chacha::ChaCha8Rng;
 
 use shared_types::{AgentId, FixedVec, JobSpec, ResourceId, MAX_CANDIDATES};
 
-use crate::config::{AgentsSpec, Scenario};
 use crate::morm::Morm;
+use scenario::config::{AgentsSpec, Scenario};
 
 /// The specs of every agent, and the initial waiting time of every resource.
 #[derive(Debug, Clone, PartialEq)]
@@ -228,7 +228,7 @@ mod tests {
     use super::*;
 
     fn scenario(name: &str, text: &str, agents: usize) -> Scenario {
-        let sc = crate::config::parse(text, name).unwrap_or_else(|e| panic!("{e}"));
+        let sc = scenario::config::parse(text, name).unwrap_or_else(|e| panic!("{e}"));
         sc.with_agents(agents).unwrap_or_else(|e| panic!("{e}"))
     }
 

@@ -13,19 +13,20 @@ use std::sync::Arc;
 use anyhow::Context;
 use clap::{Parser, Subcommand, ValueEnum};
 
-use crate::config::{self, ConfigErrors, Scenario};
 use crate::exit;
-use crate::inject;
-use crate::launch::{make_engine, ClockKind, EngineKind};
-use crate::report;
-use crate::run::{self, Ending, Progress};
-use crate::specs;
-use crate::{plot, sweep, trace};
+use engines::inject;
+use engines::launch::{make_engine, ClockKind, EngineKind};
+use factory::specs;
+use record::report;
+use record::run::{self, Ending, Progress};
+use record::{plot, trace};
+use scenario::config::{self, ConfigErrors, Scenario};
+use studies::sweep;
 
 #[derive(Debug, Parser)]
 #[command(
     name = "orchestrator",
-    version = crate::provenance::VERSION,
+    version = record::provenance::VERSION,
     about = "Run an AGV fleet (decentralized motion planning and scheduling) and report whether planning fits T_c"
 )]
 pub struct Cli {
@@ -42,7 +43,7 @@ pub enum Command {
     /// The safety stress suite: random layouts and specs, both engines and
     /// clocks, both solvers, injected faults; every run checked densely
     /// (docs/safety.md).
-    Stress(crate::stress::Plan),
+    Stress(studies::stress::Plan),
     /// The largest fleet whose realtime run fits T_c on this machine
     /// (bisection over the fleet size, a few seeds each).
     Capacity(CapacityOpts),
@@ -333,12 +334,12 @@ pub struct CapacityOpts {
     /// How each probe releases its agents: `all` at 0 s, each from its own
     /// spot on the floor (full load from the first update), or `flow`, the
     /// scenario's own release times.
-    #[arg(long, value_enum, default_value_t = crate::capacity::Release::All)]
-    pub release: crate::capacity::Release,
+    #[arg(long, value_enum, default_value_t = studies::capacity::Release::All)]
+    pub release: studies::capacity::Release,
     /// What a fleet must reach to fit: `processes` (its timing) or `moving`
     /// (its timing with every agent navigating at once).
-    #[arg(long, value_enum, default_value_t = crate::capacity::Target::Processes)]
-    pub target: crate::capacity::Target,
+    #[arg(long, value_enum, default_value_t = studies::capacity::Target::Processes)]
+    pub target: studies::capacity::Target,
     /// Solver of OPT1/OPT2, overriding the config's `solver.kind`.
     #[arg(long, value_enum)]
     pub solver: Option<SolverArg>,
@@ -415,16 +416,16 @@ fn host_cmd(listen: &str, name: &str, once: bool) -> anyhow::Result<ExitCode> {
         eprintln!("error: {m}");
         Ok(ExitCode::from(exit::BAD_INPUT))
     };
-    if let Err(e) = crate::hosts::check_name(name) {
+    if let Err(e) = scenario::hosts::check_name(name) {
         return bad(format!("--name {name:?}: {e}"));
     }
-    if let Err(e) = crate::hosts::check_endpoint(listen) {
+    if let Err(e) = scenario::hosts::check_endpoint(listen) {
         return bad(format!("--listen {e}"));
     }
     #[cfg(feature = "net")]
     {
         let stop = stop_flag()?;
-        crate::hosts::serve::serve(listen, name, once, &stop)?;
+        engines::hosts::serve::serve(listen, name, once, &stop)?;
         Ok(ExitCode::from(exit::OK))
     }
     #[cfg(not(feature = "net"))]
@@ -462,7 +463,7 @@ fn supervisor_cmd(args: &nodes::supervisor::Args) -> ExitCode {
 
 /// `orchestrator stress`: runs the safety stress suite, reports every unsafe case
 /// as it ends, writes the results and tabulates them.
-fn stress_cmd(plan: &crate::stress::Plan) -> anyhow::Result<ExitCode> {
+fn stress_cmd(plan: &studies::stress::Plan) -> anyhow::Result<ExitCode> {
     if let Err(e) = plan.validate() {
         return bad_input(format!("{e}\n"));
     }
@@ -472,7 +473,7 @@ fn stress_cmd(plan: &crate::stress::Plan) -> anyhow::Result<ExitCode> {
         Ok(out) => out,
         Err(e) => return bad_input(e),
     };
-    let plan = &crate::stress::Plan {
+    let plan = &studies::stress::Plan {
         out: Some(out.clone()),
         ..plan.clone()
     };
@@ -483,7 +484,7 @@ fn stress_cmd(plan: &crate::stress::Plan) -> anyhow::Result<ExitCode> {
         "{spinner} [{elapsed_precise}] {bar:30} {pos}/{len} cases {msg}",
     );
     let failures = std::sync::atomic::AtomicUsize::new(0);
-    let outcomes = crate::stress::run(plan, &stop, &|done, _, o| {
+    let outcomes = studies::stress::run(plan, &stop, &|done, _, o| {
         if o.fails() {
             failures.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
             let line = format!(
@@ -508,12 +509,12 @@ fn stress_cmd(plan: &crate::stress::Plan) -> anyhow::Result<ExitCode> {
     if let Some(b) = &bar {
         b.finish_and_clear();
     }
-    crate::stress::write(&out, &outcomes)?;
+    studies::stress::write(&out, &outcomes)?;
     let mut stdout = std::io::stdout().lock();
     let _ = writeln!(
         stdout,
         "{}results: {}",
-        crate::stress::table(&outcomes),
+        studies::stress::table(&outcomes),
         out.display()
     );
     let unsafe_ = outcomes.iter().any(|o| o.unsafe_());
@@ -542,7 +543,7 @@ fn check_cmd(config: &Path, sets: &[String]) -> anyhow::Result<ExitCode> {
                 sc.params.t_c_s
             );
             if !sc.hosts.is_empty() {
-                match crate::hosts::place(&sc.hosts, sc.agent_count()) {
+                match scenario::hosts::place(&sc.hosts, sc.agent_count()) {
                     Ok(p) => {
                         for (k, h) in sc.hosts.iter().enumerate() {
                             let agents: Vec<String> = (0..p.len())
@@ -578,7 +579,7 @@ fn check_cmd(config: &Path, sets: &[String]) -> anyhow::Result<ExitCode> {
 /// `--inject` values: breakdowns go into the scenario, faults are returned.
 fn parse_injections(
     inject: &[String],
-    sc: &mut crate::config::Scenario,
+    sc: &mut scenario::config::Scenario,
     n: usize,
 ) -> Result<Vec<inject::Fault>, inject::InjectError> {
     let mut faults = Vec::with_capacity(inject.len());
@@ -594,12 +595,12 @@ fn parse_injections(
 
 /// Ends the run log with the run's ending, and counts what it cost.
 fn finish_log(
-    w: &mut crate::runlog::Writer,
+    w: &mut record::runlog::Writer,
     rec: &run::RunRecord,
     done: &[inject::Fault],
     summary: &mut report::Summary,
 ) {
-    let end = crate::runlog::EndRec {
+    let end = record::runlog::EndRec {
         ending: serde_json::to_value(rec.ending)
             .ok()
             .and_then(|v| v.as_str().map(str::to_string))
@@ -614,7 +615,7 @@ fn finish_log(
             .push(format!("the run log run.bin is incomplete: {e}"));
     }
     let agent_updates = rec.tally.agent_updates as usize;
-    summary.run_log = Some(crate::runlog::Cost {
+    summary.run_log = Some(record::runlog::Cost {
         bytes: w.bytes,
         records: w.records,
         write_ms: w.busy.as_secs_f64() * 1e3,
@@ -626,7 +627,7 @@ fn finish_log(
 #[allow(clippy::too_many_arguments)]
 fn write_outputs(
     out: &Path,
-    sc: &crate::config::Scenario,
+    sc: &scenario::config::Scenario,
     rec: &run::RunRecord,
     summary: &report::Summary,
     done: &[inject::Fault],
@@ -641,8 +642,8 @@ fn write_outputs(
         trace::write(&out.join("trace.json"), rec, done, engine)?;
     }
     if replay {
-        let log = crate::runlog::read(&out.join("run.bin"))?;
-        crate::replay::write_html(&log, Some(out), out)?;
+        let log = record::runlog::read(&out.join("run.bin"))?;
+        record::replay::write_html(&log, Some(out), out)?;
     }
     if !rec.streamed {
         plot::trajectories(&out.join("trajectories.svg"), sc, rec, seed)?;
@@ -777,7 +778,7 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     let stop = stop_flag()?;
     let fleet = specs::fleet(&sc, seed);
     if engine == EngineKind::Processes {
-        if let Err(e) = crate::launch::preflight(&sc, fleet.specs.len()) {
+        if let Err(e) = engines::launch::preflight(&sc, fleet.specs.len()) {
             return bad_input(e);
         }
     }
@@ -799,8 +800,8 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
     let mut log = match no_log {
         true => None,
         false => {
-            let h = crate::runlog::header(&sc, &fleet, eng.name(), clock.name(), seed);
-            Some(crate::runlog::Writer::create(&out.join("run.bin"), h)?)
+            let h = record::runlog::header(&sc, &fleet, eng.name(), clock.name(), seed);
+            Some(record::runlog::Writer::create(&out.join("run.bin"), h)?)
         }
     };
     // A shift streams its per-update CSVs (and keeps no record of its
@@ -809,7 +810,7 @@ fn run_cmd(opts: RunOpts) -> anyhow::Result<ExitCode> {
         true => Some(report::CsvStreams::create(&out, sc.params.t_c_s)?),
         false => None,
     };
-    let mut observer = crate::runlog::Logging {
+    let mut observer = record::runlog::Logging {
         inner: &mut bar,
         log: log.as_mut(),
         csv: csv.as_mut(),
@@ -999,7 +1000,7 @@ fn replay_cmd(run_dir: &Path, check: bool, out: Option<PathBuf>) -> anyhow::Resu
     } else {
         run_dir.join("run.bin")
     };
-    let log = match crate::runlog::read(&path) {
+    let log = match record::runlog::read(&path) {
         Ok(l) => l,
         Err(e) => return bad_input(format!("error: {e:#}\n")),
     };
@@ -1007,12 +1008,16 @@ fn replay_cmd(run_dir: &Path, check: bool, out: Option<PathBuf>) -> anyhow::Resu
     if let Err(e) = prepare_out(&out) {
         return bad_input(e);
     }
-    let r = crate::replay::recheck(&log);
-    let said = path.parent().and_then(crate::replay::said);
-    crate::replay::rewrite(&log, &out)?;
-    crate::replay::write_html(&log, path.parent(), &out)?;
+    let r = record::replay::recheck(&log);
+    let said = path.parent().and_then(record::replay::said);
+    record::replay::rewrite(&log, &out)?;
+    record::replay::write_html(&log, path.parent(), &out)?;
     let mut stdout = std::io::stdout().lock();
-    let _ = write!(stdout, "{}", crate::replay::report(&log, &r, said.as_ref()));
+    let _ = write!(
+        stdout,
+        "{}",
+        record::replay::report(&log, &r, said.as_ref())
+    );
     let _ = writeln!(
         stdout,
         "CSVs, figures and replay.html from the log: {}",
@@ -1023,7 +1028,7 @@ fn replay_cmd(run_dir: &Path, check: bool, out: Option<PathBuf>) -> anyhow::Resu
     }
     Ok(ExitCode::from(if !r.is_safe() {
         exit::FLEET
-    } else if !said.is_some_and(|s| crate::replay::agrees(&r, &s)) {
+    } else if !said.is_some_and(|s| record::replay::agrees(&r, &s)) {
         exit::DISAGREES
     } else {
         exit::OK
@@ -1032,8 +1037,12 @@ fn replay_cmd(run_dir: &Path, check: bool, out: Option<PathBuf>) -> anyhow::Resu
 
 /// With `--release all`, the floor must hold the largest fleet's starts:
 /// said before any run.
-fn floor_holds(sc: &Scenario, release: crate::capacity::Release, max: usize) -> Result<(), String> {
-    if release == crate::capacity::Release::Flow {
+fn floor_holds(
+    sc: &Scenario,
+    release: studies::capacity::Release,
+    max: usize,
+) -> Result<(), String> {
+    if release == studies::capacity::Release::Flow {
         return Ok(());
     }
     let big = sc.clone().with_agents(max).map_err(|e| e.to_string())?;
@@ -1043,7 +1052,7 @@ fn floor_holds(sc: &Scenario, release: crate::capacity::Release, max: usize) -> 
 }
 
 /// One probe's line of `capacity`'s progress.
-fn probe_line(elapsed_s: f64, p: &crate::capacity::Probe) -> String {
+fn probe_line(elapsed_s: f64, p: &studies::capacity::Probe) -> String {
     format!(
         "[{:>4.0} s] {} agents, seed {}: {} navigating at most{}, cycle p50 {:.1} / p99 {:.1} ms, {} updates over T_c, {} steps late: {}",
         elapsed_s,
@@ -1066,7 +1075,7 @@ fn capacity_options_hold(
     seeds: u64,
     resolution: usize,
     (min, max): (usize, usize),
-    release: crate::capacity::Release,
+    release: studies::capacity::Release,
 ) -> Result<(), String> {
     if !(margin.is_finite() && margin > 0.0 && margin <= 1.0) {
         return Err(format!("error: --margin must be in (0, 1], got {margin}\n"));
@@ -1085,7 +1094,7 @@ fn capacity_options_hold(
     for n in [min, max] {
         sc.clone().with_agents(n).map_err(|e| e.to_string())?;
     }
-    crate::launch::preflight(sc, max)?;
+    engines::launch::preflight(sc, max)?;
     floor_holds(sc, release, max)
 }
 
@@ -1137,7 +1146,7 @@ fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
             &[],
         )
     };
-    let plan = crate::capacity::Plan {
+    let plan = studies::capacity::Plan {
         release,
         target,
         min,
@@ -1148,13 +1157,13 @@ fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
     };
     let started = std::time::Instant::now();
     let (largest, smallest_bad, probes) =
-        crate::capacity::run(&sc, &plan, &factory, &stop, &out.join("probes"), &mut |p| {
+        studies::capacity::run(&sc, &plan, &factory, &stop, &out.join("probes"), &mut |p| {
             if !quiet {
                 eprintln!("{}", probe_line(started.elapsed().as_secs_f64(), p));
             }
         })?;
-    let (largest_full, most_navigating, warnings) = crate::capacity::full_load(&probes, seeds);
-    let cap = crate::capacity::Capacity {
+    let (largest_full, most_navigating, warnings) = studies::capacity::full_load(&probes, seeds);
+    let cap = studies::capacity::Capacity {
         release,
         target,
         largest_fitting_full_load: largest_full,
@@ -1170,9 +1179,9 @@ fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
         largest_fitting: largest,
         smallest_not_fitting: smallest_bad,
         probes,
-        provenance: crate::provenance::Provenance::here(&sc.source_toml),
+        provenance: record::provenance::Provenance::here(&sc.source_toml),
     };
-    crate::capacity::write(&out, &cap)?;
+    studies::capacity::write(&out, &cap)?;
     let mut stdout = std::io::stdout().lock();
     let _ = if quiet {
         writeln!(stdout, "{}", out.join("capacity.json").display())
@@ -1180,7 +1189,7 @@ fn capacity_cmd(opts: CapacityOpts) -> anyhow::Result<ExitCode> {
         writeln!(
             stdout,
             "{}results: {}",
-            crate::capacity::table(&cap),
+            studies::capacity::table(&cap),
             out.display()
         )
     };

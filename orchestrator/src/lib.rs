@@ -3,31 +3,14 @@
 //! reference, or separate supervisor and agent processes), records everything and
 //! reports performance, safety and timing against `T_c`.
 
-pub mod capacity;
 pub mod cli;
-pub mod config;
-pub mod engine;
-pub mod hosts;
-pub mod inject;
-pub mod inprocess;
-pub mod launch;
-pub mod liveness;
-pub mod metrics;
-pub mod morm;
-pub mod placement;
-pub mod plot;
-pub mod processes;
-pub mod production;
-pub mod provenance;
-pub mod replay;
-pub mod report;
-pub mod run;
-pub mod runlog;
-pub mod shift;
-pub mod specs;
-pub mod stress;
-pub mod sweep;
-pub mod trace;
+
+// The crates below, under the names they had as modules of this one.
+pub use engines::{engine, inject, inprocess, launch, processes};
+pub use factory::{morm, production, specs};
+pub use record::{liveness, metrics, plot, provenance, replay, report, run, runlog, trace};
+pub use scenario::{config, hosts, placement, shift};
+pub use studies::{capacity, stress, sweep};
 
 /// Exit codes of the `orchestrator` binary.
 pub mod exit {

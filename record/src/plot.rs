@@ -9,8 +9,8 @@ use plotters::prelude::*;
 
 use shared_types::Vec2;
 
-use crate::config::Scenario;
 use crate::run::RunRecord;
+use scenario::config::Scenario;
 
 const COLORS: [RGBColor; 10] = [
     RGBColor(31, 119, 180),
@@ -25,7 +25,7 @@ const COLORS: [RGBColor; 10] = [
     RGBColor(23, 190, 207),
 ];
 
-fn color(i: usize) -> RGBColor {
+pub fn color(i: usize) -> RGBColor {
     COLORS[i % COLORS.len()]
 }
 
@@ -130,7 +130,7 @@ impl Labels {
     }
 }
 
-fn plot_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
+pub fn plot_err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow::anyhow!("drawing: {e:?}")
 }
 
@@ -505,109 +505,17 @@ pub fn p_percent(path: &Path, title: &str, series: &[(String, PSeries)]) -> anyh
     Ok(())
 }
 
-/// `capacity.svg`: cycle p50 and p99 of every probe against the fleet size,
-/// with `T_c` and `margin x T_c`; green: the size fit, red: it did not.
-pub fn capacity(path: &Path, c: &crate::capacity::Capacity) -> anyhow::Result<()> {
-    let x_max = c.probes.iter().map(|p| p.agents).max().unwrap_or(1) as f64 * 1.05 + 1.0;
-    let y_max = c
-        .probes
-        .iter()
-        .map(|p| p.cycle_p99_ms)
-        .fold(c.t_c_ms * 1.2, f64::max)
-        * 1.1;
-    let root = SVGBackend::new(path, (800, 450)).into_drawing_area();
-    root.fill(&WHITE).map_err(plot_err)?;
-    let title = format!(
-        "{}: cycle time against fleet size ({}, realtime, release {})",
-        c.scenario,
-        c.solver,
-        match c.release {
-            crate::capacity::Release::All => "all at 0 s",
-            crate::capacity::Release::Flow => "flow",
-        }
-    );
-    let mut chart = ChartBuilder::on(&root)
-        .caption(title, ("sans-serif", 16))
-        .margin(10)
-        .x_label_area_size(35)
-        .y_label_area_size(55)
-        .build_cartesian_2d(0.0..x_max, 0.0..y_max)
-        .map_err(plot_err)?;
-    chart
-        .configure_mesh()
-        .x_desc("agents")
-        .y_desc("cycle time, ms")
-        .draw()
-        .map_err(plot_err)?;
-    let (ok, bad) = (RGBColor(44, 160, 44), RGBColor(214, 39, 40));
-    let hline = |y: f64| vec![(0.0, y), (x_max, y)];
-    chart
-        .draw_series(LineSeries::new(hline(c.t_c_ms), BLACK.stroke_width(2)))
-        .map_err(plot_err)?
-        .label(format!("T_c = {} ms", c.t_c_ms))
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.stroke_width(2)));
-    let limit = c.margin * c.t_c_ms;
-    chart
-        .draw_series(LineSeries::new(hline(limit), color(1).stroke_width(2)))
-        .map_err(plot_err)?
-        .label(format!("{} x T_c: the p99 limit", c.margin))
-        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color(1).stroke_width(2)));
-    let colour = |fits: bool| if fits { ok } else { bad };
-    chart
-        .draw_series(c.probes.iter().map(|p| {
-            TriangleMarker::new(
-                (p.agents as f64, p.cycle_p99_ms),
-                6,
-                colour(p.fits).filled(),
-            )
-        }))
-        .map_err(plot_err)?
-        .label("cycle p99 (triangle), p50 (circle); green fits, red does not")
-        .legend(move |(x, y)| TriangleMarker::new((x + 8, y), 5, ok.filled()));
-    chart
-        .draw_series(c.probes.iter().map(|p| {
-            Circle::new(
-                (p.agents as f64, p.cycle_p50_ms),
-                4,
-                colour(p.fits).filled(),
-            )
-        }))
-        .map_err(plot_err)?;
-    // Where the load really was: the most agents navigating at once.
-    chart
-        .draw_series(c.probes.iter().filter(|p| !p.full_load).map(|p| {
-            Cross::new(
-                (p.navigating_peak as f64, p.cycle_p99_ms),
-                5,
-                colour(p.fits).stroke_width(2),
-            )
-        }))
-        .map_err(plot_err)?
-        .label("a probe not at full load: its p99 at its peak navigating count (cross)")
-        .legend(move |(x, y)| Cross::new((x + 8, y), 4, ok.stroke_width(2)));
-    chart
-        .configure_series_labels()
-        .position(SeriesLabelPosition::UpperLeft)
-        .background_style(WHITE.mix(0.8))
-        .border_style(BLACK)
-        .draw()
-        .map_err(plot_err)?;
-    root.present()
-        .with_context(|| format!("writing {}", path.display()))?;
-    Ok(())
-}
-
 /// A shift's Gantt chart (`gantt.svg`): one row per machine and station, a bar
 /// per operation from its start to its completion coloured by product type
 /// (the queue before it in grey, from arrival to start), breakdowns in red.
 pub fn gantt(
     path: &Path,
     sc: &Scenario,
-    p: &crate::production::Production,
-    breakdowns: &[crate::shift::Breakdown],
+    p: &factory::production::Production,
+    breakdowns: &[scenario::shift::Breakdown],
     end_s: f64,
 ) -> anyhow::Result<()> {
-    use crate::shift::ResourceKind;
+    use scenario::shift::ResourceKind;
     let rows: Vec<usize> = (0..sc.resources.len())
         .filter(|&b| sc.kinds.get(b) != Some(&ResourceKind::Parking))
         .collect();
@@ -701,7 +609,7 @@ pub fn gantt(
 pub fn wip(
     path: &Path,
     sc: &Scenario,
-    p: &crate::production::Production,
+    p: &factory::production::Production,
     end_s: f64,
 ) -> anyhow::Result<()> {
     let step = 10.0;

@@ -329,9 +329,9 @@ fn report_of(
     trajectory: shared_types::Trajectory,
     before: shared_types::ResourceId,
     after: shared_types::ResourceId,
-) -> crate::engine::AgentReport {
+) -> engines::engine::AgentReport {
     use shared_types::AgentId;
-    crate::engine::AgentReport {
+    engines::engine::AgentReport {
         agent: AgentId(i as u16),
         trajectory,
         resource_before: before,
@@ -357,10 +357,10 @@ fn report_of(
 /// The scenario and the record of a run again, from its log: what the CSVs
 /// and figures are drawn from (the safety checks of the run are not redone
 /// here: [`recheck`] does its own).
-pub fn rebuild(log: &Log) -> anyhow::Result<(crate::config::Scenario, crate::run::RunRecord)> {
+pub fn rebuild(log: &Log) -> anyhow::Result<(scenario::config::Scenario, crate::run::RunRecord)> {
     use shared_types::{AgentId, ResourceId};
     let h = &log.header;
-    let mut sc = crate::config::parse_with(&h.config_toml, &h.scenario, &[])
+    let mut sc = scenario::config::parse_with(&h.config_toml, &h.scenario, &[])
         .map_err(|e| anyhow::anyhow!("the log's config: {e}"))?;
     if sc.agent_count() != h.specs.len() {
         sc = sc
@@ -369,7 +369,7 @@ pub fn rebuild(log: &Log) -> anyhow::Result<(crate::config::Scenario, crate::run
     }
     sc.solver_name = h.solver.clone();
     let specs = h.specs.iter().map(spec_of).collect();
-    let fleet = crate::specs::Fleet {
+    let fleet = factory::specs::Fleet {
         specs,
         initial_wait_s: h.initial_wait_s.clone(),
         seed: h.seed,
@@ -419,7 +419,7 @@ pub fn rebuild(log: &Log) -> anyhow::Result<(crate::config::Scenario, crate::run
             supervisor_us: u.supervisor_us,
             cycle_us: u.cycle_us,
             agents,
-            stamps: crate::engine::Stamps {
+            stamps: engines::engine::Stamps {
                 tick_ns: u.tick_ns,
                 end_ns: u.end_ns,
                 ..Default::default()
@@ -439,7 +439,10 @@ pub fn rebuild(log: &Log) -> anyhow::Result<(crate::config::Scenario, crate::run
             network_us: (0, 0),
         });
     }
-    rec.tally = crate::report::Tally::of(&rec);
+    rec.tally = crate::tally::Tally::default();
+    for c in &rec.cycles {
+        rec.tally.add(c, rec.t_c_s);
+    }
     Ok((sc, rec))
 }
 

@@ -13,13 +13,15 @@ pub const RELEASE_LOOKAHEAD_S: f64 = 3.0;
 /// Rings 0.25 m apart searched around a start a dead agent blocks.
 const RELEASE_RINGS: usize = 20;
 
-use crate::config::Scenario;
-use crate::engine::{AgentReport, CycleInput, Dropped, Engine, Stamps};
+use crate::cycle::span_samples;
+pub use crate::cycle::{samples_of, CycleRecord, ResourceChange};
 use crate::metrics::{
     closest_approaches, floor_margin, obstacle_margins, Digest, Encounter, Margin, Segment,
 };
-use crate::morm::Morm;
-use crate::specs::Fleet;
+use engines::engine::{AgentReport, CycleInput, Dropped, Engine};
+use factory::morm::Morm;
+use factory::specs::Fleet;
+use scenario::config::Scenario;
 
 /// Pairs that come within `d_safe` plus this are near misses, m.
 pub const NEAR_MISS_M: f64 = 0.1;
@@ -37,45 +39,6 @@ fn keep_least<T: Copy>(
         Some(y) => *y = x,
         None => list.push(x),
     }
-}
-
-/// One update as recorded.
-#[derive(Debug, Clone)]
-pub struct CycleRecord {
-    pub cycle: u64,
-    pub tau_s: f64,
-    pub supervisor_us: u64,
-    pub cycle_us: u64,
-    pub agents: Vec<AgentReport>,
-    /// When the update's parts happened (monotonic clock, ns).
-    pub stamps: Stamps,
-    /// The orchestrator's own work on the update's output (recording, the
-    /// safety checks), monotonic ns.
-    pub checks_ns: (u64, u64),
-    /// The waiting times M.O.R.M. published for this update, s.
-    pub waits_s: Vec<f64>,
-    /// Agents released onto the floor at this update.
-    pub released: Vec<AgentId>,
-    /// The supervisor's decisions, and the presumed trajectories seen.
-    pub decisions: Vec<crate::engine::Decision>,
-    pub presumed: Vec<(AgentId, Trajectory)>,
-    /// Dead agents at rest on the floor over this update, where.
-    pub resting: Vec<(AgentId, Vec2)>,
-    /// Agents lost in this update.
-    pub failed: Vec<AgentId>,
-    /// What each navigating agent executed of its final trajectory: `[from, to)`.
-    pub executed: Vec<(AgentId, f64, f64)>,
-    /// A run split over hosts: this update's longest network round trip and
-    /// longest latency of a message that crossed hosts, us (0: none).
-    pub network_us: (u64, u64),
-}
-
-#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
-pub struct ResourceChange {
-    pub cycle: u64,
-    pub tau_s: f64,
-    pub from: u8,
-    pub to: u8,
 }
 
 /// How the run ended.
@@ -135,11 +98,11 @@ pub struct RunRecord {
     pub invalid_messages: u64,
     pub digest: Digest,
     /// A shift's legs and products (`None`: one operation per agent).
-    pub production: Option<crate::production::Production>,
+    pub production: Option<factory::production::Production>,
     /// The breakdowns that happened.
-    pub breakdowns: Vec<crate::shift::Breakdown>,
+    pub breakdowns: Vec<scenario::shift::Breakdown>,
     /// Every update's timings and counts (also those no longer in `cycles`).
-    pub tally: crate::report::Tally,
+    pub tally: crate::tally::Tally,
     /// Only the last update stays in `cycles`: the others went to the run
     /// log and the CSVs as they came (a shift: memory stays flat).
     pub streamed: bool,
@@ -179,7 +142,7 @@ impl RunRecord {
             digest: Digest::default(),
             production: None,
             breakdowns: Vec::new(),
-            tally: crate::report::Tally::default(),
+            tally: crate::tally::Tally::default(),
             streamed: false,
             liveness: crate::liveness::Tracker::new(n),
         }
@@ -209,33 +172,6 @@ impl RunRecord {
         self.executed()
             .flat_map(move |(a, from, end)| span_samples(a, from, end, dt_s))
     }
-}
-
-/// The executed positions every `dt_s` of one update `c` whose period ends at
-/// `t_next` (what [`RunRecord::samples`] gives for it).
-pub fn samples_of(
-    c: &CycleRecord,
-    t_next: f64,
-    dt_s: f64,
-) -> impl Iterator<Item = (f64, &AgentReport, Vec2)> + '_ {
-    c.agents.iter().flat_map(move |a| {
-        let end = a.arrival_s.unwrap_or(t_next).min(t_next);
-        span_samples(a, c.tau_s, end, dt_s)
-    })
-}
-
-fn span_samples(
-    a: &AgentReport,
-    from: f64,
-    end: f64,
-    dt_s: f64,
-) -> impl Iterator<Item = (f64, &AgentReport, Vec2)> + '_ {
-    let steps = ((end - from) / dt_s).round().max(0.0) as usize;
-    let along = (0..steps).map(move |k| {
-        let t = from + k as f64 * dt_s;
-        (t, a, a.trajectory.position(t))
-    });
-    along.chain(a.arrival_s.map(|ta| (ta, a, a.trajectory.end())))
 }
 
 /// Where a run stands before an update: for a progress line.
@@ -288,7 +224,7 @@ struct Player<'a> {
     /// Parked (a shift): at rest there, a body every plan avoids.
     parked_at: Vec<Option<Vec2>>,
     /// The breakdowns not yet happened, in time order.
-    breakdowns: Vec<crate::shift::Breakdown>,
+    breakdowns: Vec<scenario::shift::Breakdown>,
     down: Vec<bool>,
     assign: Vec<shared_types::JobSpec>,
 }
@@ -406,7 +342,7 @@ impl<'a> Player<'a> {
     fn with_production(mut self, seed: u64) -> Self {
         if let Some(sh) = &self.sc.shift {
             let n = self.specs.len();
-            self.rec.production = Some(crate::production::Production::new(self.sc, sh, n, seed));
+            self.rec.production = Some(factory::production::Production::new(self.sc, sh, n, seed));
             self.rec.streamed = true;
             for (i, q) in self.parked_at.iter().enumerate() {
                 self.on_floor[i] = *q;
@@ -476,7 +412,7 @@ impl<'a> Player<'a> {
 
     /// Resource `b.resource` broke down: its queue is delayed (M.O.R.M.), and
     /// so is every agent in it.
-    fn break_down(&mut self, b: crate::shift::Breakdown) {
+    fn break_down(&mut self, b: scenario::shift::Breakdown) {
         let r = b.resource;
         self.morm.break_down(r.index(), b.at_s, b.for_s);
         for i in 0..self.specs.len() {
@@ -615,12 +551,12 @@ impl<'a> Player<'a> {
     /// Ideal completion (25): a straight drive at `v_max` from `T_init` into
     /// the queue as it stands at release.
     fn ideal_completion_s(&self, s: &shared_types::JobSpec) -> f64 {
-        crate::specs::ideal_completion_s(self.sc, &self.morm, s)
+        factory::specs::ideal_completion_s(self.sc, &self.morm, s)
     }
 
     /// Everything an update's output says: failures, reports, arrivals, then
     /// the checks of what was executed over the period.
-    fn record_cycle(&mut self, input: &CycleInput<'_>, out: crate::engine::CycleOutput) {
+    fn record_cycle(&mut self, input: &CycleInput<'_>, out: engines::engine::CycleOutput) {
         let checks_start_ns = wire::monotonic_ns();
         let (cycle, tau, t_next) = (input.cycle, input.tau_s, input.t_next_s());
         self.rec.latencies_us.extend(&out.latencies_us);

@@ -16,9 +16,10 @@ use serde::{Deserialize, Serialize};
 
 use shared_types::{Trajectory, Vec2, MAX_CONTROL_POINTS};
 
-use crate::config::Scenario;
+pub use crate::report::Cost;
 use crate::run::{CycleRecord, Progress, RunRecord, Status};
-use crate::specs::Fleet;
+use factory::specs::Fleet;
+use scenario::config::Scenario;
 
 pub const MAGIC: [u8; 8] = *b"AGVLOG01";
 /// The layout of the records: raised whenever a field changes.
@@ -195,17 +196,6 @@ pub struct UpdateRec {
     /// M.O.R.M.'s queues: each arrival in this update joins its resource's
     /// queue: (agent, resource, arrival s, completion s).
     pub queued: Vec<(u16, u8, f64, f64)>,
-}
-
-/// What writing the log took, for summary.json (`run_log`).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
-pub struct Cost {
-    pub bytes: u64,
-    pub records: u64,
-    /// Encoding and writing, summed over the run, ms.
-    pub write_ms: f64,
-    /// Bytes per agent per update.
-    pub bytes_per_agent_update: f64,
 }
 
 /// How the run ended.
@@ -560,13 +550,13 @@ mod tests {
     use super::*;
 
     fn sample() -> (Header, UpdateRec) {
-        let sc = crate::config::parse_with(
-            crate::config::DEFAULT_CONFIG,
-            crate::config::DEFAULT_CONFIG_NAME,
+        let sc = scenario::config::parse_with(
+            scenario::config::DEFAULT_CONFIG,
+            scenario::config::DEFAULT_CONFIG_NAME,
             &[],
         )
         .unwrap_or_else(|e| panic!("{e}"));
-        let fleet = crate::specs::fleet(&sc, 1);
+        let fleet = factory::specs::fleet(&sc, 1);
         let h = header(&sc, &fleet, "inprocess", "lockstep", 1);
         let tr = Trajectory::hold(Vec2::new(1.0, 2.0), 0.5);
         let u = UpdateRec {

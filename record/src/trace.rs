@@ -19,8 +19,8 @@ use anyhow::Context;
 use serde::Serialize;
 use serde_json::{json, Value};
 
-use crate::inject::Fault;
 use crate::run::RunRecord;
+use engines::inject::Fault;
 
 /// Track ids (`pid`, also `tid`): the orchestrator, the supervisor, then agent
 /// `Ai` at `AGENT_PID_BASE + i` (1-based `i`).

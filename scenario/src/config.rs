@@ -18,14 +18,15 @@ use shared_types::{
     MAX_CONTROL_POINTS, MAX_OBSTACLES, MAX_RESOURCES,
 };
 
+use crate::check::Check;
+pub use crate::check::{ConfigError, MAX_TIME_S};
+
 /// Longest `global.prefix`: the run id and iceoryx2's own names are appended, and
 /// listener socket paths must fit 108 bytes.
 pub const MAX_PREFIX_LEN: usize = 10;
 
 /// Largest config file read, bytes.
 pub const MAX_CONFIG_BYTES: u64 = 1 << 20;
-/// Longest simulated time, and longest duration of any kind, s (about 11.6 days).
-pub const MAX_TIME_S: f64 = 1e6;
 /// Largest coordinate or length, m.
 pub const MAX_LENGTH_M: f64 = 1e5;
 /// Shortest update period `T_c`, s.
@@ -38,23 +39,6 @@ pub const MAX_EVALUATIONS: u64 = 4_000_000;
 /// The default scenario, compiled in: what `orchestrator run` plays without a file.
 pub const DEFAULT_CONFIG: &str = include_str!("../../configs/performance.toml");
 pub const DEFAULT_CONFIG_NAME: &str = "configs/performance.toml (embedded)";
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct ConfigError {
-    /// Field path, e.g. `resources[2].input`.
-    pub path: String,
-    pub message: String,
-}
-
-impl fmt::Display for ConfigError {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        if self.path.is_empty() {
-            write!(f, "{}", self.message)
-        } else {
-            write!(f, "{}: {}", self.path, self.message)
-        }
-    }
-}
 
 /// All problems found in a config.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -730,102 +714,6 @@ fn key_at(text: &str, at: usize) -> Option<String> {
     })
 }
 
-/// Collects every problem (and every warning) found while validating.
-pub(crate) struct Check {
-    errors: Vec<ConfigError>,
-    warnings: Vec<String>,
-}
-
-impl Check {
-    /// Records a problem that does not stop a run.
-    fn warn(&mut self, message: String) {
-        self.warnings.push(message);
-    }
-
-    pub(crate) fn err(&mut self, path: impl Into<String>, message: impl Into<String>) {
-        self.errors.push(ConfigError {
-            path: path.into(),
-            message: message.into(),
-        });
-    }
-
-    pub(crate) fn positive(&mut self, path: &str, v: f64) {
-        if !(v.is_finite() && v > 0.0) {
-            self.err(path, format!("must be a positive number, got {v}"));
-        }
-    }
-
-    pub(crate) fn non_negative(&mut self, path: &str, v: f64) {
-        if !(v.is_finite() && v >= 0.0) {
-            self.err(path, format!("must be a non-negative number, got {v}"));
-        }
-    }
-
-    /// An upper bound (with why): a finite value above `max` is refused.
-    pub(crate) fn at_most(&mut self, path: &str, v: f64, max: f64, why: &str) {
-        if v.is_finite() && v > max {
-            self.err(path, format!("must be at most {max} ({why}), got {v}"));
-        }
-    }
-
-    /// An upper bound on a count (with why).
-    fn count_at_most(&mut self, path: &str, v: u32, max: u32, why: &str) {
-        if v > max {
-            self.err(path, format!("must be at most {max} ({why}), got {v}"));
-        }
-    }
-
-    pub(crate) fn point(&mut self, path: &str, p: [f64; 2], lo: Vec2, hi: Vec2) -> Vec2 {
-        let v = Vec2::new(p[0], p[1]);
-        if !v.is_finite() {
-            self.err(path, format!("must be finite, got [{}, {}]", p[0], p[1]));
-        } else if v.x < lo.x || v.x > hi.x || v.y < lo.y || v.y > hi.y {
-            self.err(
-                path,
-                format!(
-                    "[{}, {}] is outside the floor [{}, {}]..[{}, {}]",
-                    p[0], p[1], lo.x, lo.y, hi.x, hi.y
-                ),
-            );
-        }
-        v
-    }
-
-    /// A point an agent stands on (a start, a resource's input or output, a
-    /// parking place): on the floor with its whole body, at least `d_safe / 2`
-    /// from the edge. A body on the edge could never be proven on the floor
-    /// when it moves (docs/liveness.md).
-    pub(crate) fn body_point(&mut self, path: &str, p: [f64; 2], params: &PlanningParams) -> Vec2 {
-        let (lo, hi) = (params.floor_min, params.floor_max);
-        let v = self.point(path, p, lo, hi);
-        let edge = (v.x - lo.x).min(hi.x - v.x).min(v.y - lo.y).min(hi.y - v.y);
-        let body = params.d_safe_m / 2.0;
-        if v.is_finite() && edge >= 0.0 && edge < body {
-            self.err(
-                path,
-                format!(
-                    "[{}, {}] is {edge:.3} m from the floor's edge, closer than the body (d_safe / 2 = {body} m)",
-                    p[0], p[1]
-                ),
-            );
-        }
-        v
-    }
-
-    fn range(&mut self, path: &str, r: [f64; 2]) -> (f64, f64) {
-        if !(r[0].is_finite() && r[1].is_finite() && r[0] >= 0.0 && r[0] <= r[1]) {
-            self.err(
-                path,
-                format!(
-                    "must be [lo, hi] with 0 <= lo <= hi, got [{}, {}]",
-                    r[0], r[1]
-                ),
-            );
-        }
-        (r[0], r[1])
-    }
-}
-
 /// Validates a raw config section by section, in file order, collecting every
 /// problem before giving up.
 fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
@@ -841,7 +729,7 @@ fn validate(raw: RawConfig) -> Result<Scenario, Vec<ConfigError>> {
     let mut res = resources(&raw.resources, &params, &mut c);
     let obstacles = obstacles(&raw.obstacles, &res.sites, &params, &mut c);
     let passages = passages(&raw.passages, &res.sites, &params, &mut c);
-    let kinds = crate::shift::kinds(&raw.resources, &mut c);
+    let kinds = crate::shift::kinds(raw.resources.iter().map(|r| r.kind.as_deref()), &mut c);
     let agents = match &raw.shift {
         None => {
             crate::shift::no_shift(&raw.products, &mut c);

@@ -1,7 +1,7 @@
-//! Agents on other hosts: where each agent runs (`[[hosts]]`), and, with the
-//! feature `net`, the run split over hosts through zenoh: [`serve`] is
+//! Agents on other hosts: where each agent runs (`[[hosts]]`). The run split
+//! over hosts through zenoh (feature `net`) is `engines::hosts`: `serve` is
 //! `orchestrator host --listen` (a host that runs the agents placed on it),
-//! [`link`] the orchestrator's side of it (ARCHITECTURE.md, "Hosts").
+//! `link` the orchestrator's side of it (ARCHITECTURE.md, "Hosts").
 //!
 //! ```toml
 //! [[hosts]]
@@ -15,14 +15,9 @@
 //! Placement: agents named in a list go to that host; the others go in turn
 //! to the hosts that say `round-robin`, or, when none does, to the first.
 
-#[cfg(feature = "net")]
-pub mod link;
-#[cfg(feature = "net")]
-pub mod serve;
-
 use serde::Deserialize;
 
-use crate::config::Check;
+use crate::check::Check;
 
 /// `[[hosts]]` as written.
 #[derive(Debug, Clone, Deserialize)]

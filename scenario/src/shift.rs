@@ -8,7 +8,7 @@ use serde::Deserialize;
 use shared_types::{PlanningParams, ResourceId, ResourceSite, Vec2};
 use shared_types::{MAX_AGENTS, MAX_CANDIDATES, MAX_RESOURCES};
 
-use crate::config::{Check, MAX_TIME_S};
+use crate::check::{Check, MAX_TIME_S};
 
 // ---------------------------------------------------------------- raw layer
 
@@ -130,10 +130,12 @@ pub struct Shift {
 // ---------------------------------------------------------------- checks
 
 /// Each `[[resources]]`' kind.
-pub(crate) fn kinds(raw: &[crate::config::RawResource], c: &mut Check) -> Vec<ResourceKind> {
-    raw.iter()
-        .enumerate()
-        .map(|(k, r)| match r.kind.as_deref() {
+pub(crate) fn kinds<'a>(
+    raw: impl Iterator<Item = Option<&'a str>>,
+    c: &mut Check,
+) -> Vec<ResourceKind> {
+    raw.enumerate()
+        .map(|(k, kind)| match kind {
             None | Some("machine") => ResourceKind::Machine,
             Some("load") => ResourceKind::Load,
             Some("unload") => ResourceKind::Unload,

@@ -14,14 +14,17 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use anyhow::Context;
+use plotters::prelude::*;
 use serde::Serialize;
+
+use record::plot::{color, plot_err};
 
 /// How a probe releases its agents.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum Release {
     /// Every agent at 0 s, each from its own spot on the floor
-    /// ([`crate::specs::released_at_once`]): the fleet's full load at once.
+    /// ([`factory::specs::released_at_once`]): the fleet's full load at once.
     All,
     /// The scenario's own release times (a random scenario: `release_gap_s`
     /// apart at each resource output): the load of the scenario's flow.
@@ -122,7 +125,7 @@ pub struct Capacity {
     /// Probes that did not reach full load (and the answer they weaken).
     pub warnings: Vec<String>,
     pub probes: Vec<Probe>,
-    pub provenance: crate::provenance::Provenance,
+    pub provenance: record::provenance::Provenance,
 }
 
 /// The bisection, on any `fits` (the runs, or a test's rule): returns the
@@ -164,7 +167,7 @@ pub fn search(
 
 /// Whether `s`, one run's summary, fits: no miss, p99 below `margin x T_c`,
 /// no collision, nothing lost; and why not.
-pub fn judge(s: &crate::report::Summary, margin: f64) -> (bool, String) {
+pub fn judge(s: &record::report::Summary, margin: f64) -> (bool, String) {
     let limit_ms = margin * s.t_c_ms;
     let mut why = Vec::new();
     if s.collisions > 0 {
@@ -193,7 +196,7 @@ pub fn judge(s: &crate::report::Summary, margin: f64) -> (bool, String) {
 }
 
 /// The probe of one run.
-pub fn probe_of(s: &crate::report::Summary, margin: f64, stopped_early: bool) -> Probe {
+pub fn probe_of(s: &record::report::Summary, margin: f64, stopped_early: bool) -> Probe {
     let (fits, why) = judge(s, margin);
     Probe {
         agents: s.agents,
@@ -360,7 +363,99 @@ pub fn write(dir: &Path, c: &Capacity) -> anyhow::Result<()> {
         .with_context(|| format!("writing {}", dir.join("capacity.json").display()))?;
     std::fs::write(dir.join("capacity.md"), table(c))
         .with_context(|| format!("writing {}", dir.join("capacity.md").display()))?;
-    crate::plot::capacity(&dir.join("capacity.svg"), c)
+    figure(&dir.join("capacity.svg"), c)
+}
+
+/// `capacity.svg`: cycle p50 and p99 of every probe against the fleet size,
+/// with `T_c` and `margin x T_c`; green: the size fit, red: it did not.
+fn figure(path: &Path, c: &Capacity) -> anyhow::Result<()> {
+    let x_max = c.probes.iter().map(|p| p.agents).max().unwrap_or(1) as f64 * 1.05 + 1.0;
+    let y_max = c
+        .probes
+        .iter()
+        .map(|p| p.cycle_p99_ms)
+        .fold(c.t_c_ms * 1.2, f64::max)
+        * 1.1;
+    let root = SVGBackend::new(path, (800, 450)).into_drawing_area();
+    root.fill(&WHITE).map_err(plot_err)?;
+    let title = format!(
+        "{}: cycle time against fleet size ({}, realtime, release {})",
+        c.scenario,
+        c.solver,
+        match c.release {
+            Release::All => "all at 0 s",
+            Release::Flow => "flow",
+        }
+    );
+    let mut chart = ChartBuilder::on(&root)
+        .caption(title, ("sans-serif", 16))
+        .margin(10)
+        .x_label_area_size(35)
+        .y_label_area_size(55)
+        .build_cartesian_2d(0.0..x_max, 0.0..y_max)
+        .map_err(plot_err)?;
+    chart
+        .configure_mesh()
+        .x_desc("agents")
+        .y_desc("cycle time, ms")
+        .draw()
+        .map_err(plot_err)?;
+    let (ok, bad) = (RGBColor(44, 160, 44), RGBColor(214, 39, 40));
+    let hline = |y: f64| vec![(0.0, y), (x_max, y)];
+    chart
+        .draw_series(LineSeries::new(hline(c.t_c_ms), BLACK.stroke_width(2)))
+        .map_err(plot_err)?
+        .label(format!("T_c = {} ms", c.t_c_ms))
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], BLACK.stroke_width(2)));
+    let limit = c.margin * c.t_c_ms;
+    chart
+        .draw_series(LineSeries::new(hline(limit), color(1).stroke_width(2)))
+        .map_err(plot_err)?
+        .label(format!("{} x T_c: the p99 limit", c.margin))
+        .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 16, y)], color(1).stroke_width(2)));
+    let colour = |fits: bool| if fits { ok } else { bad };
+    chart
+        .draw_series(c.probes.iter().map(|p| {
+            TriangleMarker::new(
+                (p.agents as f64, p.cycle_p99_ms),
+                6,
+                colour(p.fits).filled(),
+            )
+        }))
+        .map_err(plot_err)?
+        .label("cycle p99 (triangle), p50 (circle); green fits, red does not")
+        .legend(move |(x, y)| TriangleMarker::new((x + 8, y), 5, ok.filled()));
+    chart
+        .draw_series(c.probes.iter().map(|p| {
+            Circle::new(
+                (p.agents as f64, p.cycle_p50_ms),
+                4,
+                colour(p.fits).filled(),
+            )
+        }))
+        .map_err(plot_err)?;
+    // Where the load really was: the most agents navigating at once.
+    chart
+        .draw_series(c.probes.iter().filter(|p| !p.full_load).map(|p| {
+            Cross::new(
+                (p.navigating_peak as f64, p.cycle_p99_ms),
+                5,
+                colour(p.fits).stroke_width(2),
+            )
+        }))
+        .map_err(plot_err)?
+        .label("a probe not at full load: its p99 at its peak navigating count (cross)")
+        .legend(move |(x, y)| Cross::new((x + 8, y), 4, ok.stroke_width(2)));
+    chart
+        .configure_series_labels()
+        .position(SeriesLabelPosition::UpperLeft)
+        .background_style(WHITE.mix(0.8))
+        .border_style(BLACK)
+        .draw()
+        .map_err(plot_err)?;
+    root.present()
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
 }
 
 #[cfg(test)]
@@ -411,8 +506,8 @@ struct FailFast<'a> {
     user_stop: &'a std::sync::atomic::AtomicBool,
 }
 
-impl crate::run::Progress for FailFast<'_> {
-    fn update(&mut self, s: &crate::run::Status) {
+impl record::run::Progress for FailFast<'_> {
+    fn update(&mut self, s: &record::run::Status) {
         use std::sync::atomic::Ordering::Relaxed;
         if s.misses > 0 || self.user_stop.load(Relaxed) {
             self.run_stop.store(true, Relaxed);
@@ -424,7 +519,7 @@ impl crate::run::Progress for FailFast<'_> {
 /// `make_engine`), telling `on_probe` of each run. `user_stop` (Ctrl-C) ends
 /// it early, with what was found so far.
 pub fn run(
-    base: &crate::config::Scenario,
+    base: &scenario::config::Scenario,
     plan: &Plan,
     make_engine: &crate::sweep::EngineFactory<'_>,
     user_stop: &std::sync::atomic::AtomicBool,
@@ -444,10 +539,10 @@ pub fn run(
                 .map_err(|e| anyhow::anyhow!("{e}"))?;
             let fleet = match plan.release {
                 Release::All => {
-                    crate::specs::released_at_once(&sc, &crate::specs::fleet(&sc, seed))
+                    factory::specs::released_at_once(&sc, &factory::specs::fleet(&sc, seed))
                         .map_err(|e| anyhow::anyhow!("{}", e.trim_end()))?
                 }
-                Release::Flow => crate::specs::fleet(&sc, seed),
+                Release::Flow => factory::specs::fleet(&sc, seed),
             };
             // A fleet that cannot start here (the start-up timeout) does not fit.
             let mut eng = match make_engine(&sc, &fleet, seed) {
@@ -465,12 +560,12 @@ pub fn run(
                 run_stop: &run_stop,
                 user_stop,
             };
-            let rec = crate::run::play(&sc, &fleet, eng.as_mut(), &run_stop, &mut ff)?;
-            let s = crate::report::summarize(&sc, &rec, eng.name(), "realtime", seed, 0);
+            let rec = record::run::play(&sc, &fleet, eng.as_mut(), &run_stop, &mut ff)?;
+            let s = record::report::summarize(&sc, &rec, eng.name(), "realtime", seed, 0);
             // Every probe's report and trace, to see where a size failed.
             let dir = probes_dir.join(format!("n{n}-s{seed}"));
-            crate::report::write_all(&dir, &s, &rec)?;
-            crate::trace::write(&dir.join("trace.json"), &rec, &[], eng.name())?;
+            record::report::write_all(&dir, &s, &rec)?;
+            record::trace::write(&dir.join("trace.json"), &rec, &[], eng.name())?;
             let early = run_stop.load(Relaxed) && !user_stop.load(Relaxed);
             let mut p = probe_of(&s, plan.margin, early);
             if plan.target == Target::Moving && p.fits && !p.full_load {

@@ -23,12 +23,12 @@ use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::config::{self, Scenario};
-use crate::inject;
-use crate::launch::{self, ClockKind, EngineKind};
-use crate::report::{self, Summary};
-use crate::run::{self, Ending, Silent};
-use crate::specs;
+use engines::inject;
+use engines::launch::{self, ClockKind, EngineKind};
+use factory::specs;
+use record::report::{self, Summary};
+use record::run::{self, Ending, Silent};
+use scenario::config::{self, Scenario};
 
 /// Layout kinds of the generator.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, clap::ValueEnum)]
@@ -144,7 +144,7 @@ pub struct Outcome {
     /// Yields the supervisor gave (docs/liveness.md).
     pub yields: u32,
     /// Why the run did not complete, if it did not.
-    pub incomplete: Option<crate::liveness::Incomplete>,
+    pub incomplete: Option<record::liveness::Incomplete>,
     /// A runtime error (the case could not be played), if any.
     pub error: Option<String>,
 }
@@ -294,10 +294,10 @@ impl Plan {
             }
         }
         let t = self.time_limit_s;
-        if !(1.0..=crate::config::MAX_TIME_S).contains(&t) {
+        if !(1.0..=scenario::config::MAX_TIME_S).contains(&t) {
             return Err(format!(
                 "--time-limit: {t} s is not in [1, {}] s",
-                crate::config::MAX_TIME_S
+                scenario::config::MAX_TIME_S
             ));
         }
         Ok(())

@@ -15,12 +15,12 @@ use serde::Serialize;
 
 use agent::solver::SolverKind;
 
-use crate::config::Scenario;
-use crate::engine::Engine;
-use crate::metrics::{percentiles, Percentiles};
-use crate::report::{self, Summary};
-use crate::run::{self, Silent};
-use crate::specs::{self, Fleet};
+use engines::engine::Engine;
+use factory::specs::{self, Fleet};
+use record::metrics::{percentiles, Percentiles};
+use record::report::{self, Summary};
+use record::run::{self, Silent};
+use scenario::config::Scenario;
 
 /// The paper's Table III: agents, P% min/mean/max, step 1 max s (conflicts), step 2
 /// max s (neighbours).
@@ -462,7 +462,7 @@ pub fn write(dir: &Path, s: &Sweep) -> anyhow::Result<()> {
             .collect();
     }
     for ((mode, solver), name) in modes {
-        let v: crate::plot::PSeries = rows
+        let v: record::plot::PSeries = rows
             .iter()
             .filter(|r| r.anticipation == mode && r.solver == solver && r.p_mean.is_finite())
             .map(|r| (r.agents, r.p_min, r.p_mean, r.p_max))
@@ -471,7 +471,7 @@ pub fn write(dir: &Path, s: &Sweep) -> anyhow::Result<()> {
             series.push((name, v));
         }
     }
-    crate::plot::p_percent(
+    record::plot::p_percent(
         &dir.join("p_percent.svg"),
         &format!("{}: P% against agent count", s.scenario),
         &series,

@@ -28,8 +28,8 @@ use bridge::net::{self, Session, ZenohLink};
 use bridge::{self, Hosts, Input, Run, Shared};
 use shared_types::AgentId;
 
-use super::HostSpec;
-use crate::processes::Remote;
+use crate::children::Remote;
+use scenario::hosts::HostSpec;
 
 /// The control messages of a run split over hosts (bincode).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

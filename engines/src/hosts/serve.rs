@@ -20,9 +20,9 @@ use wire::ipc;
 use wire::node::Role;
 
 use super::link::{bridge_threads, decode, encode, Control, Start};
-use crate::placement::Placement;
-use crate::processes::children::Proc;
-use crate::processes::launcher;
+use crate::children::Proc;
+use crate::children::launcher;
+use scenario::placement::Placement;
 
 /// Serves runs until `stop` (SIGINT/SIGTERM), or after one run with `once`.
 pub fn serve(listen: &str, name: &str, once: bool, stop: &AtomicBool) -> anyhow::Result<()> {
@@ -111,7 +111,7 @@ fn check_start(s: &Start) -> anyhow::Result<()> {
     // Both name files under /dev/shm and zenoh keys: what a config's
     // `global.prefix` and a run id may be, nothing else.
     let prefix_ok = !s.prefix_base.is_empty()
-        && s.prefix_base.len() <= crate::config::MAX_PREFIX_LEN
+        && s.prefix_base.len() <= scenario::config::MAX_PREFIX_LEN
         && s.prefix_base.starts_with(|c: char| c.is_ascii_alphabetic())
         && s.prefix_base
             .chars()

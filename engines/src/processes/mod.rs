@@ -30,7 +30,6 @@
 //! received goes through the node runtime's gatekeepers (`wire::node`);
 //! `invalid_messages` counts the drops of every process.
 
-pub(crate) mod children;
 mod ports;
 
 use std::path::PathBuf;
@@ -51,13 +50,13 @@ use wire::msg::{AgentMsg, AgentMsgKind, BatchKind, CommandKind, FleetCommand, Ru
 use wire::node::{drain_plans, Role, Woken};
 use wire::process::Leave;
 
-use crate::config::Scenario;
 use crate::engine::{AgentReport, CycleInput, CycleOutput, Decision, Dropped, Engine, Stamps};
 use crate::inject::{self, Fault, Injector};
-use crate::specs::Fleet;
+use factory::specs::Fleet;
+use scenario::config::Scenario;
 
-pub use children::{launcher, Launcher, Remote};
-use children::{Children, Proc};
+pub use crate::children::{launcher, Launcher, Remote};
+use crate::children::{Children, Proc};
 use ports::Ports;
 
 /// How the updates are paced.
@@ -187,7 +186,7 @@ impl ProcessEngine {
         let placement = if sc.hosts.is_empty() {
             None
         } else if cfg!(feature = "net") {
-            Some(crate::hosts::place(&sc.hosts, n).map_err(anyhow::Error::msg)?)
+            Some(scenario::hosts::place(&sc.hosts, n).map_err(anyhow::Error::msg)?)
         } else {
             bail!(
                 "the scenario places agents on other hosts ([[hosts]]), but this orchestrator \
