@@ -1000,16 +1000,22 @@ fn replay_cmd(run_dir: &Path, check: bool, out: Option<PathBuf>) -> anyhow::Resu
     } else {
         run_dir.join("run.bin")
     };
-    let log = match record::runlog::read(&path) {
+    // A log that is not valid (unreadable, cut before its header, or not a
+    // run's) is bad input, whatever is wrong with it.
+    let log = match record::logcheck::read(&path) {
         Ok(l) => l,
         Err(e) => return bad_input(format!("error: {e:#}\n")),
+    };
+    let said = match path.parent().map(record::replay::said) {
+        Some(Err(e)) => return bad_input(format!("error: {e}\n")),
+        Some(Ok(s)) => s,
+        None => None,
     };
     let out = out.unwrap_or_else(|| path.with_file_name("replay"));
     if let Err(e) = prepare_out(&out) {
         return bad_input(e);
     }
     let r = record::replay::recheck(&log);
-    let said = path.parent().and_then(record::replay::said);
     record::replay::rewrite(&log, &out)?;
     record::replay::write_html(&log, path.parent(), &out)?;
     let mut stdout = std::io::stdout().lock();
@@ -1026,9 +1032,11 @@ fn replay_cmd(run_dir: &Path, check: bool, out: Option<PathBuf>) -> anyhow::Resu
     if !check {
         return Ok(ExitCode::from(exit::OK));
     }
+    // Without summary.json (a run killed before it wrote one) there is
+    // nothing to disagree with: the log is judged on its own.
     Ok(ExitCode::from(if !r.is_safe() {
         exit::FLEET
-    } else if !said.is_some_and(|s| record::replay::agrees(&r, &s)) {
+    } else if said.is_some_and(|s| !record::replay::agrees(&r, &s)) {
         exit::DISAGREES
     } else {
         exit::OK

@@ -18,7 +18,8 @@ pub mod exit {
     pub const OK: u8 = 0;
     /// The runtime failed (I/O, spawning, IPC).
     pub const RUNTIME: u8 = 1;
-    /// Bad input: config or command line. Nothing was run.
+    /// Bad input: config, command line, or (`replay`) a run log that is not
+    /// valid. Nothing was run.
     pub const BAD_INPUT: u8 = 2;
     /// The run ended, but not well: a collision, or agents not done in time.
     pub const FLEET: u8 = 3;

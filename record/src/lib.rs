@@ -4,6 +4,7 @@
 
 pub mod cycle;
 pub mod liveness;
+pub mod logcheck;
 pub mod metrics;
 pub mod plot;
 pub mod provenance;

@@ -193,14 +193,29 @@ pub struct Said {
     pub collisions: usize,
 }
 
-pub fn said(run_dir: &Path) -> Option<Said> {
-    let text = std::fs::read_to_string(run_dir.join("summary.json")).ok()?;
-    let v: serde_json::Value = serde_json::from_str(&text).ok()?;
-    Some(Said {
+/// The summary.json beside a log in `run_dir`: `None` when there is none,
+/// an error when there is one that is not a run's summary.
+pub fn said(run_dir: &Path) -> Result<Option<Said>, String> {
+    let path = run_dir.join("summary.json");
+    if std::fs::symlink_metadata(&path).is_err() {
+        return Ok(None);
+    }
+    let fail = |e: String| format!("{}: {e}", path.display());
+    let bytes =
+        scenario::files::read_regular(&path, MAX_SUMMARY_BYTES, "a run summary").map_err(fail)?;
+    let v: serde_json::Value =
+        serde_json::from_slice(&bytes).map_err(|e| fail(format!("not JSON ({e})")))?;
+    let collisions = v["collisions"]
+        .as_u64()
+        .ok_or_else(|| fail("no collision count: not a run summary".into()))?;
+    Ok(Some(Said {
         min_separation_m: v["min_separation_m"].as_f64(),
-        collisions: v["collisions"].as_u64()? as usize,
-    })
+        collisions: collisions as usize,
+    }))
 }
+
+/// Largest summary.json read, bytes.
+const MAX_SUMMARY_BYTES: u64 = 64 << 20;
 
 /// Whether the re-check agrees with what the run said.
 pub fn agrees(r: &Recheck, s: &Said) -> bool {

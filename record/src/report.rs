@@ -792,6 +792,11 @@ impl CsvStreams {
                 a.resource.0 + 1
             )?;
         }
+        // Each update reaches the files as it is recorded, as run.bin's
+        // record does: a kill -9 loses at most the update in flight.
+        self.timings.flush()?;
+        self.cycles.flush()?;
+        self.trajectories.flush()?;
         Ok(())
     }
 

@@ -8,7 +8,7 @@
 //! order. A run killed mid-way leaves a log readable up to its last whole
 //! record; [`read`] detects a cut or corrupted tail and says where it stopped.
 
-use std::io::{BufWriter, Read, Write};
+use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use anyhow::Context;
@@ -27,10 +27,24 @@ pub const LOG_VERSION: u32 = 2;
 /// A record longer than this is corruption, not data.
 const MAX_RECORD: u32 = 256 << 20;
 
+/// Largest run log read, bytes: it is read whole.
+pub const MAX_LOG_BYTES: u64 = 4 << 30;
+/// Most bytes one record may claim while it decodes (its strings and
+/// sequences): a length field that asks for more is corruption, refused
+/// before anything is allocated.
+const MAX_DECODED: usize = 64 << 20;
+
 fn config() -> impl bincode::config::Config {
     bincode::config::standard()
         .with_fixed_int_encoding()
         .with_little_endian()
+}
+
+fn decode_config() -> impl bincode::config::Config {
+    bincode::config::standard()
+        .with_fixed_int_encoding()
+        .with_little_endian()
+        .with_limit::<MAX_DECODED>()
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -420,6 +434,9 @@ impl Writer {
             w.write_all(&len.to_le_bytes())?;
             w.write_all(&crc32fast::hash(&payload).to_le_bytes())?;
             w.write_all(&payload)?;
+            // Each record reaches the file as it is recorded (docs/runlog.md):
+            // a kill -9 of the orchestrator loses at most the update in flight.
+            w.flush()?;
             Ok(8 + payload.len() as u64)
         })();
         self.busy += started.elapsed();
@@ -463,10 +480,8 @@ pub struct Log {
 
 /// Reads `path`: an error only when not even the header can be read.
 pub fn read(path: &Path) -> anyhow::Result<Log> {
-    let mut bytes = Vec::new();
-    std::fs::File::open(path)
-        .and_then(|mut f| f.read_to_end(&mut bytes))
-        .with_context(|| format!("reading {}", path.display()))?;
+    let bytes = scenario::files::read_regular(path, MAX_LOG_BYTES, "a run log")
+        .map_err(|e| anyhow::anyhow!("reading {}: {e}", path.display()))?;
     parse(&bytes).with_context(|| format!("reading {}", path.display()))
 }
 
@@ -501,8 +516,13 @@ pub fn parse(bytes: &[u8]) -> anyhow::Result<Log> {
         if crc32fast::hash(payload) != crc {
             return Err("a record whose checksum does not match (corrupted)".into());
         }
-        let (r, used) = bincode::serde::decode_from_slice::<Record, _>(payload, config())
-            .map_err(|e| format!("a record that does not decode ({e})"))?;
+        let (r, used) = bincode::serde::decode_from_slice::<Record, _>(payload, decode_config())
+            .map_err(|e| match e {
+                bincode::error::DecodeError::LimitExceeded => format!(
+                    "a record whose lengths claim more than {MAX_DECODED} bytes (corrupted)"
+                ),
+                e => format!("a record that does not decode ({e})"),
+            })?;
         if used != payload.len() {
             return Err("a record with bytes left over (corrupted)".into());
         }
@@ -546,10 +566,11 @@ pub fn parse(bytes: &[u8]) -> anyhow::Result<Log> {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
-    fn sample() -> (Header, UpdateRec) {
+    /// A header of the embedded default and one update of it.
+    pub(crate) fn sample() -> (Header, UpdateRec) {
         let sc = scenario::config::parse_with(
             scenario::config::DEFAULT_CONFIG,
             scenario::config::DEFAULT_CONFIG_NAME,

@@ -605,33 +605,8 @@ pub fn load_with(path: &Path, sets: &[String]) -> Result<Scenario, ConfigErrors>
             message,
         }],
     };
-    // A FIFO or a device would block or never end: only regular files are read.
-    let meta = std::fs::metadata(path).map_err(|e| fail(format!("cannot read file: {e}")))?;
-    if !meta.is_file() {
-        use std::os::unix::fs::FileTypeExt;
-        let t = meta.file_type();
-        let kind = if t.is_dir() {
-            "a directory"
-        } else if t.is_fifo() {
-            "a FIFO"
-        } else if t.is_socket() {
-            "a socket"
-        } else if t.is_char_device() || t.is_block_device() {
-            "a device"
-        } else {
-            "not a regular file"
-        };
-        return Err(fail(format!(
-            "{kind}: a config is read from a regular file"
-        )));
-    }
-    if meta.len() > MAX_CONFIG_BYTES {
-        return Err(fail(format!(
-            "{} bytes, more than {MAX_CONFIG_BYTES}: not a config",
-            meta.len()
-        )));
-    }
-    let text = std::fs::read_to_string(path).map_err(|e| fail(format!("cannot read file: {e}")))?;
+    let bytes = crate::files::read_regular(path, MAX_CONFIG_BYTES, "a config").map_err(fail)?;
+    let text = String::from_utf8(bytes).map_err(|_| fail("not UTF-8 text: not a config".into()))?;
     parse_with(&text, &name, sets)
 }
 

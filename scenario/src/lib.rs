@@ -4,6 +4,7 @@
 
 pub mod check;
 pub mod config;
+pub mod files;
 pub mod hosts;
 pub mod placement;
 pub mod shift;

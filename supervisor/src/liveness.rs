@@ -75,6 +75,8 @@ struct Watch {
     began_s: f64,
     /// How often it gave way since it was released.
     yields: u32,
+    /// Where it stood when it last began to give way.
+    yielded_at: Option<Vec2>,
 }
 
 /// The liveness state of every agent, kept between updates.
@@ -259,13 +261,17 @@ impl Liveness {
             } else {
                 cyclic
             };
-            // The one that gave way most before (a side that yields keeps
-            // yielding, further each time, rather than taking turns), then
-            // the lowest priority, then the highest id.
+            // Not one whose last retreat got it nowhere (its gate kept it
+            // where it stood: a higher-priority plan claims the room around
+            // it, and only the other side can make it), then the one that
+            // gave way most before (a side that yields keeps yielding,
+            // further each time, rather than taking turns), then the lowest
+            // priority, then the highest id.
             let Some(&victim) = pool.iter().max_by(|&&a, &&b| {
                 let (wa, wb) = (&self.watch[a], &self.watch[b]);
-                wa.yields
-                    .cmp(&wb.yields)
+                (!wa.yield_went_nowhere())
+                    .cmp(&!wb.yield_went_nowhere())
+                    .then(wa.yields.cmp(&wb.yields))
                     .then(rank.get(a).cmp(&rank.get(b)))
                     .then(a.cmp(&b))
             }) else {
@@ -354,11 +360,20 @@ impl Liveness {
         w.yielding = Some((why, goal, until));
         w.began_s = tau_s;
         w.yields += 1;
+        w.yielded_at = Some(here);
         1
     }
 }
 
 impl Watch {
+    /// Whether it still stands where it last began to give way.
+    fn yield_went_nowhere(&self) -> bool {
+        match (self.yielded_at, self.trail.back()) {
+            (Some(at), Some(&here)) => at.dist(here) < PROGRESS_M,
+            _ => false,
+        }
+    }
+
     /// Waiting for a passage at `tau_s`, at `q`: no retreat, and its progress
     /// counts afresh from here.
     fn wait(&mut self, tau_s: f64, q: Vec2) {
@@ -397,6 +412,7 @@ impl Watch {
                 yielding: None,
                 began_s: 0.0,
                 yields,
+                yielded_at: self.yielded_at,
             };
         }
         // Its way back is not recorded: a second retreat goes on further back.
@@ -580,6 +596,30 @@ mod tests {
             "{g:?}"
         );
         assert!(tau >= STALL_S);
+    }
+
+    /// The head-on pair again, but the one that gives way cannot move (its
+    /// gate keeps it: the other's plan claims the room around it, stress
+    /// case 352): when its retreat ends where it began, the deadlock comes
+    /// back and the other one gives way.
+    #[test]
+    fn when_a_retreat_goes_nowhere_the_other_side_gives_way() {
+        let mut live = Liveness::new(2);
+        let mut tau = 0.0;
+        let mut first = None;
+        for k in 0..200 {
+            let a = (5.0 + 0.75 * k as f64).min(14.25);
+            let b = (25.0 - 0.75 * k as f64).max(15.75);
+            let out = directives(&mut live, &[state(0, a, 5.0, 1), state(1, b, 5.0, 0)], tau);
+            tau += 0.5;
+            let yielding: Vec<usize> = (0..2).filter(|&i| out[i].yielding != 0).collect();
+            match (first, yielding.as_slice()) {
+                (None, [i]) => first = Some(*i),
+                (Some(f), [i]) if *i != f => return,
+                _ => {}
+            }
+        }
+        panic!("the other side never gave way (first: {first:?})");
     }
 
     /// An agent that keeps coming closer is never stalled, and nobody waits

@@ -200,8 +200,8 @@ fn a_dead_supervisor_ends_the_run_with_a_partial_summary() {
 }
 
 /// Items 4 and 8: the orchestrator of run B is SIGKILLed mid-run while run A (same
-/// prefix base) is alive. B's children leave on their own; B's shared memory
-/// stays behind; run C (same base) removes B's leftovers and runs normally, and
+/// prefix base) is alive. B's children leave on their own; B's log holds every
+/// update it recorded, in whole records; B's shared memory stays behind; run C (same base) removes B's leftovers and runs normally, and
 /// A, whose files C must not touch, still runs to its end.
 #[test]
 fn a_killed_orchestrator_leaves_nothing_running_and_the_next_run_cleans_up() {
@@ -220,13 +220,30 @@ fn a_killed_orchestrator_leaves_nothing_running_and_the_next_run_cleans_up() {
     };
     let (mut a, out_a) = spawn("a");
     await_children(prefix, 5);
-    let (mut b, _) = spawn("b");
+    let (mut b, out_b) = spawn("b");
     await_children(prefix, 10);
-    std::thread::sleep(Duration::from_millis(1000));
+    // Mid-run: once B's log holds three updates.
+    let updates =
+        || orchestrator::runlog::read(&out_b.join("run.bin")).map_or(0, |l| l.updates.len());
+    let t = Instant::now();
+    while updates() < 3 {
+        assert!(
+            t.elapsed() < Duration::from_secs(60),
+            "run B logged nothing"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let b_pid = b.id();
     let b_tag = format!("--parent-pid {b_pid}");
     signal(b_pid, "KILL");
     let _ = b.wait();
+    // Nothing lost: each update reached run.bin as it was recorded, so the
+    // log ends in a whole record (a buffer cut it mid-record and lost the
+    // last few updates).
+    let log = orchestrator::runlog::read(&out_b.join("run.bin"))
+        .unwrap_or_else(|e| panic!("run B's log: {e:#}"));
+    assert_eq!(log.stopped, None, "run B's log ends in a cut record");
+    assert!(log.updates.len() >= 3, "{} updates", log.updates.len());
     let t = Instant::now();
     while live_children(prefix).iter().any(|c| c.contains(&b_tag)) {
         assert!(

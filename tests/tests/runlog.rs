@@ -185,6 +185,101 @@ fn replay_refuses_what_is_not_a_log() {
     assert!(err.contains("not a run log"), "{err}");
 }
 
+/// Writes `records` as a run log at `path` (the writer the runs use).
+fn write_log(
+    path: &Path,
+    log: &orchestrator::runlog::Log,
+    spoil: impl Fn(&mut orchestrator::runlog::Log),
+) {
+    use orchestrator::runlog::{Record, Writer};
+    let mut l = log.clone();
+    spoil(&mut l);
+    let mut w = Writer::create(path, l.header.clone()).unwrap_or_else(|e| panic!("{e:#}"));
+    for u in &l.updates {
+        w.append(&Record::Update(Box::new(u.clone())));
+    }
+    if let Some(e) = l.end.clone() {
+        assert_eq!(w.finish(e), None);
+    }
+}
+
+/// The first agent report of `l`.
+fn first_agent(l: &mut orchestrator::runlog::Log) -> &mut orchestrator::runlog::AgentRec {
+    l.updates
+        .iter_mut()
+        .find_map(|u| u.agents.first_mut())
+        .unwrap_or_else(|| panic!("a log with an agent report"))
+}
+
+/// A log that decodes but is not the run's own, and files that are not
+/// logs at all, are refused before anything is drawn: exit 2 with the
+/// reason, never a panic, an abort or a hang (issue 32). A killed run's log
+/// without summary.json is judged on its own (exit 0 when safe).
+#[test]
+fn replay_refuses_a_forged_log_and_judges_a_killed_one_alone() {
+    let dir = Scratch::new("forged");
+    let out = dir.path("run");
+    run(&tests::config("navigation-4.toml"), &out, "inprocess", &[]);
+    let log = orchestrator::runlog::read(&out.join("run.bin")).unwrap_or_else(|e| panic!("{e:#}"));
+    type Spoil = fn(&mut orchestrator::runlog::Log);
+    let cases: [(&str, Spoil, &str); 6] = [
+        ("dsafe", |l| l.header.d_safe_m = f64::NAN, "d_safe_m NaN"),
+        ("tc", |l| l.header.t_c_s = 1e300, "t_c_s 1e300"),
+        (
+            "agent0",
+            |l| l.header.specs[0].agent = 0,
+            "specs[0].agent is 0",
+        ),
+        (
+            "span",
+            |l| first_agent(l).executed = Some([0.0, 1e9]),
+            "not within its period",
+        ),
+        (
+            "resource",
+            |l| first_agent(l).resource = 199,
+            "resource 199",
+        ),
+        (
+            "config",
+            |l| l.header.config_toml = "[scenario".into(),
+            "its config",
+        ),
+    ];
+    for (name, spoil, why) in cases {
+        let d = dir.path(name);
+        std::fs::create_dir_all(&d).unwrap_or_else(|e| panic!("{e}"));
+        write_log(&d.join("run.bin"), &log, spoil);
+        let (code, text, err) = replay(&d, true);
+        assert_eq!(code, Some(2), "{name}: {text}{err}");
+        assert!(
+            err.contains("not a valid run log") && err.contains(why),
+            "{name}: {err}"
+        );
+    }
+    // Not a regular file: a FIFO would block a reader for ever.
+    let fifo = dir.path("fifo");
+    std::fs::create_dir_all(&fifo).unwrap_or_else(|e| panic!("{e}"));
+    let made = std::process::Command::new("mkfifo")
+        .arg(fifo.join("run.bin"))
+        .status()
+        .is_ok_and(|s| s.success());
+    assert!(made, "mkfifo");
+    let (code, _, err) = replay(&fifo, true);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("a FIFO"), "{err}");
+    // A killed run: the log without its end and without summary.json.
+    let killed = dir.path("killed");
+    std::fs::create_dir_all(&killed).unwrap_or_else(|e| panic!("{e}"));
+    write_log(&killed.join("run.bin"), &log, |l| {
+        l.updates.truncate(3);
+        l.end = None;
+    });
+    let (code, text, err) = replay(&killed, true);
+    assert_eq!(code, Some(0), "{text}{err}");
+    assert!(text.contains("nothing to compare with"), "{text}");
+}
+
 /// A headless Chromium (scripts/test-deps.sh installs the distribution's):
 /// a missing one fails the test, which never skips.
 fn chromium() -> String {

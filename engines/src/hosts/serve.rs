@@ -20,8 +20,8 @@ use wire::ipc;
 use wire::node::Role;
 
 use super::link::{bridge_threads, decode, encode, Control, Start};
-use crate::children::Proc;
 use crate::children::launcher;
+use crate::children::Proc;
 use scenario::placement::Placement;
 
 /// Serves runs until `stop` (SIGINT/SIGTERM), or after one run with `once`.
