@@ -18,6 +18,7 @@
 use std::fmt;
 use std::time::{Duration, Instant};
 
+use scenario::config::MAX_TIME_S;
 use shared_types::{AgentId, Directive, Trajectory, Vec2, MAX_AGENTS};
 use wire::msg::{AgentMsg, AgentMsgKind, BatchKind, CommandKind, DirectiveBatch, FleetCommand};
 
@@ -189,17 +190,20 @@ pub fn parse_breakdown(
         return Ok(None);
     };
     let (mut resource, mut at, mut dur) = (None, None, None);
-    for part in rest.split(',').filter(|p| !p.is_empty()) {
+    for part in rest.split(',') {
+        if part.is_empty() {
+            return Err(err("an empty part (two commas, or one at an end)".into()));
+        }
         let Some((key, v)) = part.split_once('=') else {
             return Err(err(format!("expected key=value, got {part:?}")));
         };
         let num = || {
             v.parse::<f64>()
                 .ok()
-                .filter(|x| x.is_finite() && *x >= 0.0)
+                .filter(|x| x.is_finite() && (0.0..=MAX_TIME_S).contains(x))
                 .ok_or_else(|| {
                     err(format!(
-                        "{key}: expected seconds (a number >= 0), got {v:?}"
+                        "{key}: expected seconds (a number in 0..={MAX_TIME_S}, as [[breakdowns]]), got {v:?}"
                     ))
                 })
         };
@@ -249,17 +253,28 @@ pub fn parse(value: &str, n_agents: usize) -> Result<Fault, InjectError> {
     let mut cycle: Option<u64> = None;
     let mut ms: Option<u64> = None;
     let mut supervisor = false;
-    for part in rest.split(',').filter(|p| !p.is_empty()) {
+    let parts = match rest.is_empty() {
+        true => Vec::new(),
+        false => rest.split(',').collect(),
+    };
+    for part in parts {
+        if part.is_empty() {
+            return Err(err("an empty part (two commas, or one at an end)".into()));
+        }
         if part == "supervisor" {
-            supervisor = true;
+            if std::mem::replace(&mut supervisor, true) {
+                return Err(err("supervisor given twice".into()));
+            }
             continue;
         }
         let Some((key, v)) = part.split_once('=') else {
             return Err(err(format!("expected key=value, got {part:?}")));
         };
-        let num = v
-            .parse::<u64>()
-            .map_err(|_| err(format!("{key}: expected a non-negative integer, got {v:?}")))?;
+        // Digits only: no sign, no spaces (`u64::from_str` takes a `+`).
+        let num = Some(v)
+            .filter(|v| !v.is_empty() && v.bytes().all(|b| b.is_ascii_digit()))
+            .and_then(|v| v.parse::<u64>().ok())
+            .ok_or_else(|| err(format!("{key}: expected a non-negative integer, got {v:?}")))?;
         let slot = match key {
             "agent" => &mut agent,
             "cycle" => &mut cycle,
@@ -431,6 +446,15 @@ mod tests {
             ("boom:cycle=1", "boom"),
             ("garbage:cycle=1", ">= 2"),
             ("kill:agent=1,cycle=2,speed=3", "speed"),
+            // Loose syntax is refused, not read generously (issue 32).
+            ("kill:agent=+1,cycle=2", "\"+1\""),
+            (
+                "kill:supervisor,supervisor,cycle=1",
+                "supervisor given twice",
+            ),
+            ("kill:agent=1,,cycle=1", "empty part"),
+            ("kill:agent=1,cycle=1,", "empty part"),
+            ("kill:agent= 1,cycle=1", "\" 1\""),
         ] {
             let e = parse(s, 4).expect_err(s).to_string();
             assert!(e.contains(needle) && e.contains(s), "{s}: {e}");

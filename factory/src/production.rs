@@ -729,56 +729,107 @@ impl Production {
     /// `products.csv` and `legs.csv` into `dir`.
     pub fn write_csvs(&self, dir: &std::path::Path) -> anyhow::Result<()> {
         use anyhow::Context as _;
-        use std::fmt::Write as _;
         let f = |x: Option<f64>| x.map_or(String::new(), |v| format!("{v:.3}"));
-        let mut o = String::from(
-            "product,type,released_s,load,due_s,ideal_s,agent,assigned_s,delivered_s,flow_s,lost\n",
-        );
+        let mut products = csv_writer(dir, "products.csv")?;
+        products.write_record([
+            "product",
+            "type",
+            "released_s",
+            "load",
+            "due_s",
+            "ideal_s",
+            "agent",
+            "assigned_s",
+            "delivered_s",
+            "flow_s",
+            "lost",
+        ])?;
         for (k, p) in self.products.iter().enumerate() {
-            let _ = writeln!(
-                o,
-                "{},{},{:.3},{},{:.3},{:.3},{},{},{},{},{}",
-                k + 1,
-                self.shift.products[p.kind].name,
-                p.released_s,
-                self.names.get(p.load.index()).map_or("?", |s| s.as_str()),
-                p.due_s,
-                p.ideal_s,
+            products.write_record([
+                (k + 1).to_string(),
+                text_cell(&self.shift.products[p.kind].name),
+                format!("{:.3}", p.released_s),
+                text_cell(self.names.get(p.load.index()).map_or("?", |s| s.as_str())),
+                format!("{:.3}", p.due_s),
+                format!("{:.3}", p.ideal_s),
                 p.agent.map_or(String::new(), |a| a.to_string()),
                 f(p.assigned_s),
                 f(p.delivered_s),
                 f(p.delivered_s.map(|d| d - p.released_s)),
-                p.lost as u8
-            );
+                (p.lost as u8).to_string(),
+            ])?;
         }
-        std::fs::write(dir.join("products.csv"), o).context("writing products.csv")?;
-        let mut o = String::from(
-            "agent,product,kind,operation,ready_s,released_s,due_s,ideal_s,resource,arrival_s,start_s,completion_s,opt_s,p_percent\n",
-        );
+        products.flush().context("writing products.csv")?;
+        let mut legs = csv_writer(dir, "legs.csv")?;
+        legs.write_record([
+            "agent",
+            "product",
+            "kind",
+            "operation",
+            "ready_s",
+            "released_s",
+            "due_s",
+            "ideal_s",
+            "resource",
+            "arrival_s",
+            "start_s",
+            "completion_s",
+            "opt_s",
+            "p_percent",
+        ])?;
         for l in &self.legs {
-            let _ = writeln!(
-                o,
-                "{},{},{},{},{:.3},{},{:.3},{},{},{},{},{},{:.3},{}",
-                l.agent,
+            let kind = serde_json::to_value(l.kind)
+                .ok()
+                .and_then(|v| v.as_str().map(str::to_string))
+                .unwrap_or_default();
+            legs.write_record([
+                l.agent.to_string(),
                 l.product.map_or(String::new(), |p| (p + 1).to_string()),
-                serde_json::to_value(l.kind)
-                    .ok()
-                    .and_then(|v| v.as_str().map(str::to_string))
-                    .unwrap_or_default(),
-                l.operation + 1,
-                l.ready_s,
+                kind,
+                (l.operation + 1).to_string(),
+                format!("{:.3}", l.ready_s),
                 f(l.released_s),
-                l.due_s,
+                format!("{:.3}", l.due_s),
                 f(l.ideal_s),
-                l.resource.as_deref().unwrap_or(""),
+                text_cell(l.resource.as_deref().unwrap_or("")),
                 f(l.arrival_s),
                 f(l.start_s),
                 f(l.completion_s),
-                l.opt_s,
+                format!("{:.3}", l.opt_s),
                 f(l.p_percent()),
-            );
+            ])?;
         }
-        std::fs::write(dir.join("legs.csv"), o).context("writing legs.csv")?;
+        legs.flush().context("writing legs.csv")?;
         Ok(())
+    }
+}
+
+/// A CSV file of `dir` (quoted as RFC 4180 wants where a field needs it).
+fn csv_writer(dir: &std::path::Path, name: &str) -> anyhow::Result<csv::Writer<std::fs::File>> {
+    use anyhow::Context as _;
+    csv::Writer::from_path(dir.join(name)).with_context(|| format!("creating {name}"))
+}
+
+/// A name as a CSV cell: a spreadsheet reads a cell that starts with `=`,
+/// `+`, `-`, `@` (or a tab or carriage return) as a formula, so such a name
+/// gets a leading `'` (OWASP's advice for CSV injection).
+pub fn text_cell(name: &str) -> String {
+    match name.starts_with(['=', '+', '-', '@', '\t', '\r']) {
+        true => format!("'{name}"),
+        false => name.to_string(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_name_that_a_spreadsheet_would_run_is_written_as_text() {
+        assert_eq!(text_cell("housing"), "housing");
+        assert_eq!(text_cell("=HYPERLINK(\"x\")"), "'=HYPERLINK(\"x\")");
+        for f in ["+1", "-1", "@SUM(A1)", "\tx", "\rx"] {
+            assert!(text_cell(f).starts_with('\''), "{f:?}");
+        }
     }
 }

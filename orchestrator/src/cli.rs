@@ -135,8 +135,24 @@ fn batch_exit(stop: &AtomicBool, bad: bool) -> ExitCode {
 fn prepare_out(out: &Path) -> Result<(), String> {
     let bad = |e: std::io::Error| format!("--out {}: {e}\n", out.display());
     std::fs::create_dir_all(out).map_err(bad)?;
+    // A run writes its files by name: a symbolic link planted among them
+    // would have its target overwritten (issue 32).
+    for e in std::fs::read_dir(out).map_err(bad)?.flatten() {
+        if e.file_type().is_ok_and(|t| t.is_symlink()) {
+            return Err(format!(
+                "--out {}: holds a symbolic link, {:?}: a run never writes through one; remove it or give another directory\n",
+                out.display(),
+                e.file_name()
+            ));
+        }
+    }
+    // Created new (O_EXCL: never through a link), then removed.
     let probe = out.join(".agv-write-probe");
-    std::fs::write(&probe, b"").map_err(bad)?;
+    std::fs::File::options()
+        .write(true)
+        .create_new(true)
+        .open(&probe)
+        .map_err(bad)?;
     std::fs::remove_file(&probe).map_err(bad)?;
     Ok(())
 }

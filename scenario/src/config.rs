@@ -539,9 +539,19 @@ pub fn with_overrides(
     toml::to_string(&doc).map_err(|e| fail("", e.to_string()))
 }
 
+/// The deepest key `--set` takes (`products[0].operations[1].candidates` is
+/// 3): a deeper one is no key of a config, and would nest tables without end.
+const MAX_KEY_DEPTH: usize = 8;
+
 /// Sets `key` (dotted, with `[i]` for arrays of tables) in `doc` to `value`.
 fn set_key(doc: &mut toml::Table, key: &str, value: toml::Value) -> Result<(), String> {
     let parts: Vec<&str> = key.split('.').collect();
+    if parts.len() > MAX_KEY_DEPTH {
+        return Err(format!(
+            "{} levels deep: no key of a config has more than {MAX_KEY_DEPTH}",
+            parts.len()
+        ));
+    }
     let valid = |p: &str| !p.is_empty() && p.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
     let mut table = doc;
     for (k, part) in parts.iter().enumerate() {

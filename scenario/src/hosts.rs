@@ -16,6 +16,7 @@
 //! to the hosts that say `round-robin`, or, when none does, to the first.
 
 use serde::Deserialize;
+use shared_types::MAX_AGENTS;
 
 use crate::check::Check;
 
@@ -61,7 +62,10 @@ fn parse_list(s: &str) -> Result<Vec<usize>, String> {
         let one = |t: &str| -> Result<usize, String> {
             let t = t.trim().trim_start_matches(['A', 'a']);
             match t.parse::<usize>() {
-                Ok(v) if v >= 1 => Ok(v - 1),
+                Ok(v) if (1..=MAX_AGENTS).contains(&v) => Ok(v - 1),
+                Ok(v) if v > MAX_AGENTS => Err(format!(
+                    "{part:?}: agent {v} is beyond the largest fleet ({MAX_AGENTS} agents)"
+                )),
                 _ => Err(format!("{part:?} is not an agent number (1-based, as A1)")),
             }
         };
@@ -225,6 +229,24 @@ mod tests {
             name: name.into(),
             endpoint: Some("tcp/127.0.0.1:7448".into()),
             agents,
+        }
+    }
+
+    /// Ranges are bounded by the largest fleet before anything is
+    /// allocated (issue 32: `1-10000000000` allocated 80 GB, the largest
+    /// `u64` overflowed).
+    #[test]
+    fn agent_lists_stop_at_the_largest_fleet() {
+        assert_eq!(parse_list("1-3,A5").ok(), Some(vec![0, 1, 2, 4]));
+        assert_eq!(parse_list("1-256").map(|v| v.len()).ok(), Some(256));
+        for bad in [
+            "1-257",
+            "1-10000000000",
+            "1-18446744073709551615",
+            "999999999999999999999",
+        ] {
+            let e = parse_list(bad).expect_err(bad);
+            assert!(e.contains(bad), "{bad}: {e}");
         }
     }
 

@@ -264,7 +264,14 @@ pub(crate) fn shift(
             input: q,
             output: q,
         });
-        places.names.push(format!("P{}", k + 1));
+        let name = format!("P{}", k + 1);
+        if let Some(j) = places.names.iter().position(|n| *n == name) {
+            c.err(
+                format!("resources[{j}].name"),
+                format!("{name:?} is the name of parking place shift.parking[{k}]: each name names one place"),
+            );
+        }
+        places.names.push(name);
         places.wait_s.push(0.0);
         places.opt_s.push(None);
         places.kinds.push(ResourceKind::Parking);
@@ -272,6 +279,17 @@ pub(crate) fn shift(
     }
     if products.is_empty() {
         c.err("products", "a shift needs at least one [[products]] entry");
+    }
+    for (k, p) in products.iter().enumerate() {
+        if let Some(j) = products[..k].iter().position(|q| q.name == p.name) {
+            c.err(
+                format!("products[{k}].name"),
+                format!(
+                    "{:?} is also products[{j}]'s: each product type has a name of its own",
+                    p.name
+                ),
+            );
+        }
     }
     let of_kind = |kind: ResourceKind| -> Vec<ResourceId> {
         (0..places.kinds.len())

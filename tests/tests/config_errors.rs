@@ -318,6 +318,11 @@ fn set_overrides_one_key() {
     let (code, err, _) = orchestrate("check", &nav4(), &["--set", "planning.t_c_s"]);
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("KEY=VALUE"), "{err}");
+    // A key 5,000 levels deep overflowed the stack (issue 32): refused.
+    let deep = format!("{}=1", vec!["a"; 5000].join("."));
+    let (code, err, _) = orchestrate("check", &nav4(), &["--set", &deep]);
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("5000 levels deep"), "{err}");
     let dir = Scratch::new("set");
     let out = dir.path("run");
     let out_arg = out.to_str().unwrap_or_default();
@@ -331,6 +336,38 @@ fn set_overrides_one_key() {
         "{}",
         s["provenance"]
     );
+}
+
+/// An `--out` that holds a symbolic link is refused before anything runs:
+/// its target is never written (issue 32: a planted `summary.json` link had
+/// its target overwritten, a planted write probe its target truncated).
+#[test]
+fn an_out_directory_with_a_planted_link_is_refused() {
+    let dir = Scratch::new("planted");
+    for name in ["summary.json", ".agv-write-probe"] {
+        let out = dir.path(&format!("out-{name}"));
+        std::fs::create_dir_all(&out).unwrap_or_else(|e| panic!("{e}"));
+        let victim = dir.path(&format!("victim-{name}"));
+        std::fs::write(&victim, b"keep me").unwrap_or_else(|e| panic!("{e}"));
+        std::os::unix::fs::symlink(&victim, out.join(name)).unwrap_or_else(|e| panic!("{e}"));
+        let cfg = config("navigation-4.toml");
+        let args = [
+            "run",
+            cfg.to_str().unwrap_or_default(),
+            "--engine",
+            "inprocess",
+            "--out",
+            out.to_str().unwrap_or_default(),
+        ];
+        let o = run_with_watchdog(orchestrator(&args), Duration::from_secs(120));
+        assert_eq!(o.status.code(), Some(2), "{name}: {}", stderr(&o));
+        assert!(stderr(&o).contains("symbolic link"), "{}", stderr(&o));
+        assert_eq!(
+            std::fs::read(&victim).unwrap_or_default(),
+            b"keep me",
+            "{name}"
+        );
+    }
 }
 
 /// Without `--out`, two runs with the same arguments leave two result
@@ -523,6 +560,16 @@ fn shift_config_errors() {
             vec!["operation"],
         ),
         (
+            "two product types of one name",
+            s.replacen("name = \"shaft\"", "name = \"housing\"", 1),
+            vec!["products[1].name", "housing", "products[0]"],
+        ),
+        (
+            "a machine named as a parking place",
+            s.replace("\"M8\"", "\"P1\""),
+            vec!["resources[11].name", "\"P1\"", "shift.parking[0]"],
+        ),
+        (
             "a breakdown of an unknown resource",
             format!("{s}\n[[breakdowns]]\nresource = \"M42\"\nat_s = 10.0\nfor_s = 5.0\n"),
             vec!["breakdowns[0].resource", "M42"],
@@ -564,6 +611,10 @@ fn shift_config_errors() {
         ("breakdown:resource=P1,at=1,for=2", "parking"),
         ("breakdown:resource=M1,at=1,for=0", "for"),
         ("breakdown:resource=M1,at=1,for=2,x=3", "unknown key"),
+        // Bounded as `[[breakdowns]]` are, and no loose syntax (issue 32).
+        ("breakdown:resource=M1,at=1e300,for=10", "0..=1000000"),
+        ("breakdown:resource=M1,at=1,for=1e7", "0..=1000000"),
+        ("breakdown:resource=M1,,at=1,for=2", "empty part"),
     ] {
         let (code, err, produced) = orchestrate("run", &s, &["--inject", inject]);
         assert_eq!(code, Some(2), "{inject}: {err}");

@@ -46,6 +46,12 @@ fn resource_id(name: &str) -> u32 {
         .map_or(0, |k| k as u32 + 1)
 }
 
+/// Product names a CSV must quote and a spreadsheet must not run.
+const NAMED_BADLY: [&str; 2] = [
+    "products[0].name=\"ho,using\"",
+    "products[1].name=\"=HYPERLINK(1)\"",
+];
+
 #[test]
 fn a_shift_plans_the_same_on_both_engines_and_delivers_every_product() {
     let dir = Scratch::new("shift");
@@ -54,7 +60,19 @@ fn a_shift_plans_the_same_on_both_engines_and_delivers_every_product() {
     for engine in ["inprocess", "processes"] {
         let out = dir.path(engine);
         let o = run_with_watchdog(
-            orchestrator(&run_args(&cfg, &out, engine, &["--set", SHORT])),
+            orchestrator(&run_args(
+                &cfg,
+                &out,
+                engine,
+                &[
+                    "--set",
+                    SHORT,
+                    "--set",
+                    NAMED_BADLY[0],
+                    "--set",
+                    NAMED_BADLY[1],
+                ],
+            )),
             LIMIT,
         );
         assert_eq!(o.status.code(), Some(0), "{engine}: {}", stderr(&o));
@@ -89,6 +107,22 @@ fn a_shift_plans_the_same_on_both_engines_and_delivers_every_product() {
         ] {
             assert!(out.join(f).exists(), "{engine}: {f}");
         }
+        // Names are quoted and a formula is written as text (issue 32): every
+        // row has its 11 fields.
+        let products = std::fs::read_to_string(out.join("products.csv")).unwrap_or_default();
+        for row in products.lines() {
+            let mut quoted = false;
+            let fields = 1 + row
+                .chars()
+                .filter(|&c| {
+                    quoted ^= c == '"';
+                    c == ',' && !quoted
+                })
+                .count();
+            assert_eq!(fields, 11, "{engine}: {row}");
+        }
+        assert!(products.contains(",\"ho,using\","), "{products}");
+        assert!(products.contains(",'=HYPERLINK(1),"), "{products}");
         // Every product's legs: load, its operations in routing order, unload.
         let legs = std::fs::read_to_string(out.join("legs.csv")).unwrap_or_default();
         let mut by_product: std::collections::BTreeMap<String, Vec<(String, String)>> =
