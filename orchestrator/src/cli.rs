@@ -1092,6 +1092,9 @@ fn probe_line(elapsed_s: f64, p: &studies::capacity::Probe) -> String {
     )
 }
 
+/// The fewest updates a capacity probe may have.
+const MIN_PROBE_UPDATES: f64 = 4.0;
+
 /// `capacity`'s options, checked before anything runs.
 fn capacity_options_hold(
     sc: &Scenario,
@@ -1109,6 +1112,17 @@ fn capacity_options_hold(
     }
     if resolution == 0 {
         return Err("error: --resolution must be at least 1, got 0\n".into());
+    }
+    // A probe answers from its updates' cycle times: a handful measures
+    // nothing (issue 32: one update of 1e-9 s "fit").
+    let updates = sc.time_limit_s / sc.params.t_c_s;
+    if !(updates >= MIN_PROBE_UPDATES) {
+        return Err(format!(
+            "error: --duration {} s is {updates:.1} updates of T_c = {} s: a probe needs at least {MIN_PROBE_UPDATES} (--duration {} or more)\n",
+            sc.time_limit_s,
+            sc.params.t_c_s,
+            MIN_PROBE_UPDATES * sc.params.t_c_s
+        ));
     }
     if min == 0 || min > max {
         return Err(format!(

@@ -323,6 +323,9 @@ fn capacity_refuses_bad_options() {
         (vec!["--t-c=-1"], "planning.t_c_s"),
         (vec!["--set", "planning.t_c_s=-1"], "planning.t_c_s"),
         (vec!["--duration", "0"], "scenario.time_limit_s"),
+        // Probes of one update answered "fits" (issue 32).
+        (vec!["--duration", "1e-9"], "at least 4"),
+        (vec!["--duration", "1.5"], "at least 4"),
         (vec!["--release", "some"], "--release"),
         (vec!["--target", "robots"], "--target"),
         (
