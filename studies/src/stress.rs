@@ -661,11 +661,19 @@ fn config_text(
 }
 
 /// Draws case `index` of the plan and writes its config file.
-pub fn case(plan: &Plan, index: u64) -> anyhow::Result<(Case, Scenario)> {
+/// The first draws of case `index`: its generator after them, its layout
+/// kind, and whether it runs on the process engine (known before the case
+/// is drawn whole and written).
+fn head(plan: &Plan, index: u64) -> (ChaCha8Rng, Kind, bool) {
     let mut rng = ChaCha8Rng::seed_from_u64(agent::mix_seed(&[plan.seed, index, 0x5757]));
     let kind = pick(&mut rng, &plan.kinds);
+    let processes = rng.random_bool(plan.processes_share.clamp(0.0, 1.0)) || kind == Kind::Deadpass;
+    (rng, kind, processes)
+}
+
+pub fn case(plan: &Plan, index: u64) -> anyhow::Result<(Case, Scenario)> {
+    let (mut rng, kind, processes) = head(plan, index);
     let deadpass = kind == Kind::Deadpass;
-    let processes = rng.random_bool(plan.processes_share.clamp(0.0, 1.0)) || deadpass;
     let realtime = processes && rng.random_bool(plan.realtime_share.clamp(0.0, 1.0)) && !deadpass;
     let sizes: Vec<usize> = if realtime {
         let small: Vec<usize> = plan
@@ -892,15 +900,12 @@ pub fn run(
     stop: &Arc<AtomicBool>,
     on_done: &(dyn Fn(usize, usize, &Outcome) + Sync),
 ) -> anyhow::Result<Vec<Outcome>> {
-    let mut cases = Vec::new();
-    for i in plan.first..plan.first + plan.runs {
-        cases.push(case(plan, i)?);
-    }
-    let total = cases.len();
+    // Each case is drawn whole (and its file written) when it starts: a
+    // long sweep stopped early wrote only the cases it ran (issue 32).
+    let total = plan.runs as usize;
     let done = AtomicUsize::new(0);
-    let (procs, local): (Vec<_>, Vec<_>) = cases
-        .into_iter()
-        .partition(|(c, _)| c.engine == "processes");
+    let (procs, local): (Vec<u64>, Vec<u64>) =
+        (plan.first..plan.first + plan.runs).partition(|&i| head(plan, i).2);
     // Every outcome is appended as it comes, so an interrupted sweep keeps
     // what it had.
     let lines = plan.out_dir().join("stress.jsonl");
@@ -915,22 +920,21 @@ pub fn run(
         on_done(done.fetch_add(1, Ordering::Relaxed) + 1, total, &o);
         o
     };
-    let mut out: Vec<Outcome> = local
+    let played: Vec<anyhow::Result<Outcome>> = local
         .into_par_iter()
-        .map(|(c, sc)| {
+        .filter_map(|i| {
             if stop.load(Ordering::Relaxed) {
                 return None;
             }
-            Some(finish(play(c, &sc, stop)))
+            Some(case(plan, i).map(|(c, sc)| finish(play(c, &sc, stop))))
         })
-        .collect::<Vec<_>>()
-        .into_iter()
-        .flatten()
         .collect();
-    for (c, sc) in procs {
+    let mut out = played.into_iter().collect::<anyhow::Result<Vec<_>>>()?;
+    for i in procs {
         if stop.load(Ordering::Relaxed) {
             break;
         }
+        let (c, sc) = case(plan, i)?;
         out.push(finish(play(c, &sc, stop)));
     }
     out.sort_by_key(|o| o.case.index);

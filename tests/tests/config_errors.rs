@@ -398,6 +398,41 @@ fn results_are_never_overwritten() {
     );
 }
 
+/// `stress --runs 100000` draws each case when it starts: stopped (SIGINT)
+/// once its first cases run, it has written only those (issue 32: every
+/// case was drawn and written, 495 MB, before the first ran).
+#[test]
+fn a_long_stress_sweep_draws_its_cases_as_it_goes() {
+    let dir = Scratch::new("lazy");
+    let out = dir.path("stress");
+    let mut child = tests::spawn_orchestrator(&[
+        "stress",
+        "--runs",
+        "100000",
+        "--kinds",
+        "rows",
+        "--processes-share",
+        "0",
+        "--out",
+        out.to_str().unwrap_or_default(),
+    ]);
+    let cases = out.join("cases");
+    let count = || std::fs::read_dir(&cases).map_or(0, |d| d.count());
+    let t = std::time::Instant::now();
+    while count() == 0 {
+        assert!(t.elapsed() < Duration::from_secs(60), "no case started");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    tests::signal(child.id(), "INT");
+    let (code, err) = tests::wait_child(&mut child, Duration::from_secs(120));
+    assert_eq!(code, Some(130), "{err}");
+    let n = count();
+    assert!(
+        (1..100).contains(&n),
+        "{n} case files for the cases that ran"
+    );
+}
+
 /// `stress` refuses a sweep it would draw for ever or whose indices wrap,
 /// and two sweeps of one seed write to two directories.
 #[test]
