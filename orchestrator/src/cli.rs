@@ -1116,7 +1116,7 @@ fn capacity_options_hold(
     // A probe answers from its updates' cycle times: a handful measures
     // nothing (issue 32: one update of 1e-9 s "fit").
     let updates = sc.time_limit_s / sc.params.t_c_s;
-    if !(updates >= MIN_PROBE_UPDATES) {
+    if updates.is_nan() || updates < MIN_PROBE_UPDATES {
         return Err(format!(
             "error: --duration {} s is {updates:.1} updates of T_c = {} s: a probe needs at least {MIN_PROBE_UPDATES} (--duration {} or more)\n",
             sc.time_limit_s,
