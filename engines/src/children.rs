@@ -30,6 +30,13 @@ pub fn launcher() -> anyhow::Result<Launcher> {
     let exe = std::env::current_exe().context("locating this executable")?;
     let found = |d: &Path| d.join("agent").is_file() && d.join("supervisor").is_file();
     let mut dir = std::env::var_os("AGV_BIN_DIR").map(PathBuf::from);
+    if let Some(d) = dir.as_deref().filter(|d| !found(d)) {
+        bail!(
+            "AGV_BIN_DIR={}: no agent and supervisor binaries there (build the workspace, \
+             cargo build --release --workspace, or unset AGV_BIN_DIR)",
+            d.display()
+        );
+    }
     if dir.is_none() {
         let mut d = exe.parent().map(Path::to_path_buf);
         while let Some(p) = d {

@@ -370,6 +370,33 @@ fn an_out_directory_with_a_planted_link_is_refused() {
     }
 }
 
+/// An `AGV_BIN_DIR` without the binaries is named in the error (issue 32: it
+/// said "spawning supervisor: No such file or directory" without a path).
+#[test]
+fn a_wrong_bin_dir_is_named() {
+    let dir = Scratch::new("bindir");
+    let cfg = config("navigation-4.toml");
+    let out = dir.path("out");
+    let args = [
+        "run",
+        cfg.to_str().unwrap_or_default(),
+        "--engine",
+        "processes",
+        "--out",
+        out.to_str().unwrap_or_default(),
+    ];
+    let mut cmd = orchestrator(&args);
+    cmd.env("AGV_BIN_DIR", "/nonexistent-agv-bins");
+    let o = run_with_watchdog(cmd, Duration::from_secs(120));
+    assert_eq!(o.status.code(), Some(2), "{}", stderr(&o));
+    assert!(
+        stderr(&o).contains("AGV_BIN_DIR=/nonexistent-agv-bins"),
+        "{}",
+        stderr(&o)
+    );
+    assert!(!out.exists(), "nothing written");
+}
+
 /// Without `--out`, two runs with the same arguments leave two result
 /// directories, and `results/latest` points at the second.
 #[test]
