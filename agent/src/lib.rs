@@ -631,16 +631,16 @@ impl AgentCore {
         let p = self.params;
         let reach = p.d_safe_m / 2.0 + p.xi_m + p.d_safe_m;
         let m = self.solver.sampling.path_samples.max(1);
+        // The plan's samples once, then every obstacle against them.
+        let samples: Vec<Vec2> = (0..=m)
+            .map(|k| tr.position(tr.t0_s + tr.duration_s * k as f64 / m as f64))
+            .collect();
         let before = near.len();
         for o in &self.obstacles {
-            if near.contains(o) {
-                continue;
-            }
-            let close = (0..=m).any(|k| {
-                let t = tr.t0_s + tr.duration_s * k as f64 / m as f64;
-                tr.position(t).dist(o.center) < o.radius_m + reach
-            });
-            if close {
+            let close = samples
+                .iter()
+                .any(|q| q.dist(o.center) < o.radius_m + reach);
+            if close && !near.contains(o) {
                 near.push(*o);
             }
         }
